@@ -1,0 +1,172 @@
+//! The simple CMM rule: the common-error estimate is the centroid of Ω (paper eq. 7), with its
+//! exact linearised uncertainty (paper eqs. 18–24 with exact geometry).
+
+use nalgebra::{Matrix2, Vector2};
+
+use super::{Status, Vehicle};
+use crate::geometry::{intersect_half_planes, ConvexPolygon, HalfPlane, Intersection};
+
+/// Result of [`estimate_centroid`]. Fields other than `status` are `None` unless `Ok`
+/// (`predicted_rms_m` depends only on the noise-free geometry Ω₀ and may exist regardless).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CentroidEstimate {
+    pub status: Status,
+    /// Estimated common error `x̂^C`, metres east/north.
+    pub common_error: Option<Vector2<f64>>,
+    /// `Σ σ_i² J_i J_iᵀ`, m², with `J_i = ∂x̂^C/∂d_i`.
+    pub covariance: Option<Matrix2<f64>>,
+    /// Area of Ω, m².
+    pub area_m2: Option<f64>,
+    /// `sqrt(|c(Ω₀)|² + Σ σ_i² |J_i(Ω₀)|²)`, metres: paper eq. 24 with exact geometry.
+    pub predicted_rms_m: Option<f64>,
+    /// `J_i = ∂x̂^C/∂d_i` per vehicle (zero for vehicles whose constraint is inactive), in the
+    /// order given; empty unless `Ok`.
+    pub jacobians: Vec<Vector2<f64>>,
+}
+
+/// Paper eq. 24 evaluated exactly on Ω₀: the CMM error to first order in the non-common error.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearizedError {
+    /// `e₀ = c(Ω₀)`, metres: the error with zero non-common error.
+    pub bias: Vector2<f64>,
+    /// `Σ σ_i² |J_i(Ω₀)|²`, m²: the noise term `tr(LᵀCᵀCL)/S₀²`.
+    pub noise_variance_m2: f64,
+    /// Area `S₀` of Ω₀, m².
+    pub area_m2: f64,
+}
+
+impl LinearizedError {
+    /// `E_X[e²] = |e₀|² + Σ σ_i² |J_i|²`, m² (paper eq. 24).
+    pub fn mean_square_m2(&self) -> f64 {
+        self.bias.norm_squared() + self.noise_variance_m2
+    }
+}
+
+/// Converts the vehicles to half-planes in τ: `−n_i·τ < w_i − d_i` (tag `2i`) and, for
+/// two-sided lanes, `n_i·τ < w_i + d_i` (tag `2i + 1`).
+fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
+    let mut planes = Vec::with_capacity(vehicles.len() * 2);
+    for (i, v) in vehicles.iter().enumerate() {
+        let d = v.offset();
+        planes.push(HalfPlane {
+            normal: -v.normal,
+            offset: v.half_width - d,
+            tag: 2 * i,
+        });
+        if v.two_sided {
+            planes.push(HalfPlane {
+                normal: v.normal,
+                offset: v.half_width + d,
+                tag: 2 * i + 1,
+            });
+        }
+    }
+    planes
+}
+
+/// Per-vehicle `∂c/∂d_i` from the per-half-plane `∂c/∂b`: `b = w − d` for the outer side and
+/// `b = w + d` for the inner side, so `∂c/∂d_i = −∂c/∂b_{2i} + ∂c/∂b_{2i+1}`.
+fn per_vehicle_jacobians(polygon: &ConvexPolygon, count: usize) -> Vec<Vector2<f64>> {
+    let mut jacobians = vec![Vector2::zeros(); count];
+    for (tag, d_centroid_d_offset) in polygon.centroid_offset_jacobian() {
+        let Some(j) = jacobians.get_mut(tag / 2) else {
+            continue;
+        };
+        if tag % 2 == 0 {
+            *j -= d_centroid_d_offset;
+        } else {
+            *j += d_centroid_d_offset;
+        }
+    }
+    jacobians
+}
+
+fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> {
+    vehicles
+        .iter()
+        .zip(jacobians)
+        .map(|(v, j)| j * j.transpose() * (v.sigma * v.sigma))
+        .sum()
+}
+
+/// The centroid rule on Ω = ∩ᵢ {τ : (x_i − τ − p_i)·n_i < w_i} (paper eqs. 4 and 7).
+///
+/// Exact polygon geometry, O(N log N). An empty slice gives `Unbounded` (Ω is the plane).
+pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
+    let predicted_rms_m = linearized_error_for(vehicles).map(|e| e.mean_square_m2().sqrt());
+    let mut result = CentroidEstimate {
+        status: Status::Infeasible,
+        common_error: None,
+        covariance: None,
+        area_m2: None,
+        predicted_rms_m,
+        jacobians: Vec::new(),
+    };
+    match intersect_half_planes(&feasible_set_half_planes(vehicles)) {
+        Intersection::Empty => result.status = Status::Infeasible,
+        Intersection::Unbounded => result.status = Status::Unbounded,
+        Intersection::Bounded(polygon) => {
+            let jacobians = per_vehicle_jacobians(&polygon, vehicles.len());
+            result.status = Status::Ok;
+            result.common_error = Some(polygon.centroid());
+            result.covariance = Some(covariance(vehicles, &jacobians));
+            result.area_m2 = Some(polygon.area());
+            result.jacobians = jacobians;
+        }
+    }
+    result
+}
+
+/// Eq. 24 on the noise-free geometry Ω₀ = ∩ᵢ {t : n_i·t < w_i} of the given vehicles (their
+/// fixes and lane points are ignored). `None` when Ω₀ is unbounded.
+pub fn linearized_error_for(vehicles: &[Vehicle]) -> Option<LinearizedError> {
+    let noise_free: Vec<Vehicle> = vehicles
+        .iter()
+        .map(|v| Vehicle {
+            fix: Vector2::zeros(),
+            lane_point: Vector2::zeros(),
+            ..*v
+        })
+        .collect();
+    let Intersection::Bounded(polygon) =
+        intersect_half_planes(&feasible_set_half_planes(&noise_free))
+    else {
+        return None;
+    };
+    let jacobians = per_vehicle_jacobians(&polygon, noise_free.len());
+    // With τ' = x^C − τ the error is the centroid of {τ' : n_i·τ' < w_i} (eq. 10); in the τ
+    // frame used above (d_i = 0) that set is its mirror image, so e₀ = −c.
+    let bias = -polygon.centroid();
+    let noise_variance_m2 = noise_free
+        .iter()
+        .zip(&jacobians)
+        .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
+        .sum();
+    Some(LinearizedError {
+        bias,
+        noise_variance_m2,
+        area_m2: polygon.area(),
+    })
+}
+
+/// Eq. 24 for a road configuration given by unit outward normals, one half-width and one σ
+/// for all vehicles. Used by the theory and accuracy modules.
+pub fn linearized_error(
+    normals: &[Vector2<f64>],
+    half_width: f64,
+    sigma: f64,
+    two_sided: bool,
+) -> Option<LinearizedError> {
+    let vehicles: Vec<Vehicle> = normals
+        .iter()
+        .map(|n| Vehicle {
+            fix: Vector2::zeros(),
+            lane_point: Vector2::zeros(),
+            normal: *n,
+            half_width,
+            sigma,
+            two_sided,
+        })
+        .collect();
+    linearized_error_for(&vehicles)
+}

@@ -1,0 +1,123 @@
+//! A validated vehicle report.
+
+use nalgebra::Vector2;
+
+use super::EstimatorError;
+
+/// Bounds on input values. Beyond them coordinates are taken as absurd rather than computed
+/// with, since f64 geometry loses all metre-level precision.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleLimits {
+    /// Largest accepted |coordinate| of `fix` and `lane_point`, in metres (default 1e7 m,
+    /// beyond any local tangent plane on Earth).
+    pub max_abs_coordinate_m: f64,
+    /// Largest accepted half-width and sigma, in metres (default 1e4 m).
+    pub max_length_m: f64,
+}
+
+impl Default for VehicleLimits {
+    fn default() -> Self {
+        Self {
+            max_abs_coordinate_m: 1e7,
+            max_length_m: 1e4,
+        }
+    }
+}
+
+/// One vehicle's report, validated: finite values, unit normal, `half_width > 0`, `sigma >= 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Vehicle {
+    /// GNSS fix `x_i`, metres, local east/north.
+    pub fix: Vector2<f64>,
+    /// A point `p_i` on the lane centre line, metres, local east/north.
+    pub lane_point: Vector2<f64>,
+    /// The lane's outward unit normal `n_i` (normalised from the input).
+    pub normal: Vector2<f64>,
+    /// Lane half-width `w_i`, metres.
+    pub half_width: f64,
+    /// Standard deviation of the composite non-common error projected on `n_i`, metres.
+    pub sigma: f64,
+    /// When true the lane is a strip: both `±(x_i − τ − p_i)·n_i < w_i` hold.
+    pub two_sided: bool,
+}
+
+impl Vehicle {
+    /// Validates and normalises one report. `index` is used in error messages only.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        index: usize,
+        fix: [f64; 2],
+        lane_point: [f64; 2],
+        normal: [f64; 2],
+        half_width: f64,
+        sigma: f64,
+        two_sided: bool,
+        limits: &VehicleLimits,
+    ) -> Result<Self, EstimatorError> {
+        let finite = |field: &'static str, values: &[f64]| {
+            if values.iter().all(|v| v.is_finite()) {
+                Ok(())
+            } else {
+                Err(EstimatorError::NonFinite { index, field })
+            }
+        };
+        finite("fix", &fix)?;
+        finite("lane_point", &lane_point)?;
+        finite("normal", &normal)?;
+        finite("half_width", &[half_width])?;
+        finite("sigma", &[sigma])?;
+        for (field, values) in [("fix", fix), ("lane_point", lane_point)] {
+            for value in values {
+                if value.abs() > limits.max_abs_coordinate_m {
+                    return Err(EstimatorError::OutOfRange {
+                        index,
+                        field,
+                        value,
+                        limit: limits.max_abs_coordinate_m,
+                    });
+                }
+            }
+        }
+        if half_width <= 0.0 {
+            return Err(EstimatorError::NonPositiveHalfWidth {
+                index,
+                value: half_width,
+            });
+        }
+        if sigma < 0.0 {
+            return Err(EstimatorError::NegativeSigma {
+                index,
+                value: sigma,
+            });
+        }
+        for (field, value) in [("half_width", half_width), ("sigma", sigma)] {
+            if value > limits.max_length_m {
+                return Err(EstimatorError::OutOfRange {
+                    index,
+                    field,
+                    value,
+                    limit: limits.max_length_m,
+                });
+            }
+        }
+        let raw = Vector2::new(normal[0], normal[1]);
+        // hypot-style norm: no overflow for huge components, no underflow for tiny ones.
+        let length = normal[0].hypot(normal[1]);
+        if !(length > 0.0) || !length.is_finite() {
+            return Err(EstimatorError::ZeroNormal { index });
+        }
+        Ok(Self {
+            fix: Vector2::new(fix[0], fix[1]),
+            lane_point: Vector2::new(lane_point[0], lane_point[1]),
+            normal: raw / length,
+            half_width,
+            sigma,
+            two_sided,
+        })
+    }
+
+    /// Signed offset of the fix from the lane centre along the normal, `d_i = (x_i − p_i)·n_i`.
+    pub fn offset(&self) -> f64 {
+        (self.fix - self.lane_point).dot(&self.normal)
+    }
+}

@@ -1,0 +1,22 @@
+//! # cmm-accuracy
+//!
+//! Cooperative map matching (CMM) of connected vehicles, after Shen, Sun and Zhao,
+//! *The Impact of Road Configuration in V2V-based Cooperative Localization*.
+//!
+//! The crate is layered. Domain modules hold the mathematics and know nothing of HTTP:
+//!
+//! - [`geometry`]: exact half-plane intersection, polygon moments, centroid Jacobians.
+//! - [`estimator`]: CMM estimators (centroid rule, weighted posterior) built on [`geometry`].
+//! - [`geodesy`]: WGS84 latitude/longitude to a local east/north tangent plane and back.
+//! - [`theory`]: the paper's closed forms (eqs. 12-38) next to exact counterparts.
+//! - [`traffic`]: BSM ingest, traffic distributions and accuracy prediction.
+//!
+//! The HTTP service lives in [`api`] only; [`cli`] holds the command-line front end.
+
+pub mod api;
+pub mod cli;
+pub mod estimator;
+pub mod geodesy;
+pub mod geometry;
+pub mod theory;
+pub mod traffic;
