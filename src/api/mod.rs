@@ -3,3 +3,4 @@
 
 pub mod error;
 pub mod pool;
+pub mod state;

@@ -9,6 +9,7 @@
 
 pub mod centroid;
 pub mod vehicle;
+pub mod weighted;
 
 pub use centroid::{
     estimate_centroid, linearized_error, linearized_error_for, CentroidEstimate, LinearizedError,
