@@ -176,9 +176,12 @@ fn sort_and_merge_parallel(lines: &mut Vec<Line>) {
     });
     let mut merged: Vec<Line> = Vec::with_capacity(lines.len());
     for line in lines.drain(..) {
-        match merged.last() {
+        match merged.last_mut() {
             Some(last) if line.angle - last.angle < PARALLEL_TOL => {
-                // Same direction: the earlier one (smaller offset) is at least as tight.
+                // Same direction: keep the tighter (smaller offset) of the two.
+                if line.offset < last.offset {
+                    *last = line;
+                }
             }
             _ => merged.push(line),
         }

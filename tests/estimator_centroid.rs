@@ -1,0 +1,350 @@
+//! The centroid estimator against closed forms, simulation of the real estimator, and
+//! property tests (translation, rotation, permutation, redundant constraints).
+
+use std::f64::consts::PI;
+
+use cmm_accuracy::estimator::{
+    estimate_centroid, linearized_error, Status, Vehicle, VehicleLimits,
+};
+use nalgebra::{Matrix2, Rotation2, Vector2};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+fn vehicle(
+    fix: [f64; 2],
+    lane_point: [f64; 2],
+    normal: [f64; 2],
+    w: f64,
+    sigma: f64,
+    two_sided: bool,
+) -> Vehicle {
+    Vehicle::new(
+        0,
+        fix,
+        lane_point,
+        normal,
+        w,
+        sigma,
+        two_sided,
+        &VehicleLimits::default(),
+    )
+    .unwrap()
+}
+
+/// Vehicles on roads with the given normal angles, true common error `tau`, lane offsets and
+/// fix noise along the normal drawn from the rng.
+fn scene(
+    angles: &[f64],
+    tau: Vector2<f64>,
+    w: f64,
+    sigma: f64,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vehicle> {
+    let noise = Normal::new(0.0, sigma.max(1e-300)).unwrap();
+    angles
+        .iter()
+        .map(|&a| {
+            let n = Vector2::new(a.cos(), a.sin());
+            let lane_point = Vector2::new(
+                rng.random_range(-500.0..500.0),
+                rng.random_range(-500.0..500.0),
+            );
+            // True position inside the lane (offset along n in (−w, w)), then error.
+            let inside = rng.random_range(-w..w) * 0.999;
+            let along = Vector2::new(-n.y, n.x) * rng.random_range(-50.0..50.0);
+            let truth = lane_point + n * inside + along;
+            let fix = truth + tau + n * if sigma > 0.0 { noise.sample(rng) } else { 0.0 };
+            vehicle(
+                [fix.x, fix.y],
+                [lane_point.x, lane_point.y],
+                [n.x, n.y],
+                w,
+                sigma,
+                false,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn two_perpendicular_two_sided_lanes_give_a_rectangle() {
+    // Lane A: normal north, fix 0.7 m north of centre → τ_y ∈ (0.7 − 2, 0.7 + 2), centre 0.7.
+    // Lane B: normal east, fix −0.4 m → τ_x centre −0.4. Area 4 × 6.
+    let a = vehicle([10.0, 5.7], [3.0, 5.0], [0.0, 2.0], 2.0, 0.3, true);
+    let b = vehicle([-0.4, 9.0], [0.0, 1.0], [5.0, 0.0], 3.0, 0.5, true);
+    let e = estimate_centroid(&[a, b]);
+    assert_eq!(e.status, Status::Ok);
+    let c = e.common_error.unwrap();
+    assert!((c - Vector2::new(-0.4, 0.7)).norm() < 1e-12, "{c:?}");
+    assert!((e.area_m2.unwrap() - 24.0).abs() < 1e-9);
+    // ∂c/∂d_A = (0, 1), ∂c/∂d_B = (1, 0): covariance diag(σ_B², σ_A²).
+    let expected = Matrix2::new(0.25, 0.0, 0.0, 0.09);
+    assert!((e.covariance.unwrap() - expected).norm() < 1e-12);
+    // Corrected fixes land exactly on the lane centres' lines.
+    assert!((a.fix.y - c.y - 5.0).abs() < 1e-12 && (b.fix.x - c.x).abs() < 1e-12);
+}
+
+#[test]
+fn predicted_rms_matches_regular_polygon_closed_form() {
+    // Ω₀ is a regular n-gon about the origin: e₀ = 0 and |J_i| = 2/n, so
+    // E[e²] = n σ² (2/n)² = 4σ²/n.
+    for n in [3usize, 4, 8, 50] {
+        let normals: Vec<Vector2<f64>> = (0..n)
+            .map(|k| {
+                let a = 0.2 + 2.0 * PI * k as f64 / n as f64;
+                Vector2::new(a.cos(), a.sin())
+            })
+            .collect();
+        let lin = linearized_error(&normals, 2.0, 0.3, false).unwrap();
+        assert!(lin.bias.norm() < 1e-12);
+        assert!(
+            (lin.mean_square_m2() - 4.0 * 0.09 / n as f64).abs() < 1e-12,
+            "n={n}"
+        );
+    }
+    // Two normals only: Ω₀ unbounded, no prediction.
+    let two = [Vector2::new(1.0, 0.0), Vector2::new(0.0, 1.0)];
+    assert!(linearized_error(&two, 2.0, 0.3, false).is_none());
+}
+
+#[test]
+fn bias_matches_triangle_closed_form() {
+    // Normals at 90°, 210°, 330° plus one at 0° moves nothing symmetric; use an isosceles
+    // right triangle instead: normals (1,0), (0,1), (−1,−1)/√2 with w = 1.
+    // Ω₀' = {τ': τ'·n_i < 1}: x < 1, y < 1, x + y > −√2. Vertices (1,1), (1, −1−√2), (−1−√2, 1).
+    let s = 2f64.sqrt();
+    let normals = [
+        Vector2::new(1.0, 0.0),
+        Vector2::new(0.0, 1.0),
+        Vector2::new(-1.0, -1.0) / s,
+    ];
+    let lin = linearized_error(&normals, 1.0, 0.0, false).unwrap();
+    let centroid =
+        (Vector2::new(1.0, 1.0) + Vector2::new(1.0, -1.0 - s) + Vector2::new(-1.0 - s, 1.0)) / 3.0;
+    assert!(
+        (lin.bias - centroid).norm() < 1e-12,
+        "{:?} vs {centroid:?}",
+        lin.bias
+    );
+    assert!((lin.area_m2 - 0.5 * (2.0 + s).powi(2)).abs() < 1e-12);
+}
+
+#[test]
+fn covariance_matches_simulation_of_the_real_estimator() {
+    // Small noise: the linearised covariance Σσ²JJᵀ must match the empirical covariance of
+    // the nonlinear estimator over repeated noise draws.
+    let angles: Vec<f64> = (0..12).map(|k| 0.37 * k as f64 * k as f64).collect();
+    let tau = Vector2::new(1.5, -0.8);
+    let sigma = 1e-3;
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let base = scene(&angles, tau, 2.0, 0.0, &mut rng);
+    let reference = estimate_centroid(&base);
+    assert_eq!(reference.status, Status::Ok);
+    let c0 = reference.common_error.unwrap();
+    let cov = reference.jacobians.iter().fold(Matrix2::zeros(), |m, j| {
+        m + j * j.transpose() * sigma * sigma
+    });
+    let noise = Normal::new(0.0, sigma).unwrap();
+    let draws = 4000;
+    let mut samples = Vec::with_capacity(draws);
+    for _ in 0..draws {
+        let noisy: Vec<Vehicle> = base
+            .iter()
+            .map(|v| Vehicle {
+                fix: v.fix + v.normal * noise.sample(&mut rng),
+                sigma,
+                ..*v
+            })
+            .collect();
+        samples.push(estimate_centroid(&noisy).common_error.unwrap() - c0);
+    }
+    let mean: Vector2<f64> = samples.iter().sum::<Vector2<f64>>() / draws as f64;
+    let empirical = samples.iter().fold(Matrix2::zeros(), |m, s| {
+        m + (s - mean) * (s - mean).transpose()
+    }) / (draws as f64 - 1.0);
+    // Sampling error of a variance estimate is ~ sqrt(2/draws) ≈ 2.2%; allow 4 standard errors.
+    let rel = (empirical - cov).norm() / cov.norm();
+    assert!(
+        rel < 0.09,
+        "empirical {empirical:?} vs linearised {cov:?} (rel {rel})"
+    );
+}
+
+#[test]
+fn degenerate_configurations() {
+    let v =
+        |n: [f64; 2], fix: [f64; 2], two_sided| vehicle(fix, [0.0, 0.0], n, 2.0, 0.3, two_sided);
+    // One vehicle, two vehicles (one-sided): unbounded.
+    assert_eq!(
+        estimate_centroid(&[v([0.0, 1.0], [0.0, 0.0], false)]).status,
+        Status::Unbounded
+    );
+    let two = [
+        v([0.0, 1.0], [0.0, 0.0], false),
+        v([1.0, 0.0], [0.0, 0.0], false),
+    ];
+    assert_eq!(estimate_centroid(&two).status, Status::Unbounded);
+    // Parallel roads (all normals ±east, two-sided): a strip, unbounded.
+    let parallel: Vec<Vehicle> = (0..10)
+        .map(|k| {
+            v(
+                [if k % 2 == 0 { 1.0 } else { -1.0 }, 0.0],
+                [0.1 * k as f64, 0.0],
+                true,
+            )
+        })
+        .collect();
+    assert_eq!(estimate_centroid(&parallel).status, Status::Unbounded);
+    // All normals within one half-plane: unbounded.
+    let fan: Vec<Vehicle> = (0..20)
+        .map(|k| {
+            let a = PI * k as f64 / 20.0;
+            v([a.cos(), a.sin()], [0.0, 0.0], false)
+        })
+        .collect();
+    assert_eq!(estimate_centroid(&fan).status, Status::Unbounded);
+    // Exactly opposite constraints that touch: fixes 2 m outside each lane in opposite
+    // directions make τ_x < 0 and τ_x > 0 exactly → Ω empty (it is open).
+    let touching = [
+        v([1.0, 0.0], [2.0, 0.0], false),   // (2 − τ_x) < 2 → τ_x > 0
+        v([-1.0, 0.0], [2.0, 0.0], false),  // −(2 − τ_x) < 2 → τ_x < 4
+        v([-1.0, 0.0], [-2.0, 0.0], false), // (2 + τ_x)... → −(−2 − τ_x) < 2 → τ_x < 0
+        v([0.0, 1.0], [0.0, 0.0], true),
+    ];
+    let e = estimate_centroid(&touching);
+    assert_eq!(e.status, Status::Infeasible);
+    assert!(e.common_error.is_none() && e.covariance.is_none());
+}
+
+fn arb_angles() -> impl Strategy<Value = Vec<f64>> {
+    prop::collection::vec(0.0..2.0 * PI, 4..40)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn translating_every_fix_moves_the_estimate(angles in arb_angles(), seed in 0u64..1000,
+                                                vx in -1e4..1e4f64, vy in -1e4..1e4f64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let vehicles = scene(&angles, Vector2::new(0.5, 1.0), 2.0, 0.3, &mut rng);
+        let base = estimate_centroid(&vehicles);
+        prop_assume!(base.status == Status::Ok);
+        let shift = Vector2::new(vx, vy);
+        let moved: Vec<Vehicle> = vehicles.iter().map(|v| Vehicle { fix: v.fix + shift, ..*v }).collect();
+        let e = estimate_centroid(&moved);
+        prop_assert_eq!(e.status, Status::Ok);
+        let diff = e.common_error.unwrap() - base.common_error.unwrap() - shift;
+        prop_assert!(diff.norm() < 1e-7 * (1.0 + shift.norm()), "diff {:?}", diff);
+        prop_assert!((e.covariance.unwrap() - base.covariance.unwrap()).norm() < 1e-7);
+    }
+
+    #[test]
+    fn rotating_everything_rotates_the_estimate(angles in arb_angles(), seed in 0u64..1000, phi in 0.0..2.0 * PI) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let vehicles = scene(&angles, Vector2::new(-0.5, 0.2), 2.0, 0.3, &mut rng);
+        let base = estimate_centroid(&vehicles);
+        prop_assume!(base.status == Status::Ok);
+        let r = Rotation2::new(phi);
+        let rotated: Vec<Vehicle> = vehicles
+            .iter()
+            .map(|v| Vehicle { fix: r * v.fix, lane_point: r * v.lane_point, normal: r * v.normal, ..*v })
+            .collect();
+        let e = estimate_centroid(&rotated);
+        prop_assert_eq!(e.status, Status::Ok);
+        let expected = r * base.common_error.unwrap();
+        prop_assert!((e.common_error.unwrap() - expected).norm() < 1e-8);
+        let rm = r.matrix();
+        let expected_cov = rm * base.covariance.unwrap() * rm.transpose();
+        prop_assert!((e.covariance.unwrap() - expected_cov).norm() < 1e-9);
+    }
+
+    #[test]
+    fn vehicle_order_does_not_matter(angles in arb_angles(), seed in 0u64..1000) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let vehicles = scene(&angles, Vector2::new(0.0, 0.0), 2.0, 0.3, &mut rng);
+        let base = estimate_centroid(&vehicles);
+        let mut reversed = vehicles.clone();
+        reversed.reverse();
+        let e = estimate_centroid(&reversed);
+        prop_assert_eq!(e.status, base.status);
+        if base.status == Status::Ok {
+            prop_assert!((e.common_error.unwrap() - base.common_error.unwrap()).norm() < 1e-9);
+            prop_assert!((e.area_m2.unwrap() - base.area_m2.unwrap()).abs() < 1e-9);
+            // Jacobians follow their vehicles.
+            let n = vehicles.len();
+            for i in 0..n {
+                prop_assert!((e.jacobians[n - 1 - i] - base.jacobians[i]).norm() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn a_redundant_constraint_changes_nothing(angles in arb_angles(), seed in 0u64..1000, pick in 0usize..4) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let vehicles = scene(&angles, Vector2::new(0.3, -0.3), 2.0, 0.3, &mut rng);
+        let base = estimate_centroid(&vehicles);
+        prop_assume!(base.status == Status::Ok);
+        // A copy of a vehicle with a wider lane is implied by the original.
+        let mut more = vehicles.clone();
+        more.push(Vehicle { half_width: vehicles[pick].half_width + 1.0, ..vehicles[pick] });
+        let e = estimate_centroid(&more);
+        prop_assert_eq!(e.status, Status::Ok);
+        prop_assert!((e.common_error.unwrap() - base.common_error.unwrap()).norm() < 1e-12);
+        prop_assert!((e.covariance.unwrap() - base.covariance.unwrap()).norm() < 1e-12);
+        prop_assert_eq!(e.jacobians[vehicles.len()], Vector2::zeros());
+    }
+}
+
+#[test]
+fn invalid_vehicles_are_rejected_with_stable_codes() {
+    let limits = VehicleLimits::default();
+    let make = |fix: [f64; 2], normal: [f64; 2], w: f64, sigma: f64| {
+        Vehicle::new(3, fix, [0.0, 0.0], normal, w, sigma, false, &limits).map_err(|e| e.code())
+    };
+    assert_eq!(make([0.0, 0.0], [0.0, 0.0], 2.0, 0.3), Err("zero_normal"));
+    assert_eq!(
+        make([f64::NAN, 0.0], [0.0, 1.0], 2.0, 0.3),
+        Err("non_finite")
+    );
+    assert_eq!(
+        make([0.0, 0.0], [f64::INFINITY, 1.0], 2.0, 0.3),
+        Err("non_finite")
+    );
+    assert_eq!(
+        make([0.0, 0.0], [0.0, 1.0], 0.0, 0.3),
+        Err("invalid_half_width")
+    );
+    assert_eq!(
+        make([0.0, 0.0], [0.0, 1.0], 2.0, -0.1),
+        Err("invalid_sigma")
+    );
+    assert_eq!(make([1e8, 0.0], [0.0, 1.0], 2.0, 0.3), Err("out_of_range"));
+    // Tiny and huge (finite) normals are normalised without underflow or overflow.
+    let tiny = Vehicle::new(
+        0,
+        [0.0, 0.0],
+        [0.0, 0.0],
+        [1e-300, 1e-300],
+        2.0,
+        0.3,
+        false,
+        &limits,
+    )
+    .unwrap();
+    assert!((tiny.normal.norm() - 1.0).abs() < 1e-15);
+    let huge = Vehicle::new(
+        0,
+        [0.0, 0.0],
+        [0.0, 0.0],
+        [1e300, -1e300],
+        2.0,
+        0.3,
+        false,
+        &limits,
+    )
+    .unwrap();
+    assert!((huge.normal.norm() - 1.0).abs() < 1e-15);
+}
