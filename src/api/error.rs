@@ -92,3 +92,9 @@ impl From<crate::estimator::EstimatorError> for ApiError {
         ApiError::unprocessable(err.code(), err.to_string())
     }
 }
+
+impl From<crate::geodesy::GeodesyError> for ApiError {
+    fn from(err: crate::geodesy::GeodesyError) -> Self {
+        ApiError::unprocessable(err.code(), err.to_string())
+    }
+}

@@ -34,3 +34,22 @@ pub struct AppState {
     /// (`/readyz` answers 503 meanwhile).
     pub traffic: Option<Arc<crate::traffic::AccuracyService>>,
 }
+
+impl AppState {
+    /// State with the given limits, a pool admitting `pool_capacity` jobs at once and the
+    /// given traffic service.
+    pub fn new(
+        limits: Limits,
+        pool_capacity: usize,
+        traffic: Option<Arc<crate::traffic::AccuracyService>>,
+    ) -> Self {
+        Self {
+            limits: Arc::new(limits),
+            pool: ComputePool::new(pool_capacity, DEFAULT_RETRY_AFTER_S),
+            traffic,
+        }
+    }
+}
+
+/// `Retry-After` sent with 503 `overloaded`, seconds.
+pub const DEFAULT_RETRY_AFTER_S: u64 = 1;

@@ -1,0 +1,149 @@
+//! JSON request bodies whose every rejection is an [`ApiError`] with a stable code.
+//!
+//! axum's own `Json` extractor answers bad bodies with plain-text messages; these extractors
+//! give the service's `{"error": {"code", "message"}}` shape instead:
+//!
+//! | problem | status | code |
+//! | --- | --- | --- |
+//! | `Content-Type` missing or not `application/json` (or `application/*+json`) | 415 | `unsupported_media_type` |
+//! | body larger than the configured limit | 413 | `payload_too_large` |
+//! | body could not be read | 400 | `body_read_failed` |
+//! | not valid JSON (syntax, truncated, trailing characters) | 400 | `malformed_json` |
+//! | a number beyond the f64 range, e.g. `1e999` (JSON has no NaN or infinity) | 422 | `non_finite` |
+//! | an unknown field | 422 | `unknown_field` |
+//! | a required field missing | 422 | `missing_field` |
+//! | a value of the wrong type or length | 422 | `invalid_type` |
+//! | any other schema mismatch | 422 | `invalid_request` |
+//!
+//! Messages include the JSON path of the problem (e.g. `vehicles[2].fix`).
+//!
+//! Use [`ApiJson`] in handlers that parse on the async runtime, or [`JsonBytes`] plus
+//! [`parse_json`] to move the parsing of large bodies onto the compute pool.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
+use axum::http::{header, HeaderMap, StatusCode};
+use serde::de::DeserializeOwned;
+
+use super::error::ApiError;
+
+/// A JSON body deserialised into `T`; rejections are [`ApiError`]s (see the module docs).
+#[derive(Debug, Clone)]
+pub struct ApiJson<T>(pub T);
+
+/// The raw bytes of a request body whose `Content-Type` is JSON, read within the body limit.
+#[derive(Debug, Clone)]
+pub struct JsonBytes(pub Bytes);
+
+/// True for `application/json` and `application/<anything>+json`, with any parameters.
+pub fn is_json_content_type(headers: &HeaderMap) -> bool {
+    let Some(value) = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+    else {
+        return false;
+    };
+    let essence = value
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match essence.split_once('/') {
+        Some((kind, subtype)) => {
+            kind == "application" && (subtype == "json" || subtype.ends_with("+json"))
+        }
+        None => false,
+    }
+}
+
+impl<S: Send + Sync> FromRequest<S> for JsonBytes {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        if !is_json_content_type(req.headers()) {
+            let got = req
+                .headers()
+                .get(header::CONTENT_TYPE)
+                .map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned());
+            return Err(ApiError::new(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type",
+                match got {
+                    Some(got) => format!("expected Content-Type: application/json, got {got:?}"),
+                    None => "expected Content-Type: application/json, got none".to_string(),
+                },
+            ));
+        }
+        match Bytes::from_request(req, state).await {
+            Ok(bytes) => Ok(JsonBytes(bytes)),
+            Err(rejection) if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+                Err(ApiError::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    "payload_too_large",
+                    "the request body exceeds the configured limit (serve --max-body-bytes)",
+                ))
+            }
+            Err(rejection) => Err(ApiError::bad_request(
+                "body_read_failed",
+                format!("could not read the request body: {}", rejection.body_text()),
+            )),
+        }
+    }
+}
+
+impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let JsonBytes(bytes) = JsonBytes::from_request(req, state).await?;
+        parse_json(&bytes).map(ApiJson)
+    }
+}
+
+/// Deserialises a JSON body, mapping every failure to an [`ApiError`] (see the module docs).
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let mut deserializer = serde_json::Deserializer::from_slice(bytes);
+    let value = serde_path_to_error::deserialize(&mut deserializer)
+        .map_err(|err| classify(err.path().to_string(), err.into_inner()))?;
+    deserializer
+        .end()
+        .map_err(|err| classify(".".to_string(), err))?;
+    Ok(value)
+}
+
+fn classify(path: String, err: serde_json::Error) -> ApiError {
+    let message = err.to_string();
+    let at = if path.is_empty() || path == "." {
+        String::new()
+    } else {
+        format!(" at `{path}`")
+    };
+    if message.starts_with("number out of range") {
+        return ApiError::unprocessable(
+            "non_finite",
+            format!(
+                "a number{at} is beyond the range of a 64-bit float ({message}); \
+                 every number must be finite"
+            ),
+        );
+    }
+    match err.classify() {
+        serde_json::error::Category::Data => {
+            let code = if message.starts_with("unknown field") {
+                "unknown_field"
+            } else if message.starts_with("missing field") {
+                "missing_field"
+            } else if message.starts_with("invalid type") || message.starts_with("invalid length") {
+                "invalid_type"
+            } else {
+                "invalid_request"
+            };
+            ApiError::unprocessable(code, format!("{message}{at}"))
+        }
+        _ => ApiError::bad_request(
+            "malformed_json",
+            format!("the body is not valid JSON: {message}"),
+        ),
+    }
+}

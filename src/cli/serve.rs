@@ -1,0 +1,180 @@
+//! `cmm-accuracy serve`: the HTTP service.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::CliError;
+use crate::api::pool::ComputePool;
+use crate::api::state::{AppState, Limits, DEFAULT_RETRY_AFTER_S};
+use crate::traffic::AccuracyService;
+
+/// Format of the log lines written to stdout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable single lines.
+    Text,
+    /// One JSON object per line (for log collectors).
+    Json,
+}
+
+/// Arguments of `cmm-accuracy serve`. Every option can also be set by the environment
+/// variable shown in `--help`; a flag wins over the variable.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0 picks a free port; the chosen address is logged).
+    #[arg(long, env = "CMM_ADDR", default_value = "127.0.0.1:8080")]
+    pub addr: SocketAddr,
+    /// Most vehicles accepted in one /cmm/estimate request (422 too_many_vehicles beyond).
+    #[arg(long, env = "CMM_MAX_VEHICLES", default_value_t = Limits::default().max_vehicles)]
+    pub max_vehicles: usize,
+    /// Largest accepted request body, bytes (413 payload_too_large beyond).
+    #[arg(long, env = "CMM_MAX_BODY_BYTES", default_value_t = Limits::default().max_body_bytes)]
+    pub max_body_bytes: usize,
+    /// Per-request time limit, milliseconds (503 request_timeout beyond).
+    #[arg(long, env = "CMM_REQUEST_TIMEOUT_MS", default_value_t = Limits::default().request_timeout_ms)]
+    pub request_timeout_ms: u64,
+    /// Blocking threads that run computations [default: number of CPUs].
+    #[arg(long, env = "CMM_POOL_THREADS")]
+    pub pool_threads: Option<usize>,
+    /// Computations admitted beyond --pool-threads to wait for a thread; further ones are
+    /// shed at once with 503 overloaded and Retry-After.
+    #[arg(long, env = "CMM_POOL_QUEUE", default_value_t = 64)]
+    pub pool_queue: usize,
+    /// Retry-After sent with 503 overloaded, seconds.
+    #[arg(long, env = "CMM_RETRY_AFTER_S", default_value_t = DEFAULT_RETRY_AFTER_S)]
+    pub retry_after_s: u64,
+    /// Async worker threads (I/O and routing) [default: number of CPUs].
+    #[arg(long, env = "CMM_WORKER_THREADS")]
+    pub worker_threads: Option<usize>,
+    /// On SIGINT/SIGTERM, time allowed for requests in flight to finish, milliseconds.
+    #[arg(long, env = "CMM_SHUTDOWN_GRACE_MS", default_value_t = 10_000)]
+    pub shutdown_grace_ms: u64,
+    /// Traffic distribution written by `cmm-accuracy ingest` [default: the embedded
+    /// synthetic distribution]. A file that fails to load stops the server at start-up.
+    #[arg(long, env = "CMM_TRAFFIC")]
+    pub traffic: Option<PathBuf>,
+    /// Log format; the level is set by RUST_LOG (default info: one line per request).
+    #[arg(long, env = "CMM_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+fn default_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(2)
+}
+
+/// Installs the global tracing subscriber (stdout; RUST_LOG filter, default `info`).
+pub fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_target(false);
+    // try_init: a second call (tests) keeps the first subscriber.
+    let _ = match format {
+        LogFormat::Text => builder.compact().try_init(),
+        LogFormat::Json => builder
+            .json()
+            .flatten_event(true)
+            .with_current_span(true)
+            .try_init(),
+    };
+}
+
+/// Builds the state from the arguments: limits, pool and the traffic distribution.
+pub fn build_state(args: &ServeArgs) -> Result<AppState, CliError> {
+    let pool_threads = args.pool_threads.unwrap_or_else(default_threads);
+    if pool_threads == 0 {
+        return Err(CliError::Failed("--pool-threads must be at least 1".into()));
+    }
+    let traffic = match &args.traffic {
+        Some(path) => AccuracyService::load(path)?,
+        None => AccuracyService::embedded_default()?,
+    };
+    Ok(AppState {
+        limits: Arc::new(Limits {
+            max_vehicles: args.max_vehicles,
+            max_body_bytes: args.max_body_bytes,
+            request_timeout_ms: args.request_timeout_ms,
+        }),
+        pool: ComputePool::new(pool_threads + args.pool_queue, args.retry_after_s),
+        traffic: Some(Arc::new(traffic)),
+    })
+}
+
+/// Runs `cmm-accuracy serve` until SIGINT or SIGTERM.
+pub fn run(args: ServeArgs) -> Result<(), CliError> {
+    init_logging(args.log_format);
+    let pool_threads = args.pool_threads.unwrap_or_else(default_threads);
+    let mut runtime = tokio::runtime::Builder::new_multi_thread();
+    runtime
+        .enable_all()
+        .max_blocking_threads(pool_threads.max(1));
+    if let Some(workers) = args.worker_threads {
+        runtime.worker_threads(workers.max(1));
+    }
+    let runtime = runtime.build()?;
+    runtime.block_on(serve(args))
+}
+
+async fn serve(args: ServeArgs) -> Result<(), CliError> {
+    let state = build_state(&args)?;
+    let app = crate::api::router(state);
+    let listener = tokio::net::TcpListener::bind(args.addr)
+        .await
+        .map_err(|err| CliError::Failed(format!("cannot listen on {}: {err}", args.addr)))?;
+    let local = listener.local_addr()?;
+    tracing::info!(
+        addr = %local,
+        max_vehicles = args.max_vehicles,
+        max_body_bytes = args.max_body_bytes,
+        request_timeout_ms = args.request_timeout_ms,
+        pool_threads = args.pool_threads.unwrap_or_else(default_threads),
+        pool_queue = args.pool_queue,
+        "listening"
+    );
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let server = axum::serve(listener, app).with_graceful_shutdown(async move {
+        shutdown_signal().await;
+        tracing::info!("shutdown signal received; draining requests in flight");
+        let _ = stop_tx.send(true);
+    });
+    let grace = Duration::from_millis(args.shutdown_grace_ms);
+    let deadline = async move {
+        let _ = stop_rx.wait_for(|stopped| *stopped).await;
+        tokio::time::sleep(grace).await;
+    };
+    tokio::select! {
+        result = std::future::IntoFuture::into_future(server) => result?,
+        _ = deadline => tracing::warn!(grace_ms = args.shutdown_grace_ms, "grace period over; exiting with requests in flight"),
+    }
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Resolves on SIGINT (Ctrl-C) or, on Unix, SIGTERM.
+async fn shutdown_signal() {
+    let interrupt = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut signal) => {
+                signal.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        _ = interrupt => {},
+        _ = terminate => {},
+    }
+}
