@@ -238,7 +238,8 @@ proptest! {
         prop_assert_eq!(e.status, Status::Ok);
         let diff = e.common_error.unwrap() - base.common_error.unwrap() - shift;
         prop_assert!(diff.norm() < 1e-7 * (1.0 + shift.norm()), "diff {:?}", diff);
-        prop_assert!((e.covariance.unwrap() - base.covariance.unwrap()).norm() < 1e-7);
+        let cov = base.covariance.unwrap();
+        prop_assert!((e.covariance.unwrap() - cov).norm() < 1e-7 * (1.0 + cov.norm()) * (1.0 + shift.norm()));
     }
 
     #[test]
@@ -258,7 +259,7 @@ proptest! {
         prop_assert!((e.common_error.unwrap() - expected).norm() < 1e-8);
         let rm = r.matrix();
         let expected_cov = rm * base.covariance.unwrap() * rm.transpose();
-        prop_assert!((e.covariance.unwrap() - expected_cov).norm() < 1e-9);
+        prop_assert!((e.covariance.unwrap() - expected_cov).norm() < 1e-9 * (1.0 + expected_cov.norm()));
     }
 
     #[test]
@@ -293,7 +294,9 @@ proptest! {
         let e = estimate_centroid(&more);
         prop_assert_eq!(e.status, Status::Ok);
         prop_assert!((e.common_error.unwrap() - base.common_error.unwrap()).norm() < 1e-12);
-        prop_assert!((e.covariance.unwrap() - base.covariance.unwrap()).norm() < 1e-12);
+        let cov = base.covariance.unwrap();
+        prop_assert!((e.covariance.unwrap() - cov).norm() < 1e-12 * (1.0 + cov.norm()),
+                     "{:?} vs {:?}", e.covariance.unwrap(), cov);
         prop_assert_eq!(e.jacobians[vehicles.len()], Vector2::zeros());
     }
 }

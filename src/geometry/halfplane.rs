@@ -8,11 +8,10 @@
 //!
 //! Numerics: offsets are divided by their largest magnitude before the sweep, so the tolerances
 //! below are relative. Parallel lines whose directions differ by less than [`PARALLEL_TOL`]
-//! radians are merged, keeping the tighter one; a polygon whose normalised area is below
-//! [`ZERO_AREA_TOL`] is reported as empty (Ω is open, so constraints that only touch leave
-//! nothing).
+//! radians are merged, keeping the tighter one. A polygon whose area is within rounding of
+//! zero (below [`ZERO_AREA_ULPS`] × machine epsilon × perimeter × coordinate magnitude) is
+//! reported as empty: Ω is open, so constraints that only touch leave nothing.
 
-use std::cmp::Ordering;
 use std::collections::VecDeque;
 use std::f64::consts::PI;
 
@@ -22,10 +21,12 @@ use super::ConvexPolygon;
 
 /// Directions closer than this (radians) are treated as parallel.
 pub const PARALLEL_TOL: f64 = 1e-12;
-/// A point is outside a half-plane only when `a·t − b` exceeds this, in normalised units.
-const OUTSIDE_TOL: f64 = 1e-12;
-/// Normalised area at or below which the intersection counts as empty.
-pub const ZERO_AREA_TOL: f64 = 1e-13;
+/// A point is outside a half-plane only when `a·t − b` exceeds this (× (1 + |t|)), in
+/// normalised units.
+const OUTSIDE_TOL: f64 = 1e-14;
+/// An area at or below `ZERO_AREA_ULPS · ε · perimeter · (1 + max |vertex|)` is rounding noise
+/// of a polygon with no interior.
+pub const ZERO_AREA_ULPS: f64 = 64.0;
 /// Half-widths of the bounding boxes tried, in normalised units (× largest |offset|).
 const BOX_HALF_WIDTHS: [f64; 2] = [1e6, 1e12];
 
@@ -101,7 +102,7 @@ pub fn normals_in_closed_half_circle(normals: impl Iterator<Item = Vector2<f64>>
     if angles.len() <= 2 {
         return true;
     }
-    angles.sort_by(|a, b| a.partial_cmp(b).unwrap_or(Ordering::Equal));
+    angles.sort_unstable_by(f64::total_cmp);
     let wrap_gap = angles[0] + 2.0 * PI - angles[angles.len() - 1];
     let max_gap = angles
         .windows(2)
@@ -168,11 +169,11 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
 
 /// Sorts lines by direction angle and keeps only the tightest of each parallel group.
 fn sort_and_merge_parallel(lines: &mut Vec<Line>) {
-    lines.sort_by(|a, b| {
+    // Inputs are finite here (checked by the caller), so total_cmp orders them numerically.
+    lines.sort_unstable_by(|a, b| {
         a.angle
-            .partial_cmp(&b.angle)
-            .unwrap_or(Ordering::Equal)
-            .then(a.offset.partial_cmp(&b.offset).unwrap_or(Ordering::Equal))
+            .total_cmp(&b.angle)
+            .then(a.offset.total_cmp(&b.offset))
     });
     let mut merged: Vec<Line> = Vec::with_capacity(lines.len());
     for line in lines.drain(..) {
@@ -254,10 +255,16 @@ fn sweep(sorted: &[Line], box_half_width: f64) -> Option<Vec<(Vector2<f64>, Line
     let polygon: Vec<(Vector2<f64>, Line)> = (0..n)
         .map(|k| (deque[(k + n - 1) % n].meet(&deque[k]), deque[k]))
         .collect();
-    let twice_area: f64 = (0..n)
-        .map(|k| cross(&polygon[k].0, &polygon[(k + 1) % n].0))
+    let origin = polygon[0].0;
+    let twice_area: f64 = (1..n.saturating_sub(1))
+        .map(|k| cross(&(polygon[k].0 - origin), &(polygon[k + 1].0 - origin)))
         .sum();
-    if !(0.5 * twice_area > ZERO_AREA_TOL)
+    let perimeter: f64 = (0..n)
+        .map(|k| (polygon[(k + 1) % n].0 - polygon[k].0).norm())
+        .sum();
+    let magnitude = polygon.iter().map(|(v, _)| v.amax()).fold(0.0, f64::max);
+    let zero_area = ZERO_AREA_ULPS * f64::EPSILON * perimeter * (1.0 + magnitude);
+    if !(0.5 * twice_area > zero_area)
         || polygon
             .iter()
             .any(|(v, _)| !v.x.is_finite() || !v.y.is_finite())
