@@ -167,13 +167,16 @@ pub struct VehicleReport {
     /// GNSS fix `x_i`: `[east, north]` metres (frame `enu`) or `[latitude, longitude]` degrees
     /// (frame `wgs84`).
     #[serde(deserialize_with = "pair")]
+    #[schema(min_items = 2, max_items = 2)]
     pub fix: [f64; 2],
     /// A point `p_i` on the lane centre line, in the same frame as `fix`.
     #[serde(deserialize_with = "pair")]
+    #[schema(min_items = 2, max_items = 2)]
     pub lane_point: [f64; 2],
     /// The lane's outward normal `n_i` as `[east, north]` components (always in the local
     /// east/north plane, also for `wgs84`). Any non-zero length; it is normalised.
     #[serde(deserialize_with = "pair")]
+    #[schema(min_items = 2, max_items = 2)]
     pub normal: [f64; 2],
     /// Lane half-width `w_i`, metres, > 0.
     pub half_width: f64,
