@@ -1,12 +1,143 @@
-//! `cmm-accuracy ingest`. STUB.
+//! `cmm-accuracy ingest --format bsmp1 --out FILE INPUT...`: builds a traffic distribution
+//! file from Safety Pilot BsmP1 CSV (see [`crate::traffic::bsmp1`]).
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
 
 use super::CliError;
+use crate::traffic::bsmp1::{ingest_files, IngestConfig, IngestOutcome, ANN_ARBOR};
+use crate::traffic::distribution::DEFAULT_CELL_SIZE_M;
+use crate::traffic::map::parse_bbox;
+
+/// Input formats understood by `ingest`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum InputFormat {
+    /// Safety Pilot Model Deployment BsmP1 CSV (19 columns, header optional).
+    Bsmp1,
+}
 
 /// Arguments of `cmm-accuracy ingest`.
 #[derive(Debug, clap::Args)]
-pub struct IngestArgs {}
+pub struct IngestArgs {
+    /// Input format.
+    #[arg(long, value_enum, default_value = "bsmp1")]
+    pub format: InputFormat,
+    /// Output distribution file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Name recorded in the file and echoed by `/accuracy` (default: the output file stem).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Coverage box `minlon,minlat,maxlon,maxlat` (default: the paper's Ann Arbor box).
+    #[arg(long)]
+    pub bbox: Option<String>,
+    /// IANA time zone of the hour bins.
+    #[arg(long, default_value = "America/Detroit")]
+    pub time_zone: String,
+    /// Cell side, metres.
+    #[arg(long, default_value_t = DEFAULT_CELL_SIZE_M)]
+    pub cell_m: f64,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// No progress on stderr.
+    #[arg(long)]
+    pub quiet: bool,
+    /// BsmP1 CSV files.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+}
+
+/// Human-readable summary of an ingest.
+pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
+    let c = &outcome.counts;
+    let mb = outcome.bytes as f64 / 1e6;
+    format!(
+        "ingested {mb:.1} MB in {seconds:.2} s ({:.0} MB/s)\n\
+         lines              {}\n\
+         accepted rows      {}\n\
+         \x20 heading dropped (speed < 0.5 m/s) {}\n\
+         skipped rows       {}\n\
+         \x20 truncated/malformed {}\n\
+         \x20 invalid position    {}\n\
+         \x20 bad time            {}\n\
+         \x20 outside coverage    {}\n\
+         \x20 duplicate           {}\n\
+         \x20 bad heading/speed   {}\n\
+         header lines       {}\n\
+         blank lines        {}\n\
+         distinct vehicles  {}\n\
+         local days         {}\n",
+        mb / seconds.max(1e-9),
+        c.lines,
+        c.accepted,
+        c.heading_at_standstill,
+        c.skipped(),
+        c.truncated,
+        c.invalid_position,
+        c.bad_time,
+        c.outside_coverage,
+        c.duplicate,
+        c.bad_heading,
+        c.header_lines,
+        c.blank_lines,
+        outcome.distinct_vehicles,
+        outcome.days_observed,
+    )
+}
 
 /// Runs `cmm-accuracy ingest`.
-pub fn run(_args: IngestArgs) -> Result<(), CliError> {
-    Err(CliError::Failed("not implemented yet".into()))
+pub fn run(args: IngestArgs) -> Result<(), CliError> {
+    let InputFormat::Bsmp1 = args.format;
+    let time_zone: chrono_tz::Tz = args
+        .time_zone
+        .parse()
+        .map_err(|_| CliError::Failed(format!("unknown time zone {:?}", args.time_zone)))?;
+    let coverage = match &args.bbox {
+        Some(text) => parse_bbox(text)?,
+        None => ANN_ARBOR,
+    };
+    let name = args.name.clone().unwrap_or_else(|| {
+        args.out
+            .file_stem()
+            .map_or_else(|| "bsmp1".into(), |s| s.to_string_lossy().into_owned())
+    });
+    let config = IngestConfig {
+        name,
+        coverage,
+        time_zone,
+        cell_size_m: args.cell_m,
+        threads: args.threads,
+    };
+    let started = Instant::now();
+    let quiet = args.quiet;
+    let mut last = Instant::now();
+    let outcome = ingest_files(&args.inputs, &config, |done, total| {
+        if !quiet && (last.elapsed().as_millis() >= 1000 || done == total) {
+            last = Instant::now();
+            let pct = if total == 0 {
+                100.0
+            } else {
+                100.0 * done as f64 / total as f64
+            };
+            eprint!(
+                "\ringest: {pct:5.1}% ({} of {} MB)",
+                done / 1_000_000,
+                total / 1_000_000
+            );
+        }
+    })?;
+    if !quiet {
+        eprintln!();
+    }
+    outcome.distribution.write(&args.out)?;
+    let mut stdout = std::io::stdout().lock();
+    write!(
+        stdout,
+        "{}",
+        summary(&outcome, started.elapsed().as_secs_f64())
+    )?;
+    writeln!(stdout, "wrote {}", args.out.display())?;
+    Ok(())
 }

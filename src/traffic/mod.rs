@@ -1,25 +1,19 @@
-//! Traffic distributions from BSM records and accuracy prediction (issue 5). STUB.
+//! Traffic distributions from BSM records and accuracy prediction (issue 5).
+//!
+//! - [`distribution`]: the per-cell, per-hour-of-week distribution and its file format.
+//! - [`bsmp1`]: streaming, parallel ingest of Safety Pilot BsmP1 CSV.
+//! - [`synthetic`]: the embedded default `synthetic-ann-arbor-v1`.
+//! - [`predict`]: K draws of road angles evaluated with eq. 24 on exact geometry.
+//! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps.
 
-use std::path::Path;
+pub mod bsmp1;
+pub mod distribution;
+mod error;
+pub mod map;
+pub mod predict;
+pub mod service;
+pub mod synthetic;
 
-/// Errors of the traffic layer.
-#[derive(Debug, thiserror::Error)]
-pub enum TrafficError {
-    #[error("{0}")]
-    Invalid(String),
-}
-
-/// A loaded traffic distribution plus its accuracy predictor and cache. STUB.
-#[derive(Debug)]
-pub struct AccuracyService;
-
-impl AccuracyService {
-    /// The embedded default distribution (synthetic Ann Arbor-like city). STUB.
-    pub fn embedded_default() -> Result<Self, TrafficError> {
-        Ok(AccuracyService)
-    }
-    /// Loads a distribution file written by `cmm-accuracy ingest`. STUB.
-    pub fn load(_path: &Path) -> Result<Self, TrafficError> {
-        Ok(AccuracyService)
-    }
-}
+pub use distribution::{BoundingBox, TrafficDistribution};
+pub use error::TrafficError;
+pub use service::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TimeBinInfo};

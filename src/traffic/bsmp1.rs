@@ -1,0 +1,599 @@
+//! Streaming ingest of Safety Pilot BsmP1 CSV into a [`TrafficDistribution`].
+//!
+//! Columns (19, header optional): `RxDevice,FileId,TxDevice,Gentime,TxRandom,MsgCount,DSecond,
+//! Latitude,Longitude,Elevation,Speed,Heading,Ax,Ay,Az,Yawrate,PathCount,RadiusOfCurve,
+//! Confidence`. `Gentime` is microseconds since 2004-01-01T00:00:00Z; `Speed` m/s; `Heading`
+//! degrees clockwise from true north.
+//!
+//! # Row validation (each skipped row is counted under one reason, first match wins)
+//!
+//! 1. `truncated`: not 19 fields, or a required field (RxDevice, FileId, Gentime, Latitude,
+//!    Longitude, Speed, Heading) is empty or not a number.
+//! 2. `invalid_position`: the "unavailable" sentinels (latitude ≤ −89.9 or longitude ≤ −179.9,
+//!    e.g. −89.999992 / −180.0), `(0, 0)`, or values out of range.
+//! 3. `bad_time`: Gentime before 2004 or after 2100.
+//! 4. `outside_coverage`: position outside the coverage box.
+//! 5. `duplicate`: same (RxDevice, FileId, Gentime) as an earlier row of the same trip run.
+//!    Duplicate detection keeps only the current trip's generation times (rows of a trip are
+//!    contiguous in BsmP1 exports; memory stays bounded by one trip).
+//! 6. `bad_heading`: heading not finite or outside [0, 360], or speed negative / not finite.
+//!
+//! Kept with heading dropped (counted as `heading_at_standstill`): speed below
+//! [`STANDSTILL_SPEED_M_S`]; the position still counts towards presence.
+//!
+//! # Aggregation
+//!
+//! Presence is the set of distinct (cell, UTC hour, RxDevice) triples; after the scan each
+//! triple adds one vehicle to its cell in the local hour-of-week and month-hour bins (local
+//! time from the UTC hour in the distribution's time zone, so DST is handled by chrono-tz;
+//! the repeated hour of the autumn change maps two UTC hours to one local bin, on a 25-hour
+//! day). Headings are counted per record into 10° bins. A local date is observed when any
+//! valid row falls on it; `days_observed` of an hour-of-week bin is the number of observed
+//! dates with that weekday, of a month-hour bin the number in that month.
+//!
+//! # Parallelism and memory
+//!
+//! Each input file is split into byte ranges, one per thread (`std::thread::scope`); a
+//! thread owns every line that starts inside its range. Threads read 4 MiB blocks, keep
+//! private aggregates and are merged at the end. Memory: the presence set (≈ 16 bytes per
+//! distinct cell-hour-vehicle, e.g. ≈ 3 MB for the trip-starts month), heading tables
+//! bounded by cells × 456 bins, one trip's generation times per thread, one block per thread.
+//! A multi-year, 300 GB ingest should be run per month (one output per month): the presence
+//! set is the only part that grows with the span.
+
+use std::collections::{HashMap, HashSet};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use chrono::{DateTime, Datelike, TimeZone, Utc};
+use serde::Serialize;
+
+use super::distribution::{
+    hour_of_week_bin, month_hour_bin, BoundingBox, CellStats, Grid, Metadata, TimeBin,
+    TrafficDistribution, DEFAULT_CELL_SIZE_M, HEADING_BINS, HOURS_PER_WEEK, MONTH_HOUR_BINS,
+};
+use super::TrafficError;
+
+/// Below this speed (m/s) a heading is taken as meaningless (GNSS heading at standstill).
+pub const STANDSTILL_SPEED_M_S: f64 = 0.5;
+/// Unix time of the BsmP1 epoch 2004-01-01T00:00:00Z, seconds.
+pub const GENTIME_EPOCH_UNIX_S: i64 = 1_072_915_200;
+/// Ann Arbor coverage used by the paper (and the default for ingest).
+pub const ANN_ARBOR: BoundingBox = BoundingBox {
+    min_lat: 42.2197,
+    min_lon: -83.8074,
+    max_lat: 42.3279,
+    max_lon: -83.6701,
+};
+
+const FIELDS: usize = 19;
+const BLOCK_BYTES: usize = 4 << 20;
+
+/// Ingest parameters.
+#[derive(Debug, Clone)]
+pub struct IngestConfig {
+    pub name: String,
+    pub coverage: BoundingBox,
+    pub time_zone: chrono_tz::Tz,
+    pub cell_size_m: f64,
+    /// Worker threads; `0` means all available cores.
+    pub threads: usize,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        Self {
+            name: "bsmp1".into(),
+            coverage: ANN_ARBOR,
+            time_zone: chrono_tz::America::Detroit,
+            cell_size_m: DEFAULT_CELL_SIZE_M,
+            threads: 0,
+        }
+    }
+}
+
+/// Row counts of an ingest.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct IngestCounts {
+    pub lines: u64,
+    pub header_lines: u64,
+    pub blank_lines: u64,
+    pub accepted: u64,
+    pub heading_at_standstill: u64,
+    pub truncated: u64,
+    pub invalid_position: u64,
+    pub bad_time: u64,
+    pub outside_coverage: u64,
+    pub duplicate: u64,
+    pub bad_heading: u64,
+}
+
+impl IngestCounts {
+    fn add(&mut self, o: &IngestCounts) {
+        self.lines += o.lines;
+        self.header_lines += o.header_lines;
+        self.blank_lines += o.blank_lines;
+        self.accepted += o.accepted;
+        self.heading_at_standstill += o.heading_at_standstill;
+        self.truncated += o.truncated;
+        self.invalid_position += o.invalid_position;
+        self.bad_time += o.bad_time;
+        self.outside_coverage += o.outside_coverage;
+        self.duplicate += o.duplicate;
+        self.bad_heading += o.bad_heading;
+    }
+
+    /// Rows skipped for any reason.
+    pub fn skipped(&self) -> u64 {
+        self.truncated
+            + self.invalid_position
+            + self.bad_time
+            + self.outside_coverage
+            + self.duplicate
+            + self.bad_heading
+    }
+}
+
+/// Result of an ingest: the distribution plus its counts.
+#[derive(Debug)]
+pub struct IngestOutcome {
+    pub distribution: TrafficDistribution,
+    pub counts: IngestCounts,
+    pub distinct_vehicles: usize,
+    pub days_observed: usize,
+    pub bytes: u64,
+}
+
+/// A parsed row that passed validation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Row {
+    rx_device: u32,
+    file_id: u64,
+    gentime_us: u64,
+    lat: f64,
+    lon: f64,
+    speed: f64,
+    heading: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Parsed {
+    Header,
+    Blank,
+    Truncated,
+}
+
+fn parse_row(line: &[u8]) -> Result<Row, Parsed> {
+    let line = match line.last() {
+        Some(b'\r') => &line[..line.len() - 1],
+        _ => line,
+    };
+    if line.iter().all(|b| b.is_ascii_whitespace()) {
+        return Err(Parsed::Blank);
+    }
+    let mut fields: [&[u8]; FIELDS] = [&[]; FIELDS];
+    let mut count = 0;
+    for field in line.split(|&b| b == b',') {
+        if count == FIELDS {
+            return Err(Parsed::Truncated);
+        }
+        fields[count] = field;
+        count += 1;
+    }
+    if count != FIELDS || fields[FIELDS - 1].is_empty() {
+        if line.first().is_some_and(|b| b.is_ascii_alphabetic()) {
+            return Err(Parsed::Header);
+        }
+        return Err(Parsed::Truncated);
+    }
+    if fields[0].first().is_some_and(|b| b.is_ascii_alphabetic()) {
+        return Err(Parsed::Header);
+    }
+    fn num<T: std::str::FromStr>(f: &[u8]) -> Result<T, Parsed> {
+        std::str::from_utf8(f)
+            .ok()
+            .and_then(|s| s.trim().parse().ok())
+            .ok_or(Parsed::Truncated)
+    }
+    Ok(Row {
+        rx_device: num(fields[0])?,
+        file_id: num(fields[1])?,
+        gentime_us: num(fields[3])?,
+        lat: num(fields[7])?,
+        lon: num(fields[8])?,
+        speed: num(fields[10])?,
+        heading: num(fields[11])?,
+    })
+}
+
+/// Local bins of one UTC hour.
+#[derive(Debug, Clone, Copy)]
+struct HourInfo {
+    hour_of_week: u16,
+    month_hour: u16,
+    /// Days since 1970-01-01 of the local calendar date.
+    local_day: i32,
+}
+
+fn hour_info(utc_hour: i64, tz: &chrono_tz::Tz) -> Option<HourInfo> {
+    let utc: DateTime<Utc> = Utc.timestamp_opt(utc_hour * 3600, 0).single()?;
+    let local = utc.with_timezone(tz);
+    Some(HourInfo {
+        hour_of_week: hour_of_week_bin(&local) as u16,
+        month_hour: month_hour_bin(&local) as u16,
+        local_day: local.date_naive().num_days_from_ce() - 719_163,
+    })
+}
+
+/// Per-thread aggregate.
+#[derive(Default)]
+struct Partial {
+    counts: IngestCounts,
+    presence: HashSet<(u32, u32, u32)>,
+    how_headings: HashMap<(u32, u16), [u32; HEADING_BINS]>,
+    mh_headings: HashMap<(u32, u16), [u32; HEADING_BINS]>,
+    hours: HashMap<u32, HourInfo>,
+    devices: HashSet<u32>,
+    current_trip: Option<(u32, u64)>,
+    trip_times: HashSet<u64>,
+}
+
+struct Context<'a> {
+    grid: &'a Grid,
+    coverage: &'a BoundingBox,
+    tz: &'a chrono_tz::Tz,
+}
+
+impl Partial {
+    fn line(&mut self, line: &[u8], ctx: &Context<'_>) {
+        self.counts.lines += 1;
+        let row = match parse_row(line) {
+            Ok(row) => row,
+            Err(Parsed::Header) => return self.counts.header_lines += 1,
+            Err(Parsed::Blank) => return self.counts.blank_lines += 1,
+            Err(Parsed::Truncated) => return self.counts.truncated += 1,
+        };
+        let position_ok = row.lat.is_finite()
+            && row.lon.is_finite()
+            && row.lat > -89.9
+            && row.lat <= 90.0
+            && row.lon > -179.9
+            && row.lon <= 180.0
+            && !(row.lat == 0.0 && row.lon == 0.0);
+        if !position_ok {
+            return self.counts.invalid_position += 1;
+        }
+        // 2004..2100 in µs since 2004.
+        if row.gentime_us > 3_000_000_000_000_000 {
+            return self.counts.bad_time += 1;
+        }
+        if !ctx.coverage.contains(row.lat, row.lon) {
+            return self.counts.outside_coverage += 1;
+        }
+        let Some((cx, cy)) = ctx.grid.cell_of(row.lat, row.lon) else {
+            return self.counts.outside_coverage += 1;
+        };
+        let trip = (row.rx_device, row.file_id);
+        if self.current_trip != Some(trip) {
+            self.current_trip = Some(trip);
+            self.trip_times.clear();
+        }
+        if !self.trip_times.insert(row.gentime_us) {
+            return self.counts.duplicate += 1;
+        }
+        let heading_ok = row.heading.is_finite()
+            && (0.0..=360.0).contains(&row.heading)
+            && row.speed.is_finite()
+            && row.speed >= 0.0;
+        if !heading_ok {
+            return self.counts.bad_heading += 1;
+        }
+        let utc_hour = (GENTIME_EPOCH_UNIX_S + (row.gentime_us / 1_000_000) as i64) / 3600;
+        let info = match self.hours.get(&(utc_hour as u32)) {
+            Some(info) => *info,
+            None => match hour_info(utc_hour, ctx.tz) {
+                Some(info) => {
+                    self.hours.insert(utc_hour as u32, info);
+                    info
+                }
+                None => return self.counts.bad_time += 1,
+            },
+        };
+        self.counts.accepted += 1;
+        let cell = u32::from(cy) * ctx.grid.nx + u32::from(cx);
+        self.presence.insert((cell, utc_hour as u32, row.rx_device));
+        self.devices.insert(row.rx_device);
+        if row.speed < STANDSTILL_SPEED_M_S {
+            self.counts.heading_at_standstill += 1;
+            return;
+        }
+        let bin = ((row.heading / 10.0) as usize).min(HEADING_BINS - 1);
+        self.how_headings
+            .entry((cell, info.hour_of_week))
+            .or_insert([0; HEADING_BINS])[bin] += 1;
+        self.mh_headings
+            .entry((cell, info.month_hour))
+            .or_insert([0; HEADING_BINS])[bin] += 1;
+    }
+
+    fn merge(&mut self, other: Partial) {
+        self.counts.add(&other.counts);
+        self.presence.extend(other.presence);
+        for (key, h) in other.how_headings {
+            let e = self.how_headings.entry(key).or_insert([0; HEADING_BINS]);
+            e.iter_mut().zip(h).for_each(|(a, b)| *a += b);
+        }
+        for (key, h) in other.mh_headings {
+            let e = self.mh_headings.entry(key).or_insert([0; HEADING_BINS]);
+            e.iter_mut().zip(h).for_each(|(a, b)| *a += b);
+        }
+        self.hours.extend(other.hours);
+        self.devices.extend(other.devices);
+    }
+}
+
+/// Processes the lines starting in `[start, end)` of `path`.
+fn scan_range(
+    path: &Path,
+    start: u64,
+    end: u64,
+    ctx: &Context<'_>,
+    progress: &AtomicU64,
+) -> Result<Partial, TrafficError> {
+    let io = |source| TrafficError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut file = File::open(path).map_err(io)?;
+    let mut partial = Partial::default();
+    // Begin one byte early so that a line starting exactly at `start` is seen as owned.
+    let mut pos = start.saturating_sub(1);
+    file.seek(SeekFrom::Start(pos)).map_err(io)?;
+    let mut skip_first = start > 0;
+    let mut carry: Vec<u8> = Vec::new();
+    let mut block = vec![0u8; BLOCK_BYTES];
+    loop {
+        let read = file.read(&mut block).map_err(io)?;
+        if read == 0 {
+            break;
+        }
+        progress.fetch_add(read as u64, Ordering::Relaxed);
+        let mut data = &block[..read];
+        let block_start = pos;
+        pos += read as u64;
+        let mut line_start = block_start;
+        if skip_first {
+            match data.iter().position(|&b| b == b'\n') {
+                Some(i) => {
+                    data = &data[i + 1..];
+                    line_start = block_start + i as u64 + 1;
+                    skip_first = false;
+                }
+                None => continue,
+            }
+        }
+        let mut done = false;
+        while let Some(i) = data.iter().position(|&b| b == b'\n') {
+            let owner_start = if carry.is_empty() {
+                line_start
+            } else {
+                line_start - carry.len() as u64
+            };
+            if owner_start >= end {
+                done = true;
+                break;
+            }
+            if carry.is_empty() {
+                partial.line(&data[..i], ctx);
+            } else {
+                carry.extend_from_slice(&data[..i]);
+                let line = std::mem::take(&mut carry);
+                partial.line(&line, ctx);
+            }
+            data = &data[i + 1..];
+            line_start += i as u64 + 1;
+        }
+        if done {
+            carry.clear();
+            break;
+        }
+        carry.extend_from_slice(data);
+        if carry.len() > 1 << 20 {
+            // A "line" over 1 MiB is garbage: count it once and resynchronise.
+            partial.counts.lines += 1;
+            partial.counts.truncated += 1;
+            carry.clear();
+            skip_first = true;
+        }
+        if pos > end + (1 << 20) && carry.is_empty() {
+            break;
+        }
+    }
+    if !carry.is_empty() {
+        let owner_start = pos - carry.len() as u64;
+        if owner_start < end {
+            // Last line without a trailing newline.
+            partial.line(&carry, ctx);
+        }
+    }
+    Ok(partial)
+}
+
+/// Ingests BsmP1 files. `progress` is called about once a second with (bytes done, total).
+pub fn ingest_files(
+    paths: &[PathBuf],
+    config: &IngestConfig,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<IngestOutcome, TrafficError> {
+    let grid = Grid::new(&config.coverage, config.cell_size_m);
+    let ctx = Context {
+        grid: &grid,
+        coverage: &config.coverage,
+        tz: &config.time_zone,
+    };
+    let threads = if config.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        config.threads
+    };
+    let mut sizes = Vec::with_capacity(paths.len());
+    for path in paths {
+        let meta = std::fs::metadata(path).map_err(|source| TrafficError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        sizes.push(meta.len());
+    }
+    let total: u64 = sizes.iter().sum();
+    let done = AtomicU64::new(0);
+    let mut merged = Partial::default();
+    for (path, &size) in paths.iter().zip(&sizes) {
+        let ranges: Vec<(u64, u64)> = (0..threads as u64)
+            .map(|t| (size * t / threads as u64, size * (t + 1) / threads as u64))
+            .filter(|(a, b)| b > a)
+            .collect();
+        let partials = std::thread::scope(|scope| {
+            let handles: Vec<_> = ranges
+                .iter()
+                .map(|&(a, b)| {
+                    let ctx = &ctx;
+                    let done = &done;
+                    scope.spawn(move || scan_range(path, a, b, ctx, done))
+                })
+                .collect();
+            // Report progress while the workers run.
+            while !handles.iter().all(|h| h.is_finished()) {
+                progress(done.load(Ordering::Relaxed).min(total), total);
+                std::thread::sleep(std::time::Duration::from_millis(200));
+            }
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|_| Ok(Partial::default())))
+                .collect::<Vec<_>>()
+        });
+        for partial in partials {
+            merged.merge(partial?);
+        }
+    }
+    progress(total, total);
+    build_distribution(merged, &grid, config, paths, total)
+}
+
+fn build_distribution(
+    merged: Partial,
+    grid: &Grid,
+    config: &IngestConfig,
+    paths: &[PathBuf],
+    bytes: u64,
+) -> Result<IngestOutcome, TrafficError> {
+    let days: HashSet<i32> = merged.hours.values().map(|h| h.local_day).collect();
+    let mut how_days = [0u32; HOURS_PER_WEEK];
+    let mut mh_days = [0u32; MONTH_HOUR_BINS];
+    for &day in &days {
+        let date = chrono::NaiveDate::from_num_days_from_ce_opt(day + 719_163)
+            .ok_or_else(|| TrafficError::Malformed("date out of range".into()))?;
+        let weekday = date.weekday().num_days_from_monday() as usize;
+        let month = date.month0() as usize;
+        for hour in 0..24 {
+            how_days[weekday * 24 + hour] += 1;
+            mh_days[month * 24 + hour] += 1;
+        }
+    }
+    let mut how_presence: HashMap<(u32, u16), u32> = HashMap::new();
+    let mut mh_presence: HashMap<(u32, u16), u32> = HashMap::new();
+    for (cell, hour, _) in &merged.presence {
+        let info = merged.hours[hour];
+        *how_presence.entry((*cell, info.hour_of_week)).or_default() += 1;
+        *mh_presence.entry((*cell, info.month_hour)).or_default() += 1;
+    }
+    let mut profiles: Vec<Vec<f64>> = Vec::new();
+    let mut table = |presence: &HashMap<(u32, u16), u32>,
+                     headings: &HashMap<(u32, u16), [u32; HEADING_BINS]>,
+                     days: &[u32]| {
+        let mut bins: Vec<TimeBin> = days
+            .iter()
+            .map(|&d| TimeBin {
+                days_observed: d,
+                cells: Vec::new(),
+            })
+            .collect();
+        for (&(cell, bin), &count) in presence {
+            let b = usize::from(bin);
+            let h = headings
+                .get(&(cell, bin))
+                .copied()
+                .unwrap_or([0; HEADING_BINS]);
+            profiles.push(h.iter().map(|&c| f64::from(c)).collect());
+            bins[b].cells.push(CellStats {
+                cx: (cell % grid.nx) as u16,
+                cy: (cell / grid.nx) as u16,
+                mean_vehicles: f64::from(count) / f64::from(days[b].max(1)),
+                heading_profile: (profiles.len() - 1) as u32,
+            });
+        }
+        for bin in &mut bins {
+            bin.cells.sort_by_key(|c| (c.cy, c.cx));
+        }
+        bins
+    };
+    let hour_of_week = table(&how_presence, &merged.how_headings, &how_days);
+    let month_hour = table(&mh_presence, &merged.mh_headings, &mh_days);
+    let sources: Vec<String> = paths
+        .iter()
+        .map(|p| {
+            p.file_name()
+                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into())
+        })
+        .collect();
+    let metadata = Metadata {
+        name: config.name.clone(),
+        source: format!("BsmP1 CSV: {}", sources.join(", ")),
+        time_zone: config.time_zone.name().to_string(),
+        coverage: config.coverage,
+        cell_size_m: config.cell_size_m,
+        build: serde_json::json!({
+            "tool": concat!("cmm-accuracy ", env!("CARGO_PKG_VERSION"), " ingest --format bsmp1"),
+            "standstill_speed_m_s": STANDSTILL_SPEED_M_S,
+            "counts": merged.counts,
+            "distinct_vehicles": merged.devices.len(),
+            "days_observed": days.len(),
+        }),
+    };
+    let distribution = TrafficDistribution::new(metadata, profiles, hour_of_week, month_hour)?;
+    Ok(IngestOutcome {
+        distribution,
+        counts: merged.counts,
+        distinct_vehicles: merged.devices.len(),
+        days_observed: days.len(),
+        bytes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_a_real_row_and_rejects_truncated_ones() {
+        let line = b"6822,2818576,6822,293255069548232,5373,13,3500,42.25531,-83.726051,222.2,14.72,151.425,0.2,-9.0000004E-2,-0.14,-0.28999999,3.0,-1377.2,44";
+        let row = parse_row(line).unwrap();
+        assert_eq!(row.rx_device, 6822);
+        assert_eq!(row.gentime_us, 293_255_069_548_232);
+        assert_eq!(row.heading, 151.425);
+        assert_eq!(parse_row(&line[..60]), Err(Parsed::Truncated));
+        assert_eq!(
+            parse_row(&line[..line.len() - 2]).map(|_| ()),
+            Err(Parsed::Truncated)
+        );
+        assert_eq!(parse_row(b"RxDevice,FileId"), Err(Parsed::Header));
+        assert_eq!(parse_row(b"\r"), Err(Parsed::Blank));
+    }
+
+    #[test]
+    fn gentime_epoch_is_2004() {
+        let t = Utc.timestamp_opt(GENTIME_EPOCH_UNIX_S, 0).unwrap();
+        assert_eq!(t.to_rfc3339(), "2004-01-01T00:00:00+00:00");
+    }
+}

@@ -1,0 +1,90 @@
+//! The traffic layer's error type.
+
+use super::distribution::BoundingBox;
+
+/// Errors of the traffic layer. Each variant has a stable [`TrafficError::code`].
+#[derive(Debug, thiserror::Error)]
+pub enum TrafficError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(
+        "not a traffic distribution file (bad magic line; expected {:?})",
+        super::distribution::MAGIC
+    )]
+    BadMagic,
+    #[error("distribution format version {found} is not supported (this build reads version {supported})")]
+    UnsupportedVersion { found: u64, supported: u32 },
+    #[error("distribution file is truncated: payload of {found} bytes, header says {expected}")]
+    Truncated { expected: u64, found: u64 },
+    #[error(
+        "distribution payload checksum mismatch: header says {expected}, payload hashes to {found}"
+    )]
+    ChecksumMismatch { expected: String, found: String },
+    #[error("malformed distribution: {0}")]
+    Malformed(String),
+    #[error("latitude must be a finite number in [-90, 90], got {0}")]
+    InvalidLatitude(f64),
+    #[error("longitude must be a finite number in [-180, 180], got {0}")]
+    InvalidLongitude(f64),
+    #[error("({lat}, {lon}) is outside the distribution's coverage ({coverage})")]
+    OutsideCoverage {
+        lat: f64,
+        lon: f64,
+        coverage: BoundingBox,
+    },
+    #[error("time must be RFC 3339 with an offset, e.g. 2013-04-15T08:30:00-04:00: {0}")]
+    InvalidTime(String),
+    #[error("n = {n} exceeds the limit of {limit} vehicles")]
+    NTooLarge { n: u64, limit: u64 },
+    #[error("k = {k} exceeds the limit of {limit} draws")]
+    KTooLarge { k: u64, limit: u64 },
+    #[error("the bbox would need {cells} map cells, more than the limit of {limit}; shrink it or coarsen the map")]
+    BboxTooLarge { cells: u64, limit: u64 },
+    #[error("invalid bbox: {0}")]
+    InvalidBbox(String),
+    #[error("invalid parameter {name}: {message}")]
+    InvalidParameter { name: &'static str, message: String },
+    #[error("a batch may hold at most {limit} queries, got {count}")]
+    BatchTooLarge { count: usize, limit: usize },
+}
+
+impl TrafficError {
+    /// Stable machine-readable error code.
+    pub fn code(&self) -> &'static str {
+        match self {
+            TrafficError::Io { .. } => "io_error",
+            TrafficError::BadMagic => "bad_magic",
+            TrafficError::UnsupportedVersion { .. } => "unsupported_version",
+            TrafficError::Truncated { .. } => "truncated",
+            TrafficError::ChecksumMismatch { .. } => "checksum_mismatch",
+            TrafficError::Malformed(_) => "malformed_distribution",
+            TrafficError::InvalidLatitude(_) => "invalid_latitude",
+            TrafficError::InvalidLongitude(_) => "invalid_longitude",
+            TrafficError::OutsideCoverage { .. } => "outside_coverage",
+            TrafficError::InvalidTime(_) => "invalid_time",
+            TrafficError::NTooLarge { .. } => "n_too_large",
+            TrafficError::KTooLarge { .. } => "k_too_large",
+            TrafficError::BboxTooLarge { .. } => "bbox_too_large",
+            TrafficError::InvalidBbox(_) => "invalid_bbox",
+            TrafficError::InvalidParameter { .. } => "invalid_parameter",
+            TrafficError::BatchTooLarge { .. } => "batch_too_large",
+        }
+    }
+
+    /// Whether the error is the caller's fault (bad query) rather than a bad file.
+    pub fn is_client_error(&self) -> bool {
+        !matches!(
+            self,
+            TrafficError::Io { .. }
+                | TrafficError::BadMagic
+                | TrafficError::UnsupportedVersion { .. }
+                | TrafficError::Truncated { .. }
+                | TrafficError::ChecksumMismatch { .. }
+                | TrafficError::Malformed(_)
+        )
+    }
+}

@@ -1,0 +1,331 @@
+//! [`AccuracyService`]: a loaded distribution, query validation and a bounded result cache.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use chrono::{DateTime, FixedOffset, Timelike};
+use dashmap::DashMap;
+use serde::Serialize;
+
+use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
+use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams};
+use super::{synthetic, TrafficError};
+
+/// One accuracy query. `time` must be RFC 3339 with an offset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AccuracyQuery {
+    pub lat: f64,
+    pub lon: f64,
+    pub time: String,
+    /// Connected vehicles within range; `None` derives it from the distribution.
+    pub n: Option<u64>,
+    pub params: PredictParams,
+}
+
+/// The time bin a query fell in.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+pub struct TimeBinInfo {
+    /// `24·(ISO weekday − 1) + local hour`; 0 is Monday 00:00–01:00.
+    pub hour_of_week: u16,
+    /// `Monday` .. `Sunday`, local.
+    pub weekday: String,
+    /// Local hour 0..23.
+    pub local_hour: u8,
+    /// The distribution's time zone.
+    pub time_zone: String,
+}
+
+/// A prediction.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct AccuracyResult {
+    /// `sqrt(mean e_k²)` over observable draws, metres; `null` when none is observable.
+    pub rms_m: Option<f64>,
+    /// Standard deviation of the per-draw RMS `e_k` over observable draws, metres.
+    pub std_m: Option<f64>,
+    pub p50_m: Option<f64>,
+    pub p95_m: Option<f64>,
+    /// Share of draws with under 3 vehicles, an unbounded or empty Ω₀, or `e_k > cap_m`.
+    pub unobservable_fraction: f64,
+    /// N used for every draw.
+    pub n_vehicles: u64,
+    /// `query` (given), `distribution` (derived) or `distribution_capped` (derived, above the
+    /// `n` limit, so the limit was used).
+    pub n_source: &'static str,
+    /// Expected equipped vehicles within range (from the distribution).
+    pub equipped_in_range: f64,
+    pub params: PredictParams,
+    pub time_bin: TimeBinInfo,
+    /// Name of the distribution that produced this answer.
+    pub distribution: String,
+}
+
+/// Hit and miss counters of the result cache.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+pub struct CacheStats {
+    pub entries: u64,
+    pub capacity: u64,
+    pub hits: u64,
+    pub misses: u64,
+    pub evictions: u64,
+}
+
+/// Quantised inputs: lat/lon to 1e-5° (≈ 1 m), the time bin, n and every parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct CacheKey {
+    lat_e5: i64,
+    lon_e5: i64,
+    hour_of_week: u16,
+    n: Option<u64>,
+    radius_mm: i64,
+    sigma2_um2: i64,
+    half_width_mm: i64,
+    penetration_e6: i64,
+    k: u32,
+    cap_mm: i64,
+    seed: u64,
+}
+
+fn quantise(value: f64, scale: f64) -> i64 {
+    (value * scale).round() as i64
+}
+
+/// A bounded cache; when full, an eighth of the entries (in the map's iteration order,
+/// which is effectively random) is evicted.
+#[derive(Debug)]
+struct ResultCache {
+    map: DashMap<CacheKey, Arc<AccuracyResult>>,
+    capacity: usize,
+    hits: AtomicU64,
+    misses: AtomicU64,
+    evictions: AtomicU64,
+}
+
+impl ResultCache {
+    fn new(capacity: usize) -> Self {
+        Self {
+            map: DashMap::new(),
+            capacity: capacity.max(1),
+            hits: AtomicU64::new(0),
+            misses: AtomicU64::new(0),
+            evictions: AtomicU64::new(0),
+        }
+    }
+
+    fn get(&self, key: &CacheKey) -> Option<Arc<AccuracyResult>> {
+        let hit = self.map.get(key).map(|v| Arc::clone(v.value()));
+        let counter = if hit.is_some() {
+            &self.hits
+        } else {
+            &self.misses
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+        hit
+    }
+
+    fn insert(&self, key: CacheKey, value: Arc<AccuracyResult>) {
+        if self.map.len() >= self.capacity {
+            let victims: Vec<CacheKey> = self
+                .map
+                .iter()
+                .take((self.capacity / 8).max(1))
+                .map(|e| *e.key())
+                .collect();
+            for victim in victims {
+                if self.map.remove(&victim).is_some() {
+                    self.evictions.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+        self.map.insert(key, value);
+    }
+}
+
+/// A loaded traffic distribution plus its accuracy predictor and cache.
+#[derive(Debug)]
+pub struct AccuracyService {
+    distribution: TrafficDistribution,
+    limits: PredictLimits,
+    cache: ResultCache,
+    threads: usize,
+}
+
+/// Default number of cached results.
+pub const DEFAULT_CACHE_CAPACITY: usize = 100_000;
+
+impl AccuracyService {
+    /// The embedded default distribution, `synthetic-ann-arbor-v1`.
+    pub fn embedded_default() -> Result<Self, TrafficError> {
+        Ok(Self::new(synthetic::ann_arbor_v1()?))
+    }
+
+    /// Loads a distribution file written by `cmm-accuracy ingest`.
+    pub fn load(path: &Path) -> Result<Self, TrafficError> {
+        Ok(Self::new(TrafficDistribution::read(path)?))
+    }
+
+    /// Wraps a distribution with default limits and cache size.
+    pub fn new(distribution: TrafficDistribution) -> Self {
+        Self {
+            distribution,
+            limits: PredictLimits::default(),
+            cache: ResultCache::new(DEFAULT_CACHE_CAPACITY),
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+
+    /// Replaces the cache capacity (clears the cache).
+    pub fn with_cache_capacity(mut self, capacity: usize) -> Self {
+        self.cache = ResultCache::new(capacity);
+        self
+    }
+
+    /// Threads used per prediction (results do not depend on it).
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        self
+    }
+
+    pub fn distribution(&self) -> &TrafficDistribution {
+        &self.distribution
+    }
+
+    pub fn limits(&self) -> &PredictLimits {
+        &self.limits
+    }
+
+    /// Current cache counters.
+    pub fn cache_stats(&self) -> CacheStats {
+        CacheStats {
+            entries: self.cache.map.len() as u64,
+            capacity: self.cache.capacity as u64,
+            hits: self.cache.hits.load(Ordering::Relaxed),
+            misses: self.cache.misses.load(Ordering::Relaxed),
+            evictions: self.cache.evictions.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Validates latitude, longitude and coverage.
+    pub fn check_location(&self, lat: f64, lon: f64) -> Result<(), TrafficError> {
+        if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
+            return Err(TrafficError::InvalidLatitude(lat));
+        }
+        if !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
+            return Err(TrafficError::InvalidLongitude(lon));
+        }
+        let coverage = self.distribution.metadata.coverage;
+        if !coverage.contains(lat, lon) {
+            return Err(TrafficError::OutsideCoverage { lat, lon, coverage });
+        }
+        Ok(())
+    }
+
+    /// Parses an RFC 3339 time with offset into the distribution's hour-of-week bin.
+    pub fn time_bin(&self, time: &str) -> Result<TimeBinInfo, TrafficError> {
+        let t: DateTime<FixedOffset> = DateTime::parse_from_rfc3339(time.trim())
+            .map_err(|e| TrafficError::InvalidTime(format!("{time:?}: {e}")))?;
+        let local = t.with_timezone(&self.distribution.time_zone);
+        let bin = hour_of_week_bin(&local);
+        Ok(TimeBinInfo {
+            hour_of_week: bin as u16,
+            weekday: WEEKDAYS[bin / 24].to_string(),
+            local_hour: local.hour() as u8,
+            time_zone: self.distribution.metadata.time_zone.clone(),
+        })
+    }
+
+    /// Validates a whole query without computing; returns its time bin.
+    pub fn validate(&self, query: &AccuracyQuery) -> Result<TimeBinInfo, TrafficError> {
+        self.check_location(query.lat, query.lon)?;
+        let bin = self.time_bin(&query.time)?;
+        query.params.validate(&self.limits)?;
+        if let Some(n) = query.n {
+            if n > self.limits.max_n {
+                return Err(TrafficError::NTooLarge {
+                    n,
+                    limit: self.limits.max_n,
+                });
+            }
+        }
+        Ok(bin)
+    }
+
+    /// Answers a query, from the cache when the quantised inputs were seen before.
+    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<AccuracyResult>, TrafficError> {
+        let bin = self.validate(query)?;
+        let p = &query.params;
+        let key = CacheKey {
+            lat_e5: quantise(query.lat, 1e5),
+            lon_e5: quantise(query.lon, 1e5),
+            hour_of_week: bin.hour_of_week,
+            n: query.n,
+            radius_mm: quantise(p.radius_m, 1e3),
+            sigma2_um2: quantise(p.sigma2_m2, 1e6),
+            half_width_mm: quantise(p.half_width_m, 1e3),
+            penetration_e6: quantise(p.penetration, 1e6),
+            k: p.k,
+            cap_mm: quantise(p.cap_m, 1e3),
+            seed: p.seed,
+        };
+        if let Some(hit) = self.cache.get(&key) {
+            return Ok(hit);
+        }
+        let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
+        let result =
+            Arc::new(self.compute(table, query.lat, query.lon, query.n, p, bin, self.threads)?);
+        self.cache.insert(key, Arc::clone(&result));
+        Ok(result)
+    }
+
+    /// Uncached prediction in any time bin (hour-of-week or month-hour table).
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute(
+        &self,
+        table: &TimeBin,
+        lat: f64,
+        lon: f64,
+        n: Option<u64>,
+        params: &PredictParams,
+        time_bin: TimeBinInfo,
+        threads: usize,
+    ) -> Result<AccuracyResult, TrafficError> {
+        let (east, north) = self.distribution.grid.to_local(lat, lon);
+        let hood = neighbourhood(&self.distribution, table, east, north, params.radius_m);
+        let (n_vehicles, n_source) = match n {
+            Some(n) => (n, "query"),
+            None => {
+                let derived = (hood.equipped_in_range / params.penetration).round() as u64;
+                if derived > self.limits.max_n {
+                    (self.limits.max_n, "distribution_capped")
+                } else {
+                    (derived, "distribution")
+                }
+            }
+        };
+        let stats = draw_errors(&hood.heading_pmf, n_vehicles as usize, params, threads);
+        Ok(AccuracyResult {
+            rms_m: stats.rms_m,
+            std_m: stats.std_m,
+            p50_m: stats.p50_m,
+            p95_m: stats.p95_m,
+            unobservable_fraction: stats.unobservable_fraction,
+            n_vehicles,
+            n_source,
+            equipped_in_range: hood.equipped_in_range,
+            params: *params,
+            time_bin,
+            distribution: self.distribution.metadata.name.clone(),
+        })
+    }
+}
+
+/// Weekday names, Monday first.
+pub const WEEKDAYS: [&str; 7] = [
+    "Monday",
+    "Tuesday",
+    "Wednesday",
+    "Thursday",
+    "Friday",
+    "Saturday",
+    "Sunday",
+];
