@@ -92,3 +92,9 @@ impl From<crate::estimator::EstimatorError> for ApiError {
         ApiError::unprocessable(err.code(), err.to_string())
     }
 }
+
+impl From<crate::theory::TheoryError> for ApiError {
+    fn from(err: crate::theory::TheoryError) -> Self {
+        ApiError::unprocessable(err.code(), err.to_string())
+    }
+}

@@ -4,3 +4,4 @@
 pub mod error;
 pub mod pool;
 pub mod state;
+pub mod theory;

@@ -1,12 +1,556 @@
-//! `cmm-accuracy simulate`. STUB.
+//! `cmm-accuracy simulate`: regenerates the figures of the paper's section 4 (and the
+//! optimality check of section 5) as CSV plus SVG, each with the paper's formula, the exact
+//! result and the paper's MC-integration baseline side by side. Progress goes to stderr.
+//!
+//! Outputs in `--out`: `fig3_orthogonal.{csv,svg}`, `fig4_uniform.{csv,svg}`,
+//! `fig6_histogram.csv`, `fig6_summary.csv`, `fig6_histogram.svg`,
+//! `optimality_von_mises.{csv,svg}`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use plotters::prelude::*;
 
 use super::CliError;
+use crate::theory::exact::{corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error};
+use crate::theory::mc_integration::{DEFAULT_BOX_HALF_WIDTH_IN_W, PAPER_POINTS_PER_SAMPLE};
+use crate::theory::simulate::{
+    default_threads, simulate_draws, summarise, Draw, McOptions, Summary,
+};
+use crate::theory::{paper, ExpectedErrorRequest, RoadModel};
+
+/// Which figure(s) to regenerate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Figure {
+    #[value(name = "3")]
+    Fig3,
+    #[value(name = "4")]
+    Fig4,
+    /// Fig. 5 needs the weighted estimator (issue 4): not implemented here, see [`figure5_hook`].
+    #[value(name = "5")]
+    Fig5,
+    #[value(name = "6")]
+    Fig6,
+    Optimality,
+    All,
+}
 
 /// Arguments of `cmm-accuracy simulate`.
 #[derive(Debug, clap::Args)]
-pub struct SimulateArgs {}
+pub struct SimulateArgs {
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Draws per point for the exact and linearised results (the paper used 5000).
+    #[arg(long, default_value_t = 5000)]
+    pub samples: usize,
+    /// Draws per point for the paper's MC-integration baseline (costly: each draw integrates
+    /// with --mc-points points).
+    #[arg(long, default_value_t = 500)]
+    pub mc_samples: usize,
+    /// Points per MC integration (the paper used 10 000).
+    #[arg(long, default_value_t = PAPER_POINTS_PER_SAMPLE)]
+    pub mc_points: usize,
+    /// Seed; every draw's seed is derived from (seed, draw index).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Figure to regenerate.
+    #[arg(long, value_enum, default_value_t = Figure::All)]
+    pub figure: Figure,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+fn failed(e: impl std::fmt::Display) -> CliError {
+    CliError::Failed(e.to_string())
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(String::new, |x| format!("{x:.6e}"))
+}
+
+struct Runner {
+    args: SimulateArgs,
+    threads: usize,
+    started: Instant,
+}
+
+/// Result of one figure point: all draws, and the MC-baseline draws (a prefix of the same draws).
+struct Point {
+    request: ExpectedErrorRequest,
+    draws: Vec<Draw>,
+    mc_draws: Vec<Draw>,
+}
+
+impl Runner {
+    fn point(&self, label: &str, roads: RoadModel, n: usize, sigma: f64, w: f64) -> Point {
+        let request = ExpectedErrorRequest {
+            roads,
+            n,
+            sigma,
+            half_width: w,
+            samples: self.args.samples.max(1),
+            seed: self.args.seed,
+        };
+        let draws = simulate_draws(&request, None, self.threads);
+        let mc_draws = if self.args.mc_samples > 0 {
+            let mc_request = ExpectedErrorRequest {
+                samples: self.args.mc_samples,
+                ..request.clone()
+            };
+            let options = McOptions {
+                points: self.args.mc_points,
+                box_half_width_in_w: DEFAULT_BOX_HALF_WIDTH_IN_W,
+            };
+            simulate_draws(&mc_request, Some(options), self.threads)
+        } else {
+            Vec::new()
+        };
+        eprintln!(
+            "[simulate {:>7.1} s] {label} N = {n}: {} draws, {} with MC integration",
+            self.started.elapsed().as_secs_f64(),
+            draws.len(),
+            mc_draws.len()
+        );
+        Point {
+            request,
+            draws,
+            mc_draws,
+        }
+    }
+}
+
+/// MC-baseline summary over the MC draws: `|e|²` by MC integration, and the RMS of the MC
+/// centroid error against the exact centroid on the same draws.
+fn mc_columns(point: &Point) -> (Summary, Option<f64>) {
+    let summary = Summary::of(point.mc_draws.iter().filter_map(|d| d.mc_m2));
+    let errors = Summary::of(point.mc_draws.iter().filter_map(|d| d.mc_error_m2));
+    (summary, errors.mean.map(f64::sqrt))
+}
+
+fn write(path: &Path, text: &str) -> Result<(), CliError> {
+    std::fs::write(path, text)?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+/// One line chart: named series of (x, y), y on a log axis.
+fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+) -> Result<(), CliError> {
+    let points = series.iter().flat_map(|(_, s)| s.iter()).filter(|p| p.1 > 0.0);
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in points {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 > x1 {
+        return Err(failed(format!("{title}: nothing to plot")));
+    }
+    let root = SVGBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(failed)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x0..x1, ((y0 * 0.8)..(y1 * 1.25)).log_scale())
+        .map_err(failed)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .draw()
+        .map_err(failed)?;
+    let palette = [BLUE, RED, BLACK, GREEN, MAGENTA, CYAN];
+    for (k, (name, data)) in series.iter().enumerate() {
+        let color = palette[k % palette.len()];
+        let data: Vec<(f64, f64)> = data.iter().copied().filter(|p| p.1 > 0.0).collect();
+        chart
+            .draw_series(LineSeries::new(data.clone(), color.stroke_width(2)))
+            .map_err(failed)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        chart
+            .draw_series(data.into_iter().map(|p| Circle::new(p, 3, color.filled())))
+            .map_err(failed)?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(failed)?;
+    root.present().map_err(failed)?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+const FIG_SIGMA: f64 = 0.3;
+const FIG_HALF_WIDTH: f64 = 2.0;
+
+fn figure3(r: &Runner) -> Result<(), CliError> {
+    let mut csv = String::from(
+        "n,paper_eq17_m2,paper_eq16_m2,quadrature_exact_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,mc_mean_m2,mc_stderr_m2,mc_centroid_rms_error_m,ratio_eq17_over_exact\n",
+    );
+    let mut series: [Vec<(f64, f64)>; 4] = Default::default();
+    for n in (12..=48).step_by(4) {
+        let p = r.point("fig3 orthogonal", RoadModel::Orthogonal, n, FIG_SIGMA, FIG_HALF_WIDTH);
+        let s = summarise(&p.request, &p.draws);
+        let counts = orthogonal_counts(n);
+        let eq17 = paper::eq17_orthogonal_leading(FIG_SIGMA, counts);
+        let eq16 = paper::eq16_orthogonal_gumbel(FIG_SIGMA, counts);
+        let quad = orthogonal_expected_square_error(FIG_SIGMA, counts);
+        let (mc, mc_rms) = mc_columns(&p);
+        writeln!(
+            csv,
+            "{n},{},{},{:.6e},{},{},{},{},{:.6},{},{},{},{}",
+            opt(eq17),
+            opt(eq16),
+            quad,
+            opt(s.exact_m2.mean),
+            opt(s.exact_m2.stderr),
+            opt(s.exact_m2.median),
+            opt(s.exact_m2.p95),
+            s.unobservable_fraction,
+            opt(mc.mean),
+            opt(mc.stderr),
+            opt(mc_rms),
+            opt(eq17.map(|e| e / quad)),
+        )
+        .map_err(failed)?;
+        let x = n as f64;
+        if let Some(e) = eq17 {
+            series[0].push((x, e));
+        }
+        series[1].push((x, quad));
+        if let Some(m) = s.exact_m2.mean {
+            series[2].push((x, m));
+        }
+        if let Some(m) = mc.mean {
+            series[3].push((x, m));
+        }
+    }
+    let out = &r.args.out;
+    write(&out.join("fig3_orthogonal.csv"), &csv)?;
+    let [a, b, c, d] = series;
+    line_chart(
+        &out.join("fig3_orthogonal.svg"),
+        "Fig. 3: orthogonal roads, sigma = 0.3 m",
+        "N (vehicles)",
+        "E[e^2] (m^2)",
+        &[
+            ("paper eq. 17", a),
+            ("exact (quadrature of eq. 12)", b),
+            ("exact estimator (simulation)", c),
+            ("paper's MC integration", d),
+        ],
+    )
+}
+
+fn figure4(r: &Runner) -> Result<(), CliError> {
+    let mut csv = String::from(
+        "n,paper_eq25_26_m2,paper_eq25_bias_m2,corrected_6sigma2_over_n_m2,linearized_mean_m2,linearized_stderr_m2,linearized_median_m2,linearized_p95_m2,linearized_bias_mean_m2,linearized_bias_median_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,mc_mean_m2,mc_median_m2,mc_centroid_rms_error_m,ratio_paper_over_linearized_mean,ratio_paper_over_exact_mean\n",
+    );
+    let mut series: [Vec<(f64, f64)>; 5] = Default::default();
+    for n in (10..=50).step_by(5) {
+        let p = r.point("fig4 uniform", RoadModel::Uniform, n, FIG_SIGMA, FIG_HALF_WIDTH);
+        let s = summarise(&p.request, &p.draws);
+        let paper_total = paper::eq25_26_uniform_total(FIG_HALF_WIDTH, FIG_SIGMA, n);
+        let corrected = corrected_noise_term(FIG_SIGMA, n, 4.0 * std::f64::consts::PI.powi(2));
+        let (mc, mc_rms) = mc_columns(&p);
+        writeln!(
+            csv,
+            "{n},{:.6e},{:.6e},{:.6e},{},{},{},{},{},{},{},{},{},{},{:.6},{},{},{},{},{}",
+            paper_total,
+            paper::eq25_uniform_bias(FIG_HALF_WIDTH, n),
+            corrected,
+            opt(s.linearized_m2.mean),
+            opt(s.linearized_m2.stderr),
+            opt(s.linearized_m2.median),
+            opt(s.linearized_m2.p95),
+            opt(s.linearized_bias_m2.mean),
+            opt(s.linearized_bias_m2.median),
+            opt(s.exact_m2.mean),
+            opt(s.exact_m2.stderr),
+            opt(s.exact_m2.median),
+            opt(s.exact_m2.p95),
+            s.unobservable_fraction,
+            opt(mc.mean),
+            opt(mc.median),
+            opt(mc_rms),
+            opt(s.linearized_m2.mean.map(|m| paper_total / m)),
+            opt(s.exact_m2.mean.map(|m| paper_total / m)),
+        )
+        .map_err(failed)?;
+        let x = n as f64;
+        series[0].push((x, paper_total));
+        series[1].push((x, corrected));
+        if let Some(m) = s.linearized_m2.median {
+            series[2].push((x, m));
+        }
+        if let Some(m) = s.exact_m2.median {
+            series[3].push((x, m));
+        }
+        if let Some(m) = mc.median {
+            series[4].push((x, m));
+        }
+    }
+    let out = &r.args.out;
+    write(&out.join("fig4_uniform.csv"), &csv)?;
+    let [a, b, c, d, e] = series;
+    line_chart(
+        &out.join("fig4_uniform.svg"),
+        "Fig. 4: uniform roads, sigma = 0.3 m, w = 2 m (medians; means in CSV)",
+        "N (vehicles)",
+        "e^2 (m^2)",
+        &[
+            ("paper eqs. 25+26", a),
+            ("corrected 6 sigma^2/N", b),
+            ("eq. 24 exact geometry (median)", c),
+            ("exact estimator (median)", d),
+            ("paper's MC integration (median)", e),
+        ],
+    )
+}
+
+/// Log-spaced histogram bin edges from 1e-4 to 1e2 m², 10 per decade.
+fn log_bins() -> Vec<f64> {
+    (0..=60).map(|k| 10f64.powf(-4.0 + k as f64 / 10.0)).collect()
+}
+
+fn figure6(r: &Runner) -> Result<(), CliError> {
+    let sigma = 0.5f64.sqrt();
+    let edges = log_bins();
+    let mut hist = String::from("n,quantity,bin_lo_m2,bin_hi_m2,count\n");
+    let mut summary = String::from(
+        "n,quantity,mean_m2,stderr_m2,median_m2,p95_m2,count,samples,paper_eq25_26_m2\n",
+    );
+    let mut series = Vec::new();
+    for n in 10..=20 {
+        let p = r.point("fig6 histogram", RoadModel::Uniform, n, sigma, FIG_HALF_WIDTH);
+        let paper_total = paper::eq25_26_uniform_total(FIG_HALF_WIDTH, sigma, n);
+        let columns: [(&str, Vec<f64>); 3] = [
+            ("linearized_eq24", p.draws.iter().filter_map(|d| d.linearized_m2).collect()),
+            ("exact_estimator", p.draws.iter().filter_map(|d| d.exact_m2).collect()),
+            ("mc_integration", p.mc_draws.iter().filter_map(|d| d.mc_m2).collect()),
+        ];
+        for (name, values) in &columns {
+            let s = Summary::of(values.iter().copied());
+            writeln!(
+                summary,
+                "{n},{name},{},{},{},{},{},{},{paper_total:.6e}",
+                opt(s.mean),
+                opt(s.stderr),
+                opt(s.median),
+                opt(s.p95),
+                s.count,
+                if *name == "mc_integration" { p.mc_draws.len() } else { p.draws.len() },
+            )
+            .map_err(failed)?;
+            let mut counts = vec![0usize; edges.len() - 1];
+            for &v in values {
+                if let Some(k) = edges.windows(2).position(|e| v >= e[0] && v < e[1]) {
+                    counts[k] += 1;
+                }
+            }
+            for (k, c) in counts.iter().enumerate() {
+                writeln!(hist, "{n},{name},{:.6e},{:.6e},{c}", edges[k], edges[k + 1])
+                    .map_err(failed)?;
+            }
+            if *name == "linearized_eq24" && n % 5 == 0 {
+                let total = values.len().max(1) as f64;
+                let density: Vec<(f64, f64)> = counts
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &c)| ((edges[k] * edges[k + 1]).sqrt(), c as f64 / total))
+                    .collect();
+                series.push((n, density));
+            }
+        }
+    }
+    let out = &r.args.out;
+    write(&out.join("fig6_histogram.csv"), &hist)?;
+    write(&out.join("fig6_summary.csv"), &summary)?;
+    // Plot: fraction of draws per log bin of the eq.-24 mean square error (log-log axes).
+    let path = out.join("fig6_histogram.svg");
+    let root = SVGBackend::new(&path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(failed)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "Fig. 6: per-draw mean square error (eq. 24, exact geometry), uniform roads, sigma^2 = 0.5",
+            ("sans-serif", 18),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d((1e-4f64..1e2).log_scale(), 0f64..0.35)
+        .map_err(failed)?;
+    chart
+        .configure_mesh()
+        .x_desc("E_X[e^2] per road draw (m^2)")
+        .y_desc("fraction of draws per bin")
+        .draw()
+        .map_err(failed)?;
+    let palette = [BLUE, RED, BLACK];
+    for (k, (n, density)) in series.into_iter().enumerate() {
+        let color = palette[k % palette.len()];
+        chart
+            .draw_series(LineSeries::new(density, color.stroke_width(2)))
+            .map_err(failed)?
+            .label(format!("N = {n}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        let paper_mean = paper::eq25_26_uniform_total(FIG_HALF_WIDTH, sigma, n);
+        chart
+            .draw_series(LineSeries::new(
+                vec![(paper_mean, 0.0), (paper_mean, 0.3)],
+                color.stroke_width(1),
+            ))
+            .map_err(failed)?
+            .label(format!("paper eqs. 25+26, N = {n}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(failed)?;
+    root.present().map_err(failed)?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+/// κ values of the von Mises family checked by the optimality figure.
+pub const OPTIMALITY_KAPPAS: [f64; 8] = [0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0];
+/// Vehicles per draw in the optimality check.
+pub const OPTIMALITY_N: usize = 50;
+
+fn optimality(r: &Runner) -> Result<(), CliError> {
+    let n = OPTIMALITY_N;
+    let mut csv = String::from(
+        "kappa,paper_theorem_e0_m2,paper_theorem_plus_eq26_m2,corrected_m2,linearized_mean_m2,linearized_stderr_m2,linearized_median_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,linearized_unbounded_fraction,mc_mean_m2,mc_median_m2\n",
+    );
+    let mut series: [Vec<(f64, f64)>; 5] = Default::default();
+    for kappa in OPTIMALITY_KAPPAS {
+        let roads = RoadModel::VonMises {
+            mean_rad: 0.0,
+            kappa,
+        };
+        let functionals = roads.functionals().ok_or_else(|| failed("no functionals"))?;
+        let p = r.point(
+            &format!("optimality kappa = {kappa}"),
+            roads,
+            n,
+            FIG_SIGMA,
+            FIG_HALF_WIDTH,
+        );
+        let s = summarise(&p.request, &p.draws);
+        let theorem = paper::eq34_35_theorem(FIG_HALF_WIDTH, n, functionals.integral_inv_p2);
+        let paper_total = s.paper_asymptotic_m2;
+        let corrected = corrected_noise_term(FIG_SIGMA, n, functionals.integral_inv_p);
+        let (mc, _) = mc_columns(&p);
+        writeln!(
+            csv,
+            "{kappa},{theorem:.6e},{},{corrected:.6e},{},{},{},{},{},{},{},{:.6},{:.6},{},{}",
+            opt(paper_total),
+            opt(s.linearized_m2.mean),
+            opt(s.linearized_m2.stderr),
+            opt(s.linearized_m2.median),
+            opt(s.exact_m2.mean),
+            opt(s.exact_m2.stderr),
+            opt(s.exact_m2.median),
+            opt(s.exact_m2.p95),
+            s.unobservable_fraction,
+            s.linearized_unbounded_fraction,
+            opt(mc.mean),
+            opt(mc.median),
+        )
+        .map_err(failed)?;
+        if let Some(v) = paper_total {
+            series[0].push((kappa, v));
+        }
+        series[1].push((kappa, corrected));
+        if let Some(v) = s.linearized_m2.mean {
+            series[2].push((kappa, v));
+        }
+        if let Some(v) = s.exact_m2.mean {
+            series[3].push((kappa, v));
+        }
+        if let Some(v) = mc.mean {
+            series[4].push((kappa, v));
+        }
+    }
+    let out = &r.args.out;
+    write(&out.join("optimality_von_mises.csv"), &csv)?;
+    let [a, b, c, d, e] = series;
+    line_chart(
+        &out.join("optimality_von_mises.svg"),
+        "Optimality: von Mises road normals, N = 50, sigma = 0.3 m, w = 2 m",
+        "kappa (0 = uniform)",
+        "mean e^2 over observable draws (m^2)",
+        &[
+            ("paper theorem eq. 35 + eq. 26", a),
+            ("corrected (3 sigma^2/(2 pi^2 N)) int 1/p", b),
+            ("eq. 24 exact geometry (mean)", c),
+            ("exact estimator (mean)", d),
+            ("paper's MC integration (mean)", e),
+        ],
+    )
+}
+
+/// HOOK for Fig. 5 (σ = 1 m, weighted estimator of issue 4; not implemented here): the
+/// weighted-estimator helper adds the figure by calling
+/// `crate::estimator::weighted::estimate_weighted` on vehicles from
+/// [`crate::theory::simulate::draw_vehicles`] for orthogonal and uniform roads, N = 10..50,
+/// σ = 1 m, and writing `fig5_weighted.{csv,svg}` with [`line_chart`]-style output.
+pub fn figure5_hook(_out: &Path) -> Result<(), CliError> {
+    Err(CliError::Failed(
+        "Fig. 5 needs the weighted estimator (issue 4); it is not implemented in `simulate` yet"
+            .into(),
+    ))
+}
 
 /// Runs `cmm-accuracy simulate`.
-pub fn run(_args: SimulateArgs) -> Result<(), CliError> {
-    Err(CliError::Failed("not implemented yet".into()))
+pub fn run(args: SimulateArgs) -> Result<(), CliError> {
+    if args.samples == 0 {
+        return Err(failed("--samples must be at least 1"));
+    }
+    std::fs::create_dir_all(&args.out)?;
+    let threads = args.threads.unwrap_or_else(default_threads).max(1);
+    let figure = args.figure;
+    let runner = Runner {
+        args,
+        threads,
+        started: Instant::now(),
+    };
+    let all = figure == Figure::All;
+    if all || figure == Figure::Fig3 {
+        figure3(&runner)?;
+    }
+    if all || figure == Figure::Fig4 {
+        figure4(&runner)?;
+    }
+    if figure == Figure::Fig5 {
+        figure5_hook(&runner.args.out)?;
+    }
+    if all || figure == Figure::Fig6 {
+        figure6(&runner)?;
+    }
+    if all || figure == Figure::Optimality {
+        optimality(&runner)?;
+    }
+    eprintln!(
+        "simulate finished in {:.1} s on {threads} threads",
+        runner.started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }

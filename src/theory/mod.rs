@@ -1,8 +1,67 @@
-//! The paper's closed forms and their exact counterparts (issue 3). STUB.
+//! The paper's closed forms (sections 3–5, eqs. 12–38) next to exact counterparts (issue 3).
+//!
+//! - [`paper`]: the formulas as printed, by equation number.
+//! - [`exact`]: sampling-free exact values (Gaussian order statistics by quadrature for
+//!   orthogonal roads, exact spacing laws, von Mises functionals, corrected asymptotics).
+//! - [`roads`]: road-angle models (orthogonal, uniform, von Mises, explicit angles).
+//! - [`simulate`]: seeded simulation through the real estimator (linearised eq. 24 with exact
+//!   geometry, and the full nonlinear centroid rule under Gaussian noise), with heavy-tail
+//!   summaries.
+//! - [`mc_integration`]: the paper's own numerical method (section 4) as a baseline.
+//!
+//! Frames and units: metres, local east/north; a road normal's angle is in degrees clockwise
+//! from north at the API and radians internally (normal = (sin a, cos a)).
 
-/// Errors of the theory layer.
-#[derive(Debug, thiserror::Error)]
+pub mod exact;
+pub mod mc_integration;
+pub mod paper;
+pub mod roads;
+pub mod simulate;
+
+pub use roads::RoadModel;
+pub use simulate::{
+    expected_error, ExpectedError, ExpectedErrorRequest, SimulationLimits, Summary,
+};
+
+/// Errors of the theory layer. Each variant has a stable [`TheoryError::code`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TheoryError {
+    #[error("n must be between {min} and {max}, got {value}")]
+    InvalidN { value: usize, min: usize, max: usize },
+    #[error("samples must be between 1 and {max}, got {value}")]
+    TooManySamples { value: usize, max: usize },
+    #[error("sigma must be a finite number in [0, {max}] m, got {value}")]
+    InvalidSigma { value: f64, max: f64 },
+    #[error("half_width must be a finite number in (0, {max}] m, got {value}")]
+    InvalidHalfWidth { value: f64, max: f64 },
+    #[error("invalid roads: {0}")]
+    InvalidRoads(String),
     #[error("{0}")]
     Invalid(String),
+}
+
+impl TheoryError {
+    /// Stable machine-readable error code.
+    pub fn code(&self) -> &'static str {
+        match self {
+            TheoryError::InvalidN { .. } => "invalid_n",
+            TheoryError::TooManySamples { .. } => "too_many_samples",
+            TheoryError::InvalidSigma { .. } => "invalid_sigma",
+            TheoryError::InvalidHalfWidth { .. } => "invalid_half_width",
+            TheoryError::InvalidRoads(_) => "invalid_roads",
+            TheoryError::Invalid(_) => "invalid_request",
+        }
+    }
+}
+
+/// Per-sample seed derived from `(seed, index, stream)` by SplitMix64 mixing, so that every
+/// draw is reproducible on its own, whatever the thread count or evaluation order.
+pub fn sample_seed(seed: u64, index: u64, stream: u64) -> u64 {
+    fn mix(mut z: u64) -> u64 {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    mix(mix(mix(seed) ^ index) ^ stream.wrapping_mul(0xD6E8_FEB8_6659_FD93))
 }
