@@ -44,7 +44,12 @@ fn bench(c: &mut Criterion) {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         b.iter(|| {
             k = (k + 1) % DRAWS;
-            black_box(mc_centroid(&draws[k], 4.0, PAPER_POINTS_PER_SAMPLE, &mut rng))
+            black_box(mc_centroid(
+                &draws[k],
+                4.0,
+                PAPER_POINTS_PER_SAMPLE,
+                &mut rng,
+            ))
         })
     });
     group.finish();

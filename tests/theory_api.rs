@@ -79,14 +79,38 @@ async fn orthogonal_and_angles_kinds() {
 #[tokio::test]
 async fn bad_input_gives_error_codes() {
     let cases = [
-        (json!({"roads": {"kind": "uniform"}, "n": 0, "sigma": 0.3}), "invalid_n"),
-        (json!({"roads": {"kind": "uniform"}, "n": -3, "sigma": 0.3}), "invalid_n"),
-        (json!({"roads": {"kind": "uniform"}, "sigma": 0.3}), "invalid_n"),
-        (json!({"roads": {"kind": "uniform"}, "n": 10, "sigma": 0.3, "samples": 1_000_000_000}), "too_many_samples"),
-        (json!({"roads": {"kind": "uniform"}, "n": 10, "sigma": -0.3}), "invalid_sigma"),
-        (json!({"roads": {"kind": "von_mises", "mean_deg": 0, "kappa": 1e9}, "n": 10, "sigma": 0.3}), "invalid_roads"),
-        (json!({"roads": {"kind": "angles", "normals_deg": [0, 120]}, "n": 3, "sigma": 0.3}), "invalid_n"),
-        (json!({"roads": {"kind": "spiral"}, "n": 10, "sigma": 0.3}), "invalid_json"),
+        (
+            json!({"roads": {"kind": "uniform"}, "n": 0, "sigma": 0.3}),
+            "invalid_n",
+        ),
+        (
+            json!({"roads": {"kind": "uniform"}, "n": -3, "sigma": 0.3}),
+            "invalid_n",
+        ),
+        (
+            json!({"roads": {"kind": "uniform"}, "sigma": 0.3}),
+            "invalid_n",
+        ),
+        (
+            json!({"roads": {"kind": "uniform"}, "n": 10, "sigma": 0.3, "samples": 1_000_000_000}),
+            "too_many_samples",
+        ),
+        (
+            json!({"roads": {"kind": "uniform"}, "n": 10, "sigma": -0.3}),
+            "invalid_sigma",
+        ),
+        (
+            json!({"roads": {"kind": "von_mises", "mean_deg": 0, "kappa": 1e9}, "n": 10, "sigma": 0.3}),
+            "invalid_roads",
+        ),
+        (
+            json!({"roads": {"kind": "angles", "normals_deg": [0, 120]}, "n": 3, "sigma": 0.3}),
+            "invalid_n",
+        ),
+        (
+            json!({"roads": {"kind": "spiral"}, "n": 10, "sigma": 0.3}),
+            "invalid_json",
+        ),
     ];
     for (body, code) in cases {
         let (status, v) = post(body.to_string()).await;

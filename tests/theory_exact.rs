@@ -4,7 +4,9 @@
 use std::f64::consts::PI;
 
 use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle};
-use cmm_accuracy::theory::exact::{orthogonal_counts, orthogonal_expected_square_error};
+use cmm_accuracy::theory::exact::{
+    orthogonal_counts, orthogonal_expected_square_error, uniform_unbounded_probability,
+};
 use cmm_accuracy::theory::mc_integration::mc_centroid;
 use cmm_accuracy::theory::paper::eq12_orthogonal_square_error;
 use cmm_accuracy::theory::simulate::{simulate_draws, McOptions, SimulationLimits};
@@ -52,7 +54,10 @@ fn clipped_centroid(vehicles: &[Vehicle]) -> Option<Vector2<f64>> {
         m += (p + q) * cross;
     }
     // Reject polygons touching the clipping square: Ω is then (numerically) unbounded.
-    if poly.iter().any(|p| p.x.abs() > 0.5 * big || p.y.abs() > 0.5 * big) {
+    if poly
+        .iter()
+        .any(|p| p.x.abs() > 0.5 * big || p.y.abs() > 0.5 * big)
+    {
         return None;
     }
     (area2 > 0.0).then(|| m / (3.0 * area2))
@@ -124,7 +129,11 @@ proptest! {
         }
         let estimate = estimate_centroid(&vehicles_from(&angles, &xs, 2.0));
         prop_assert_eq!(estimate.status, Status::Ok);
-        let e2 = estimate.common_error.unwrap().norm_squared();
+        // e = x^C − x̂^C = −x̂^C; Ω' is the rectangle (X₃ − w, w − X₁) × (X₄ − w, w − X₂).
+        let e = -estimate.common_error.unwrap();
+        prop_assert!((e.x - (maxima[2] - maxima[0]) / 2.0).abs() < 1e-12);
+        prop_assert!((e.y - (maxima[3] - maxima[1]) / 2.0).abs() < 1e-12);
+        let e2 = e.norm_squared();
         prop_assert!((e2 - eq12_orthogonal_square_error(maxima)).abs() < 1e-12);
     }
 }
@@ -144,7 +153,10 @@ fn orthogonal_simulation_agrees_with_quadrature_and_independent_sampler() {
     let exact = result.exact_m2;
     let (mean, se) = (exact.mean.unwrap(), exact.stderr.unwrap());
     let quad = orthogonal_expected_square_error(sigma, orthogonal_counts(n));
-    assert!((mean - quad).abs() < 4.0 * se, "sim {mean} ± {se} vs quadrature {quad}");
+    assert!(
+        (mean - quad).abs() < 4.0 * se,
+        "sim {mean} ± {se} vs quadrature {quad}"
+    );
     assert_eq!(result.quadrature_m2, Some(quad));
     // Independent sampler: draw the four maxima directly, apply eq. 12.
     let mut rng = ChaCha20Rng::seed_from_u64(99);
@@ -162,7 +174,10 @@ fn orthogonal_simulation_agrees_with_quadrature_and_independent_sampler() {
     let m2 = values.iter().sum::<f64>() / samples as f64;
     let var2 = values.iter().map(|v| (v - m2).powi(2)).sum::<f64>() / (samples - 1) as f64;
     let se2 = (var2 / samples as f64).sqrt();
-    assert!((mean - m2).abs() < 4.0 * (se * se + se2 * se2).sqrt(), "{mean} vs {m2}");
+    assert!(
+        (mean - m2).abs() < 4.0 * (se * se + se2 * se2).sqrt(),
+        "{mean} vs {m2}"
+    );
     assert!((quad - m2).abs() < 4.0 * se2);
 }
 
@@ -178,14 +193,16 @@ fn uniform_exact_m2_agrees_with_independent_clipping_simulation() {
         seed: 21,
     };
     let result = expected_error(&request, &SimulationLimits::default(), 2).unwrap();
-    let (mean, se) = (result.exact_m2.mean.unwrap(), result.exact_m2.stderr.unwrap());
+    let (mean, se) = (
+        result.exact_m2.mean.unwrap(),
+        result.exact_m2.stderr.unwrap(),
+    );
     let mut rng = ChaCha20Rng::seed_from_u64(1234);
     let mut values = Vec::new();
     let mut unobservable = 0;
     for _ in 0..samples {
         let angles: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * 2.0 * PI).collect();
-        let noise: Vec<f64> =
-            (0..n).map(|_| sigma * gauss(&mut rng)).collect();
+        let noise: Vec<f64> = (0..n).map(|_| sigma * gauss(&mut rng)).collect();
         match clipped_centroid(&vehicles_from(&angles, &noise, w)) {
             Some(c) => values.push(c.norm_squared()),
             None => unobservable += 1,
@@ -209,7 +226,9 @@ fn regular_polygon_linearised_error_is_4_sigma2_over_n() {
     let (n, sigma) = (12, 0.4);
     let angles: Vec<f64> = (0..n).map(|k| 2.0 * PI * k as f64 / n as f64).collect();
     let request = ExpectedErrorRequest {
-        roads: RoadModel::Angles { normals_rad: angles },
+        roads: RoadModel::Angles {
+            normals_rad: angles,
+        },
         n,
         sigma,
         half_width: 2.0,
@@ -219,7 +238,11 @@ fn regular_polygon_linearised_error_is_4_sigma2_over_n() {
     let result = expected_error(&request, &SimulationLimits::default(), 1).unwrap();
     let lin = result.linearized_m2;
     let expected = 4.0 * sigma * sigma / n as f64;
-    assert!((lin.mean.unwrap() - expected).abs() < 1e-12, "{:?}", lin.mean);
+    assert!(
+        (lin.mean.unwrap() - expected).abs() < 1e-12,
+        "{:?}",
+        lin.mean
+    );
     assert!(result.linearized_bias_m2.mean.unwrap() < 1e-24);
     assert!(result.paper_asymptotic_m2.is_none());
 }
@@ -243,7 +266,15 @@ fn same_seed_same_answer_whatever_the_thread_count() {
     let eight = expected_error(&request, &limits, 8).unwrap();
     assert_eq!(one, three);
     assert_eq!(one, eight);
-    let other = expected_error(&ExpectedErrorRequest { seed: 78, ..request }, &limits, 1).unwrap();
+    let other = expected_error(
+        &ExpectedErrorRequest {
+            seed: 78,
+            ..request
+        },
+        &limits,
+        1,
+    )
+    .unwrap();
     assert_ne!(one.exact_m2.mean, other.exact_m2.mean);
 }
 
@@ -268,7 +299,10 @@ fn mc_integration_error_matches_its_sampling_variance() {
     assert!(errors.len() >= 38);
     let rms = (errors.iter().sum::<f64>() / errors.len() as f64).sqrt();
     let predicted = (2.0f64 / (10_000.0 * PI / 16.0)).sqrt();
-    assert!(rms > 0.5 * predicted && rms < 2.0 * predicted, "rms {rms} vs {predicted}");
+    assert!(
+        rms > 0.5 * predicted && rms < 2.0 * predicted,
+        "rms {rms} vs {predicted}"
+    );
     // And mc_centroid itself on an exact square.
     let v = vehicles_from(&[PI / 2.0, 0.0, 1.5 * PI, PI], &[0.0; 4], 1.0);
     let c = mc_centroid(&v, 2.0, 10_000, &mut ChaCha20Rng::seed_from_u64(0)).unwrap();
@@ -287,12 +321,73 @@ fn bad_requests_give_stable_codes() {
         seed: 0,
     };
     let code = |r: ExpectedErrorRequest| expected_error(&r, &limits, 1).unwrap_err().code();
-    assert_eq!(code(ExpectedErrorRequest { n: 0, ..base.clone() }), "invalid_n");
-    assert_eq!(code(ExpectedErrorRequest { samples: 10_000_000, ..base.clone() }), "too_many_samples");
-    assert_eq!(code(ExpectedErrorRequest { sigma: f64::NAN, ..base.clone() }), "invalid_sigma");
-    assert_eq!(code(ExpectedErrorRequest { half_width: 0.0, ..base.clone() }), "invalid_half_width");
-    let roads = RoadModel::VonMises { mean_rad: 0.0, kappa: -1.0 };
-    assert_eq!(code(ExpectedErrorRequest { roads, ..base.clone() }), "invalid_roads");
+    assert_eq!(
+        code(ExpectedErrorRequest {
+            n: 0,
+            ..base.clone()
+        }),
+        "invalid_n"
+    );
+    assert_eq!(
+        code(ExpectedErrorRequest {
+            samples: 10_000_000,
+            ..base.clone()
+        }),
+        "too_many_samples"
+    );
+    assert_eq!(
+        code(ExpectedErrorRequest {
+            sigma: f64::NAN,
+            ..base.clone()
+        }),
+        "invalid_sigma"
+    );
+    assert_eq!(
+        code(ExpectedErrorRequest {
+            half_width: 0.0,
+            ..base.clone()
+        }),
+        "invalid_half_width"
+    );
+    let roads = RoadModel::VonMises {
+        mean_rad: 0.0,
+        kappa: -1.0,
+    };
+    assert_eq!(
+        code(ExpectedErrorRequest {
+            roads,
+            ..base.clone()
+        }),
+        "invalid_roads"
+    );
     let roads = RoadModel::Orthogonal;
-    assert_eq!(code(ExpectedErrorRequest { roads, n: 3, ..base }), "invalid_n");
+    assert_eq!(
+        code(ExpectedErrorRequest {
+            roads,
+            n: 3,
+            ..base
+        }),
+        "invalid_n"
+    );
+}
+
+#[test]
+fn unbounded_fraction_matches_wendel() {
+    // P(N uniform normals in a closed half-circle) = N/2^{N−1} (Wendel): 10/512 for N = 10.
+    let (n, samples) = (10, 20_000);
+    let request = ExpectedErrorRequest {
+        roads: RoadModel::Uniform,
+        n,
+        sigma: 0.3,
+        half_width: 2.0,
+        samples,
+        seed: 8,
+    };
+    let result = expected_error(&request, &SimulationLimits::default(), 2).unwrap();
+    let p = uniform_unbounded_probability(n);
+    let se = (p * (1.0 - p) / samples as f64).sqrt();
+    let got = result.linearized_unbounded_fraction;
+    assert!((got - p).abs() < 4.0 * se, "{got} vs {p} ± {se}");
+    // Ω can only be more often unobservable than Ω₀ (same normals, plus possible emptiness).
+    assert!(result.unobservable_fraction >= got);
 }

@@ -139,7 +139,10 @@ fn to_request(input: ExpectedErrorInput) -> Result<ExpectedErrorRequest, ApiErro
     };
     let samples = match input.samples {
         Some(s) => usize::try_from(s).map_err(|_| {
-            ApiError::unprocessable("too_many_samples", format!("samples must be positive, got {s}"))
+            ApiError::unprocessable(
+                "too_many_samples",
+                format!("samples must be positive, got {s}"),
+            )
         })?,
         None => DEFAULT_SAMPLES,
     };

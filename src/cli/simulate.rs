@@ -13,7 +13,9 @@ use std::time::Instant;
 use plotters::prelude::*;
 
 use super::CliError;
-use crate::theory::exact::{corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error};
+use crate::theory::exact::{
+    corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error,
+};
 use crate::theory::mc_integration::{DEFAULT_BOX_HALF_WIDTH_IN_W, PAPER_POINTS_PER_SAMPLE};
 use crate::theory::simulate::{
     default_threads, simulate_draws, summarise, Draw, McOptions, Summary,
@@ -144,7 +146,10 @@ fn line_chart(
     y_label: &str,
     series: &[(&str, Vec<(f64, f64)>)],
 ) -> Result<(), CliError> {
-    let points = series.iter().flat_map(|(_, s)| s.iter()).filter(|p| p.1 > 0.0);
+    let points = series
+        .iter()
+        .flat_map(|(_, s)| s.iter())
+        .filter(|p| p.1 > 0.0);
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(x, y) in points {
         x0 = x0.min(x);
@@ -203,7 +208,13 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
     );
     let mut series: [Vec<(f64, f64)>; 4] = Default::default();
     for n in (12..=48).step_by(4) {
-        let p = r.point("fig3 orthogonal", RoadModel::Orthogonal, n, FIG_SIGMA, FIG_HALF_WIDTH);
+        let p = r.point(
+            "fig3 orthogonal",
+            RoadModel::Orthogonal,
+            n,
+            FIG_SIGMA,
+            FIG_HALF_WIDTH,
+        );
         let s = summarise(&p.request, &p.draws);
         let counts = orthogonal_counts(n);
         let eq17 = paper::eq17_orthogonal_leading(FIG_SIGMA, counts);
@@ -260,9 +271,15 @@ fn figure4(r: &Runner) -> Result<(), CliError> {
     let mut csv = String::from(
         "n,paper_eq25_26_m2,paper_eq25_bias_m2,corrected_6sigma2_over_n_m2,linearized_mean_m2,linearized_stderr_m2,linearized_median_m2,linearized_p95_m2,linearized_bias_mean_m2,linearized_bias_median_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,mc_mean_m2,mc_median_m2,mc_centroid_rms_error_m,ratio_paper_over_linearized_mean,ratio_paper_over_exact_mean\n",
     );
-    let mut series: [Vec<(f64, f64)>; 5] = Default::default();
+    let mut series: [Vec<(f64, f64)>; 7] = Default::default();
     for n in (10..=50).step_by(5) {
-        let p = r.point("fig4 uniform", RoadModel::Uniform, n, FIG_SIGMA, FIG_HALF_WIDTH);
+        let p = r.point(
+            "fig4 uniform",
+            RoadModel::Uniform,
+            n,
+            FIG_SIGMA,
+            FIG_HALF_WIDTH,
+        );
         let s = summarise(&p.request, &p.draws);
         let paper_total = paper::eq25_26_uniform_total(FIG_HALF_WIDTH, FIG_SIGMA, n);
         let corrected = corrected_noise_term(FIG_SIGMA, n, 4.0 * std::f64::consts::PI.powi(2));
@@ -303,13 +320,19 @@ fn figure4(r: &Runner) -> Result<(), CliError> {
         if let Some(m) = mc.median {
             series[4].push((x, m));
         }
+        if let Some(m) = s.exact_m2.mean {
+            series[5].push((x, m));
+        }
+        if let Some(m) = mc.mean {
+            series[6].push((x, m));
+        }
     }
     let out = &r.args.out;
     write(&out.join("fig4_uniform.csv"), &csv)?;
-    let [a, b, c, d, e] = series;
+    let [a, b, c, d, e, f, g] = series;
     line_chart(
         &out.join("fig4_uniform.svg"),
-        "Fig. 4: uniform roads, sigma = 0.3 m, w = 2 m (medians; means in CSV)",
+        "Fig. 4: uniform roads, sigma = 0.3 m, w = 2 m",
         "N (vehicles)",
         "e^2 (m^2)",
         &[
@@ -318,13 +341,17 @@ fn figure4(r: &Runner) -> Result<(), CliError> {
             ("eq. 24 exact geometry (median)", c),
             ("exact estimator (median)", d),
             ("paper's MC integration (median)", e),
+            ("exact estimator (mean, uncapped)", f),
+            ("paper's MC integration (mean)", g),
         ],
     )
 }
 
 /// Log-spaced histogram bin edges from 1e-4 to 1e2 m², 10 per decade.
 fn log_bins() -> Vec<f64> {
-    (0..=60).map(|k| 10f64.powf(-4.0 + k as f64 / 10.0)).collect()
+    (0..=60)
+        .map(|k| 10f64.powf(-4.0 + k as f64 / 10.0))
+        .collect()
 }
 
 fn figure6(r: &Runner) -> Result<(), CliError> {
@@ -336,12 +363,27 @@ fn figure6(r: &Runner) -> Result<(), CliError> {
     );
     let mut series = Vec::new();
     for n in 10..=20 {
-        let p = r.point("fig6 histogram", RoadModel::Uniform, n, sigma, FIG_HALF_WIDTH);
+        let p = r.point(
+            "fig6 histogram",
+            RoadModel::Uniform,
+            n,
+            sigma,
+            FIG_HALF_WIDTH,
+        );
         let paper_total = paper::eq25_26_uniform_total(FIG_HALF_WIDTH, sigma, n);
         let columns: [(&str, Vec<f64>); 3] = [
-            ("linearized_eq24", p.draws.iter().filter_map(|d| d.linearized_m2).collect()),
-            ("exact_estimator", p.draws.iter().filter_map(|d| d.exact_m2).collect()),
-            ("mc_integration", p.mc_draws.iter().filter_map(|d| d.mc_m2).collect()),
+            (
+                "linearized_eq24",
+                p.draws.iter().filter_map(|d| d.linearized_m2).collect(),
+            ),
+            (
+                "exact_estimator",
+                p.draws.iter().filter_map(|d| d.exact_m2).collect(),
+            ),
+            (
+                "mc_integration",
+                p.mc_draws.iter().filter_map(|d| d.mc_m2).collect(),
+            ),
         ];
         for (name, values) in &columns {
             let s = Summary::of(values.iter().copied());
@@ -353,7 +395,11 @@ fn figure6(r: &Runner) -> Result<(), CliError> {
                 opt(s.median),
                 opt(s.p95),
                 s.count,
-                if *name == "mc_integration" { p.mc_draws.len() } else { p.draws.len() },
+                if *name == "mc_integration" {
+                    p.mc_draws.len()
+                } else {
+                    p.draws.len()
+                },
             )
             .map_err(failed)?;
             let mut counts = vec![0usize; edges.len() - 1];
@@ -445,7 +491,9 @@ fn optimality(r: &Runner) -> Result<(), CliError> {
             mean_rad: 0.0,
             kappa,
         };
-        let functionals = roads.functionals().ok_or_else(|| failed("no functionals"))?;
+        let functionals = roads
+            .functionals()
+            .ok_or_else(|| failed("no functionals"))?;
         let p = r.point(
             &format!("optimality kappa = {kappa}"),
             roads,

@@ -10,7 +10,6 @@
 use std::f64::consts::PI;
 use std::sync::OnceLock;
 
-
 /// Gauss–Legendre nodes per panel.
 pub const GL_ORDER: usize = 16;
 /// Panels over the integration interval.
@@ -53,7 +52,13 @@ fn default_rule() -> &'static [(f64, f64)] {
 }
 
 /// `∫_a^b f` by composite Gauss–Legendre with `panels` panels and the given rule.
-pub fn integrate(f: impl Fn(f64) -> f64, a: f64, b: f64, panels: usize, rule: &[(f64, f64)]) -> f64 {
+pub fn integrate(
+    f: impl Fn(f64) -> f64,
+    a: f64,
+    b: f64,
+    panels: usize,
+    rule: &[(f64, f64)],
+) -> f64 {
     let h = (b - a) / panels as f64;
     let mut total = 0.0;
     for p in 0..panels {
@@ -227,6 +232,23 @@ pub fn von_mises_functionals(kappa: f64) -> DensityFunctionals {
     }
 }
 
+/// Correct second-order Fourier form of `∫₀^{2π} p⁻² dθ` for
+/// `p = 1/(2π) + Σ_{m≠0} C_m e^{imθ}` (compare the printed eq. 37):
+/// with `p = (1 + 2πδ)/(2π)`, `1/p² = 4π²(1 − 4πδ + 12π²δ² + O(δ³))`, and
+/// `∫δ = 0`, `∫δ² = 4π Σ_{m≥1} |C_m|²`, so `∫ 1/p² = 8π³ + 192π⁵ Σ_{m≥1} |C_m|² + O(C³)`.
+/// The paper's eq. 36 has `−8π³δ + 16π⁴δ²` (should be `−16π³δ + 48π⁴δ²`) and eq. 37 has
+/// `32π⁵` (should be `192π⁵`, six times more). The conclusion (uniform is a local minimiser)
+/// survives: the coefficient is positive.
+pub fn fourier_integral_second_order(coefficient_moduli: &[f64]) -> f64 {
+    8.0 * PI.powi(3) + 192.0 * PI.powi(5) * coefficient_moduli.iter().map(|c| c * c).sum::<f64>()
+}
+
+/// Probability that N iid uniform normals lie in a closed half-circle, i.e. that Ω₀ is
+/// unbounded (Wendel 1962): `N / 2^{N−1}`.
+pub fn uniform_unbounded_probability(n: usize) -> f64 {
+    (n as f64 / 2f64.powi(n as i32 - 1)).min(1.0)
+}
+
 /// Corrected leading-order mean square error (m²) of the linearised eq. 24 for N iid road
 /// normals with a density `p` bounded away from 0, derived here (see the README section):
 ///
@@ -249,14 +271,18 @@ mod tests {
     fn erfc_matches_reference_values() {
         // Reference values from an independent implementation (CPython's math.erfc via Φ).
         let cases = [
-            (-3.0, 1.349_898_031_630_095_66e-3),
-            (-1.0, 1.586_552_539_314_570_74e-1),
-            (0.3, 6.179_114_221_889_525_64e-1),
-            (1.0, 8.413_447_460_685_429_26e-1),
-            (2.0, 9.772_498_680_518_207_91e-1),
+            (-3.0, 0.001_349_898_031_630_095_7),
+            (-1.0, 0.158_655_253_931_457_07),
+            (0.3, 0.617_911_422_188_952_6),
+            (1.0, 0.841_344_746_068_542_9),
+            (2.0, 0.977_249_868_051_820_8),
         ];
         for (z, phi) in cases {
-            assert!((normal_cdf(z) - phi).abs() < 2e-16, "{z}: {}", normal_cdf(z));
+            assert!(
+                (normal_cdf(z) - phi).abs() < 2e-16,
+                "{z}: {}",
+                normal_cdf(z)
+            );
         }
         // Continued-fraction branch: Φ(−5) = 2.866515718791946e−7, Φ(−8) = 6.220960574271819e−16.
         assert!((normal_cdf(-5.0) / 2.866_515_718_791_946e-7 - 1.0).abs() < 1e-13);
@@ -271,7 +297,11 @@ mod tests {
         let (m1, m2) = gaussian_max_moments(1, s);
         assert!(m1.abs() < 1e-14 && (m2 - s * s).abs() < 1e-14);
         let (m1, m2) = gaussian_max_moments(2, s);
-        assert!((m1 - s / PI.sqrt()).abs() < 1e-14, "{m1} {}", m1 - s / PI.sqrt());
+        assert!(
+            (m1 - s / PI.sqrt()).abs() < 1e-14,
+            "{m1} {}",
+            m1 - s / PI.sqrt()
+        );
         assert!((m2 - s * s).abs() < 1e-14);
         let (m1, m2) = gaussian_max_moments(3, s);
         assert!((m1 - 1.5 * s / PI.sqrt()).abs() < 1e-14);
@@ -282,7 +312,10 @@ mod tests {
     fn quadrature_is_converged_for_large_n() {
         let coarse = gaussian_max_moments(10_000, 1.0);
         let fine = gaussian_max_moments_with(10_000, 1.0, 4 * GL_PANELS, &gauss_legendre(24));
-        assert!((coarse.0 - fine.0).abs() < 1e-13 && (coarse.1 - fine.1).abs() < 1e-12, "{coarse:?} {fine:?}");
+        assert!(
+            (coarse.0 - fine.0).abs() < 1e-13 && (coarse.1 - fine.1).abs() < 1e-12,
+            "{coarse:?} {fine:?}"
+        );
     }
 
     #[test]
@@ -296,8 +329,13 @@ mod tests {
     fn von_mises_functionals_match_direct_quadrature() {
         let kappa = 1.7;
         let f = von_mises_functionals(kappa);
-        let i0 = integrate(|t| (kappa * t.cos()).exp(), 0.0, 2.0 * PI, 64, &gauss_legendre(16))
-            / (2.0 * PI);
+        let i0 = integrate(
+            |t| (kappa * t.cos()).exp(),
+            0.0,
+            2.0 * PI,
+            64,
+            &gauss_legendre(16),
+        ) / (2.0 * PI);
         let p = |t: f64| (kappa * t.cos()).exp() / (2.0 * PI * i0);
         let rule = gauss_legendre(16);
         let inv_p = integrate(|t| 1.0 / p(t), 0.0, 2.0 * PI, 64, &rule);
@@ -306,6 +344,23 @@ mod tests {
         assert!((f.integral_inv_p2 / inv_p2 - 1.0).abs() < 1e-12);
         let c1 = integrate(|t| p(t) * t.cos(), 0.0, 2.0 * PI, 64, &rule) / (2.0 * PI);
         assert!((f.fourier_moduli[0] - c1).abs() < 1e-13);
+    }
+
+    #[test]
+    fn fourier_second_order_matches_von_mises_at_small_kappa() {
+        for kappa in [0.02, 0.05, 0.1] {
+            let f = von_mises_functionals(kappa);
+            let excess = f.integral_inv_p2 - 8.0 * PI.powi(3);
+            let ours = fourier_integral_second_order(&f.fourier_moduli) - 8.0 * PI.powi(3);
+            let printed =
+                crate::theory::paper::eq37_fourier_integral(&f.fourier_moduli) - 8.0 * PI.powi(3);
+            // Agreement to O(κ⁴)/O(κ²) = O(κ²) relative.
+            assert!(
+                (ours / excess - 1.0).abs() < 2.0 * kappa * kappa,
+                "{kappa}: {ours} {excess}"
+            );
+            assert!((printed / excess - 1.0 / 6.0).abs() < 0.01);
+        }
     }
 
     #[test]

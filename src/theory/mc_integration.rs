@@ -64,8 +64,17 @@ mod tests {
             .zip(offsets)
             .enumerate()
             .map(|(i, (n, d))| {
-                Vehicle::new(i, [n[0] * d, n[1] * d], [0.0, 0.0], *n, 1.0, 0.0, false, &limits)
-                    .unwrap()
+                Vehicle::new(
+                    i,
+                    [n[0] * d, n[1] * d],
+                    [0.0, 0.0],
+                    *n,
+                    1.0,
+                    0.0,
+                    false,
+                    &limits,
+                )
+                .unwrap()
             })
             .collect();
         let c = mc_centroid(&vehicles, 2.0, 40_000, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();

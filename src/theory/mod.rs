@@ -27,7 +27,11 @@ pub use simulate::{
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TheoryError {
     #[error("n must be between {min} and {max}, got {value}")]
-    InvalidN { value: usize, min: usize, max: usize },
+    InvalidN {
+        value: usize,
+        min: usize,
+        max: usize,
+    },
     #[error("samples must be between 1 and {max}, got {value}")]
     TooManySamples { value: usize, max: usize },
     #[error("sigma must be a finite number in [0, {max}] m, got {value}")]

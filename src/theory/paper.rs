@@ -65,7 +65,7 @@ pub fn eq17_orthogonal_leading(sigma: f64, counts: [usize; 4]) -> Option<f64> {
     let mut sum = 0.0;
     for &n in &counts {
         let log_n = (n as f64).ln();
-        if !(log_n > 0.0) {
+        if log_n <= 0.0 {
             return None;
         }
         sum += 1.0 / log_n;
@@ -80,8 +80,11 @@ pub fn eq25_uniform_bias(half_width: f64, n: usize) -> f64 {
 }
 
 /// Eq. 26 as printed: `E_θ[tr(LᵀCᵀCL)/S₀²] = 3 Σ σ_i² / (2N²)` (m²); with equal σ this is
-/// `3σ²/(2N)`. (The appendix's eq. 37 middle line, with the appendix's own eq. 32, gives
-/// `3σ²/N` instead: the printed formula is internally inconsistent by a factor 2.)
+/// `3σ²/(2N)`, O(1/N). It is consistent with the appendix's eq. 37 middle line
+/// `Σ 2σ²(E[tan²(θ̃/2)] + E²[tan(θ̃/2)])/π²` under the paper's spacing law eq. 29
+/// (`E[tan²] ≈ π²/(2N²)`, `E[tan] ≈ π/(2N)`); with the true spacing law (mean 2π/N) both
+/// moments are four times larger and the term is `6σ²/N` (see
+/// [`super::exact::corrected_noise_term`]).
 pub fn eq26_uniform_noise(sigma: f64, n: usize) -> f64 {
     let n = n as f64;
     3.0 * n * sigma * sigma / (2.0 * n * n)
@@ -169,7 +172,8 @@ mod tests {
     fn eq30_times_eq32_gives_eq25() {
         // 4w²N/(9π²) × π²/(2N²) = 2w²/(9N): the paper is consistent with itself here.
         let (w, n) = (2.0, 37);
-        let via_30_32 = 4.0 * w * w * n as f64 / (9.0 * PI * PI) * eq32_half_spacing_second_moment(n);
+        let via_30_32 =
+            4.0 * w * w * n as f64 / (9.0 * PI * PI) * eq32_half_spacing_second_moment(n);
         assert!((via_30_32 - eq25_uniform_bias(w, n)).abs() < 1e-15);
     }
 

@@ -100,7 +100,9 @@ impl RoadModel {
             RoadModel::VonMises { mean_rad, kappa } => (0..n)
                 .map(|_| normal_of(sample_von_mises(*mean_rad, *kappa, rng)))
                 .collect(),
-            RoadModel::Angles { normals_rad } => normals_rad.iter().map(|&a| normal_of(a)).collect(),
+            RoadModel::Angles { normals_rad } => {
+                normals_rad.iter().map(|&a| normal_of(a)).collect()
+            }
         }
     }
 }

@@ -27,9 +27,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::exact::{
-    corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error,
-};
+use super::exact::{corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error};
 use super::mc_integration::mc_centroid;
 use super::{paper, sample_seed, RoadModel, TheoryError};
 use crate::estimator::{estimate_centroid, linearized_error, Status, Vehicle};
@@ -88,7 +86,11 @@ impl ExpectedErrorRequest {
                 });
             }
         }
-        let min_n = if matches!(self.roads, RoadModel::Orthogonal) { 4 } else { 1 };
+        let min_n = if matches!(self.roads, RoadModel::Orthogonal) {
+            4
+        } else {
+            1
+        };
         if self.n < min_n || self.n > limits.max_n {
             return Err(TheoryError::InvalidN {
                 value: self.n,
@@ -112,7 +114,9 @@ impl ExpectedErrorRequest {
                 max: MAX_LENGTH_M,
             });
         }
-        if !(self.half_width.is_finite() && self.half_width > 0.0 && self.half_width <= MAX_LENGTH_M)
+        if !(self.half_width.is_finite()
+            && self.half_width > 0.0
+            && self.half_width <= MAX_LENGTH_M)
         {
             return Err(TheoryError::InvalidHalfWidth {
                 value: self.half_width,
@@ -292,7 +296,12 @@ pub fn default_threads() -> usize {
 /// orthogonal → eq. 17 (needs ≥ 2 vehicles per direction); uniform → eqs. 25 + 26;
 /// von Mises → the theorem eq. 34–35 as printed for `e₀²` plus eq. 26 for the noise (the
 /// paper's only noise formula); explicit angles → `None`.
-pub fn paper_asymptotic_m2(roads: &RoadModel, n: usize, sigma: f64, half_width: f64) -> Option<f64> {
+pub fn paper_asymptotic_m2(
+    roads: &RoadModel,
+    n: usize,
+    sigma: f64,
+    half_width: f64,
+) -> Option<f64> {
     match roads {
         RoadModel::Orthogonal => paper::eq17_orthogonal_leading(sigma, orthogonal_counts(n)),
         RoadModel::Uniform => Some(paper::eq25_26_uniform_total(half_width, sigma, n)),
