@@ -391,3 +391,75 @@ fn unbounded_fraction_matches_wendel() {
     // Ω can only be more often unobservable than Ω₀ (same normals, plus possible emptiness).
     assert!(result.unobservable_fraction >= got);
 }
+
+fn von_mises_result(kappa: f64, samples: usize) -> cmm_accuracy::theory::ExpectedError {
+    let request = ExpectedErrorRequest {
+        roads: RoadModel::VonMises {
+            mean_rad: 0.0,
+            kappa,
+        },
+        n: 50,
+        sigma: 0.3,
+        half_width: 2.0,
+        samples,
+        seed: 2024,
+    };
+    expected_error(&request, &SimulationLimits::default(), 2).unwrap()
+}
+
+#[test]
+fn uniform_roads_minimise_the_exact_error_in_a_von_mises_family() {
+    // The section-5 claim, checked on the exact estimator (not the paper's functional).
+    let uniform = von_mises_result(0.0, 1500);
+    for kappa in [0.5, 1.0] {
+        let other = von_mises_result(kappa, 1500);
+        let (u, o) = (uniform.exact_m2, other.exact_m2);
+        let gap = o.mean.unwrap() - u.mean.unwrap();
+        let se = (u.stderr.unwrap().powi(2) + o.stderr.unwrap().powi(2)).sqrt();
+        assert!(gap > 2.0 * se, "kappa {kappa}: gap {gap} se {se}");
+        assert!(o.median.unwrap() > u.median.unwrap());
+    }
+}
+
+/// Long run: `cargo test --test theory_exact -- --ignored optimality_fine_grid`.
+#[test]
+#[ignore]
+fn optimality_fine_grid() {
+    let uniform = von_mises_result(0.0, 40_000);
+    for kappa in [0.1, 0.25, 0.5] {
+        let other = von_mises_result(kappa, 40_000);
+        let (u, o) = (uniform.exact_m2, other.exact_m2);
+        assert!(o.median.unwrap() > u.median.unwrap(), "kappa {kappa}");
+        assert!(o.mean.unwrap() > u.mean.unwrap(), "kappa {kappa}");
+    }
+}
+
+#[test]
+fn linearised_error_follows_6_sigma2_over_n_not_eqs_25_26() {
+    // Corrected leading order 6σ²/N (exact spacing law, bias O(N⁻⁵)) against eq. 24 with exact
+    // geometry, at N = 50 where the heavy tail is negligible (P(unbounded) = 50/2⁴⁹).
+    let (n, sigma, w) = (50, 0.3, 2.0);
+    let request = ExpectedErrorRequest {
+        roads: RoadModel::Uniform,
+        n,
+        sigma,
+        half_width: w,
+        samples: 2000,
+        seed: 4,
+    };
+    let result = expected_error(&request, &SimulationLimits::default(), 2).unwrap();
+    let lin = result.linearized_m2.mean.unwrap();
+    let corrected = 6.0 * sigma * sigma / n as f64;
+    assert!((lin / corrected - 1.0).abs() < 0.05, "{lin} vs {corrected}");
+    assert_eq!(
+        result
+            .corrected_asymptotic_m2
+            .map(|c| (c / corrected - 1.0).abs() < 1e-12),
+        Some(true)
+    );
+    // The bias term is two orders of magnitude below eq. 25's 2w²/(9N).
+    let bias = result.linearized_bias_m2.mean.unwrap();
+    assert!(bias < 0.01 * 2.0 * w * w / (9.0 * n as f64), "{bias}");
+    let paper = result.paper_asymptotic_m2.unwrap();
+    assert!(paper / lin > 1.5);
+}

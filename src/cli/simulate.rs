@@ -132,6 +132,23 @@ fn mc_columns(point: &Point) -> (Summary, Option<f64>) {
     (summary, errors.mean.map(f64::sqrt))
 }
 
+/// CSV header columns `{prefix}_mean_m2,…_stderr_m2,…_median_m2,…_p95_m2,…_count`.
+fn summary_header(prefix: &str) -> String {
+    format!("{prefix}_mean_m2,{prefix}_stderr_m2,{prefix}_median_m2,{prefix}_p95_m2,{prefix}_count")
+}
+
+/// CSV columns of a [`Summary`], in the order of [`summary_header`].
+fn summary_cols(s: &Summary) -> String {
+    format!(
+        "{},{},{},{},{}",
+        opt(s.mean),
+        opt(s.stderr),
+        opt(s.median),
+        opt(s.p95),
+        s.count
+    )
+}
+
 fn write(path: &Path, text: &str) -> Result<(), CliError> {
     std::fs::write(path, text)?;
     eprintln!("wrote {}", path.display());
@@ -203,8 +220,10 @@ const FIG_SIGMA: f64 = 0.3;
 const FIG_HALF_WIDTH: f64 = 2.0;
 
 fn figure3(r: &Runner) -> Result<(), CliError> {
-    let mut csv = String::from(
-        "n,paper_eq17_m2,paper_eq16_m2,quadrature_exact_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,mc_mean_m2,mc_stderr_m2,mc_centroid_rms_error_m,ratio_eq17_over_exact\n",
+    let mut csv = format!(
+        "n,paper_eq17_m2,paper_eq16_m2,quadrature_exact_m2,{},unobservable_fraction,{},mc_centroid_rms_error_m,ratio_eq17_over_quadrature\n",
+        summary_header("exact"),
+        summary_header("mc"),
     );
     let mut series: [Vec<(f64, f64)>; 4] = Default::default();
     for n in (12..=48).step_by(4) {
@@ -223,17 +242,12 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
         let (mc, mc_rms) = mc_columns(&p);
         writeln!(
             csv,
-            "{n},{},{},{:.6e},{},{},{},{},{:.6},{},{},{},{}",
+            "{n},{},{},{quad:.6e},{},{:.6},{},{},{}",
             opt(eq17),
             opt(eq16),
-            quad,
-            opt(s.exact_m2.mean),
-            opt(s.exact_m2.stderr),
-            opt(s.exact_m2.median),
-            opt(s.exact_m2.p95),
+            summary_cols(&s.exact_m2),
             s.unobservable_fraction,
-            opt(mc.mean),
-            opt(mc.stderr),
+            summary_cols(&mc),
             opt(mc_rms),
             opt(eq17.map(|e| e / quad)),
         )
@@ -268,8 +282,12 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
 }
 
 fn figure4(r: &Runner) -> Result<(), CliError> {
-    let mut csv = String::from(
-        "n,paper_eq25_26_m2,paper_eq25_bias_m2,corrected_6sigma2_over_n_m2,linearized_mean_m2,linearized_stderr_m2,linearized_median_m2,linearized_p95_m2,linearized_bias_mean_m2,linearized_bias_median_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,mc_mean_m2,mc_median_m2,mc_centroid_rms_error_m,ratio_paper_over_linearized_mean,ratio_paper_over_exact_mean\n",
+    let mut csv = format!(
+        "n,paper_eq25_26_m2,paper_eq25_bias_m2,corrected_6sigma2_over_n_m2,{},{},{},unobservable_fraction,linearized_unbounded_fraction,{},mc_centroid_rms_error_m,ratio_paper_over_linearized_mean,ratio_paper_over_exact_mean,ratio_paper_over_exact_median\n",
+        summary_header("linearized"),
+        summary_header("linearized_bias"),
+        summary_header("exact"),
+        summary_header("mc"),
     );
     let mut series: [Vec<(f64, f64)>; 7] = Default::default();
     for n in (10..=50).step_by(5) {
@@ -286,26 +304,18 @@ fn figure4(r: &Runner) -> Result<(), CliError> {
         let (mc, mc_rms) = mc_columns(&p);
         writeln!(
             csv,
-            "{n},{:.6e},{:.6e},{:.6e},{},{},{},{},{},{},{},{},{},{},{:.6},{},{},{},{},{}",
-            paper_total,
+            "{n},{paper_total:.6e},{:.6e},{corrected:.6e},{},{},{},{:.6},{:.6},{},{},{},{},{}",
             paper::eq25_uniform_bias(FIG_HALF_WIDTH, n),
-            corrected,
-            opt(s.linearized_m2.mean),
-            opt(s.linearized_m2.stderr),
-            opt(s.linearized_m2.median),
-            opt(s.linearized_m2.p95),
-            opt(s.linearized_bias_m2.mean),
-            opt(s.linearized_bias_m2.median),
-            opt(s.exact_m2.mean),
-            opt(s.exact_m2.stderr),
-            opt(s.exact_m2.median),
-            opt(s.exact_m2.p95),
+            summary_cols(&s.linearized_m2),
+            summary_cols(&s.linearized_bias_m2),
+            summary_cols(&s.exact_m2),
             s.unobservable_fraction,
-            opt(mc.mean),
-            opt(mc.median),
+            s.linearized_unbounded_fraction,
+            summary_cols(&mc),
             opt(mc_rms),
             opt(s.linearized_m2.mean.map(|m| paper_total / m)),
             opt(s.exact_m2.mean.map(|m| paper_total / m)),
+            opt(s.exact_m2.median.map(|m| paper_total / m)),
         )
         .map_err(failed)?;
         let x = n as f64;
@@ -482,8 +492,11 @@ pub const OPTIMALITY_N: usize = 50;
 
 fn optimality(r: &Runner) -> Result<(), CliError> {
     let n = OPTIMALITY_N;
-    let mut csv = String::from(
-        "kappa,paper_theorem_e0_m2,paper_theorem_plus_eq26_m2,corrected_m2,linearized_mean_m2,linearized_stderr_m2,linearized_median_m2,exact_mean_m2,exact_stderr_m2,exact_median_m2,exact_p95_m2,unobservable_fraction,linearized_unbounded_fraction,mc_mean_m2,mc_median_m2\n",
+    let mut csv = format!(
+        "kappa,paper_theorem_e0_m2,paper_theorem_plus_eq26_m2,corrected_m2,{},{},unobservable_fraction,linearized_unbounded_fraction,{}\n",
+        summary_header("linearized"),
+        summary_header("exact"),
+        summary_header("mc"),
     );
     let mut series: [Vec<(f64, f64)>; 5] = Default::default();
     for kappa in OPTIMALITY_KAPPAS {
@@ -508,19 +521,13 @@ fn optimality(r: &Runner) -> Result<(), CliError> {
         let (mc, _) = mc_columns(&p);
         writeln!(
             csv,
-            "{kappa},{theorem:.6e},{},{corrected:.6e},{},{},{},{},{},{},{},{:.6},{:.6},{},{}",
+            "{kappa},{theorem:.6e},{},{corrected:.6e},{},{},{:.6},{:.6},{}",
             opt(paper_total),
-            opt(s.linearized_m2.mean),
-            opt(s.linearized_m2.stderr),
-            opt(s.linearized_m2.median),
-            opt(s.exact_m2.mean),
-            opt(s.exact_m2.stderr),
-            opt(s.exact_m2.median),
-            opt(s.exact_m2.p95),
+            summary_cols(&s.linearized_m2),
+            summary_cols(&s.exact_m2),
             s.unobservable_fraction,
             s.linearized_unbounded_fraction,
-            opt(mc.mean),
-            opt(mc.median),
+            summary_cols(&mc),
         )
         .map_err(failed)?;
         if let Some(v) = paper_total {
