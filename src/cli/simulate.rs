@@ -132,6 +132,13 @@ fn mc_columns(point: &Point) -> (Summary, Option<f64>) {
     (summary, errors.mean.map(f64::sqrt))
 }
 
+/// Appends `(x, y)` to a plot series when `y` is defined.
+fn push_point(series: &mut Vec<(f64, f64)>, x: f64, y: Option<f64>) {
+    if let Some(y) = y {
+        series.push((x, y));
+    }
+}
+
 /// CSV header columns `{prefix}_mean_m2,…_stderr_m2,…_median_m2,…_p95_m2,…_count`.
 fn summary_header(prefix: &str) -> String {
     format!("{prefix}_mean_m2,{prefix}_stderr_m2,{prefix}_median_m2,{prefix}_p95_m2,{prefix}_count")
@@ -253,16 +260,10 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
         )
         .map_err(failed)?;
         let x = n as f64;
-        if let Some(e) = eq17 {
-            series[0].push((x, e));
-        }
+        push_point(&mut series[0], x, eq17);
         series[1].push((x, quad));
-        if let Some(m) = s.exact_m2.mean {
-            series[2].push((x, m));
-        }
-        if let Some(m) = mc.mean {
-            series[3].push((x, m));
-        }
+        push_point(&mut series[2], x, s.exact_m2.mean);
+        push_point(&mut series[3], x, mc.mean);
     }
     let out = &r.args.out;
     write(&out.join("fig3_orthogonal.csv"), &csv)?;
@@ -321,21 +322,11 @@ fn figure4(r: &Runner) -> Result<(), CliError> {
         let x = n as f64;
         series[0].push((x, paper_total));
         series[1].push((x, corrected));
-        if let Some(m) = s.linearized_m2.median {
-            series[2].push((x, m));
-        }
-        if let Some(m) = s.exact_m2.median {
-            series[3].push((x, m));
-        }
-        if let Some(m) = mc.median {
-            series[4].push((x, m));
-        }
-        if let Some(m) = s.exact_m2.mean {
-            series[5].push((x, m));
-        }
-        if let Some(m) = mc.mean {
-            series[6].push((x, m));
-        }
+        push_point(&mut series[2], x, s.linearized_m2.median);
+        push_point(&mut series[3], x, s.exact_m2.median);
+        push_point(&mut series[4], x, mc.median);
+        push_point(&mut series[5], x, s.exact_m2.mean);
+        push_point(&mut series[6], x, mc.mean);
     }
     let out = &r.args.out;
     write(&out.join("fig4_uniform.csv"), &csv)?;
@@ -530,19 +521,11 @@ fn optimality(r: &Runner) -> Result<(), CliError> {
             summary_cols(&mc),
         )
         .map_err(failed)?;
-        if let Some(v) = paper_total {
-            series[0].push((kappa, v));
-        }
+        push_point(&mut series[0], kappa, paper_total);
         series[1].push((kappa, corrected));
-        if let Some(v) = s.linearized_m2.mean {
-            series[2].push((kappa, v));
-        }
-        if let Some(v) = s.exact_m2.mean {
-            series[3].push((kappa, v));
-        }
-        if let Some(v) = mc.mean {
-            series[4].push((kappa, v));
-        }
+        push_point(&mut series[2], kappa, s.linearized_m2.mean);
+        push_point(&mut series[3], kappa, s.exact_m2.mean);
+        push_point(&mut series[4], kappa, mc.mean);
     }
     let out = &r.args.out;
     write(&out.join("optimality_von_mises.csv"), &csv)?;
