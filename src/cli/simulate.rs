@@ -2,7 +2,7 @@
 //! optimality check of section 5) as CSV plus SVG, each with the paper's formula, the exact
 //! result and the paper's MC-integration baseline side by side. Progress goes to stderr.
 //!
-//! Outputs in `--out`: `fig3_orthogonal.{csv,svg}`, `fig4_uniform.{csv,svg}`,
+//! Outputs in `--out`: `fig3_orthogonal.{csv,svg}`, `fig3_large_n.csv` (quadrature only), `fig4_uniform.{csv,svg}`,
 //! `fig6_histogram.csv`, `fig6_summary.csv`, `fig6_histogram.svg`,
 //! `optimality_von_mises.{csv,svg}`.
 
@@ -267,6 +267,7 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
     }
     let out = &r.args.out;
     write(&out.join("fig3_orthogonal.csv"), &csv)?;
+    write(&out.join("fig3_large_n.csv"), &orthogonal_large_n_table()?)?;
     let [a, b, c, d] = series;
     line_chart(
         &out.join("fig3_orthogonal.svg"),
@@ -280,6 +281,35 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
             ("paper's MC integration", d),
         ],
     )
+}
+
+/// Sampling-free table for orthogonal roads up to N = 4·10⁶ (σ = 0.3 m): eq. 17 and eq. 16
+/// against the quadrature of eq. 12, and the Gumbel constants of eq. 15 (per direction, σ = 1)
+/// against the exact mean and variance of the maximum.
+fn orthogonal_large_n_table() -> Result<String, CliError> {
+    let mut csv = String::from(
+        "n,paper_eq17_m2,paper_eq16_m2,quadrature_exact_m2,ratio_eq17_over_quadrature,max_mean_exact_over_sigma,max_mean_eq15_mu_plus_gamma_beta,max_var_exact_over_sigma2,max_var_gumbel_pi2_beta2_over_6\n",
+    );
+    for n in [12usize, 48, 400, 4_000, 40_000, 400_000, 4_000_000] {
+        let counts = orthogonal_counts(n);
+        let quad = orthogonal_expected_square_error(FIG_SIGMA, counts);
+        let eq17 = paper::eq17_orthogonal_leading(FIG_SIGMA, counts);
+        let (m1, m2) = crate::theory::exact::gaussian_max_moments(counts[0], 1.0);
+        let mu = paper::eq15_gumbel_location(1.0, counts[0]);
+        let beta = paper::eq15_gumbel_scale(1.0, counts[0]);
+        writeln!(
+            csv,
+            "{n},{},{},{quad:.6e},{},{m1:.6},{},{:.6},{}",
+            opt(eq17),
+            opt(paper::eq16_orthogonal_gumbel(FIG_SIGMA, counts)),
+            opt(eq17.map(|e| e / quad)),
+            opt(mu.zip(beta).map(|(m, b)| m + paper::EULER_GAMMA * b)),
+            m2 - m1 * m1,
+            opt(beta.map(|b| std::f64::consts::PI.powi(2) * b * b / 6.0)),
+        )
+        .map_err(failed)?;
+    }
+    Ok(csv)
 }
 
 fn figure4(r: &Runner) -> Result<(), CliError> {
