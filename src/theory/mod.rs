@@ -9,6 +9,14 @@
 //!   summaries.
 //! - [`mc_integration`]: the paper's own numerical method (section 4) as a baseline.
 //!
+//! Findings (details, numbers and reproducing commands in the README section of issue 3):
+//! eq. 17 is within 4 % of the exact E[e²] for N ≥ 40 but converges only like 1/log N;
+//! the spacing law eq. 29 and the exponential law eq. 32–33 are the wrong laws (4× low second
+//! moments); eq. 30 drops cross terms that cancel the diagonal, so the true E[e₀²] is
+//! O(w²/N⁵), not 2w²/(9N); eq. 26 is 4× low (true leading order 6σ²/N); eq. 34 drops a factor
+//! 1/π and eq. 37's coefficient should be 192π⁵, not 32π⁵. The uniform density is still the
+//! optimum, globally, through `∫ dθ/p` rather than `∫ dθ/p²`.
+//!
 //! Frames and units: metres, local east/north; a road normal's angle is in degrees clockwise
 //! from north at the API and radians internally (normal = (sin a, cos a)).
 
