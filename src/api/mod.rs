@@ -14,6 +14,7 @@ pub mod json;
 pub mod openapi;
 pub mod pool;
 pub mod state;
+pub mod theory;
 
 use std::time::Duration;
 
@@ -41,6 +42,7 @@ pub fn router(state: AppState) -> Router {
         .merge(health::routes())
         .merge(estimate::routes())
         .merge(openapi::routes())
+        .merge(theory::routes())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limits.max_body_bytes))
