@@ -8,6 +8,8 @@
 //! `n_i·τ < w_i + d_i`.
 
 pub mod centroid;
+pub mod particle;
+pub mod study;
 pub mod vehicle;
 pub mod weighted;
 
@@ -52,6 +54,14 @@ pub enum EstimatorError {
         value: f64,
         limit: f64,
     },
+    #[error("prior.{field} must be a finite number (std_m > 0 m), got {value}")]
+    InvalidPrior { field: &'static str, value: f64 },
+    #[error("outlier probability{} must be in [0, 1), got {value}", match index { Some(i) => format!(" of vehicle {i}"), None => String::new() })]
+    InvalidOutlierProbability { index: Option<usize>, value: f64 },
+    #[error("{count} per-vehicle outlier probabilities were given for {vehicles} vehicles")]
+    OutlierOverrideCount { count: usize, vehicles: usize },
+    #[error("particle baseline: {field} is invalid, got {value}")]
+    InvalidParticleSettings { field: &'static str, value: f64 },
 }
 
 impl EstimatorError {
@@ -65,6 +75,10 @@ impl EstimatorError {
             EstimatorError::NonPositiveHalfWidth { .. } => "invalid_half_width",
             EstimatorError::NegativeSigma { .. } => "invalid_sigma",
             EstimatorError::OutOfRange { .. } => "out_of_range",
+            EstimatorError::InvalidPrior { .. } => "invalid_prior",
+            EstimatorError::InvalidOutlierProbability { .. }
+            | EstimatorError::OutlierOverrideCount { .. } => "invalid_outlier_probability",
+            EstimatorError::InvalidParticleSettings { .. } => "invalid_particle_settings",
         }
     }
 }
