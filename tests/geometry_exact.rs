@@ -147,12 +147,13 @@ fn brute_force(
     (area, moment / area)
 }
 
-#[test]
-fn random_polygons_match_brute_force_grid_integration() {
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let mut checked = 0;
-    while checked < 20 {
-        let n = rng.random_range(3..9);
+/// Random half-planes (uniform directions, offsets 0.5..3) drawn until they bound a polygon.
+fn random_bounded(
+    rng: &mut ChaCha8Rng,
+    count: std::ops::Range<usize>,
+) -> (Vec<HalfPlane>, ConvexPolygon) {
+    loop {
+        let n = rng.random_range(count.clone());
         let planes: Vec<HalfPlane> = (0..n)
             .map(|k| {
                 hp(
@@ -162,9 +163,17 @@ fn random_polygons_match_brute_force_grid_integration() {
                 )
             })
             .collect();
-        let Intersection::Bounded(p) = intersect_half_planes(&planes) else {
-            continue;
-        };
+        if let Intersection::Bounded(p) = intersect_half_planes(&planes) {
+            return (planes, p);
+        }
+    }
+}
+
+#[test]
+fn random_polygons_match_brute_force_grid_integration() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for _ in 0..20 {
+        let (planes, p) = random_bounded(&mut rng, 3..9);
         let lo = p
             .vertices
             .iter()
@@ -189,28 +198,15 @@ fn random_polygons_match_brute_force_grid_integration() {
                 assert!(h.normal.dot(v) <= h.offset + 1e-9);
             }
         }
-        checked += 1;
     }
 }
 
 #[test]
 fn jacobian_matches_central_finite_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(17);
-    let mut checked = 0;
-    while checked < 200 {
-        let n = rng.random_range(3..30);
-        let planes: Vec<HalfPlane> = (0..n)
-            .map(|k| {
-                hp(
-                    rng.random_range(0.0..2.0 * PI),
-                    rng.random_range(0.5..3.0),
-                    k,
-                )
-            })
-            .collect();
-        let Intersection::Bounded(p) = intersect_half_planes(&planes) else {
-            continue;
-        };
+    for _ in 0..200 {
+        let (planes, p) = random_bounded(&mut rng, 3..30);
+        let n = planes.len();
         let analytic = p.centroid_offset_jacobian();
         let h = 1e-6;
         for k in 0..n {
@@ -229,7 +225,6 @@ fn jacobian_matches_central_finite_differences() {
                 "constraint {k}: fd {fd:?} vs exact {exact:?}"
             );
         }
-        checked += 1;
     }
 }
 
