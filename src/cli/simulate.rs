@@ -610,6 +610,9 @@ pub fn run(args: SimulateArgs) -> Result<(), CliError> {
     if figure == Figure::Fig5 {
         figure5_hook(&runner.args.out)?;
     }
+    if all {
+        eprintln!("Fig. 5 skipped: it needs the weighted estimator (issue 4), see figure5_hook");
+    }
     if all || figure == Figure::Fig6 {
         figure6(&runner)?;
     }
