@@ -579,7 +579,7 @@ fn optimality(r: &Runner) -> Result<(), CliError> {
 /// weighted-estimator helper adds the figure by calling
 /// `crate::estimator::weighted::estimate_weighted` on vehicles from
 /// [`crate::theory::simulate::draw_vehicles`] for orthogonal and uniform roads, N = 10..50,
-/// σ = 1 m, and writing `fig5_weighted.{csv,svg}` with [`line_chart`]-style output.
+/// σ = 1 m, and writing `fig5_weighted.{csv,svg}` with the same `line_chart` helper.
 pub fn figure5_hook(_out: &Path) -> Result<(), CliError> {
     Err(CliError::Failed(
         "Fig. 5 needs the weighted estimator (issue 4); it is not implemented in `simulate` yet"
