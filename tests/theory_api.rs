@@ -109,7 +109,15 @@ async fn bad_input_gives_error_codes() {
         ),
         (
             json!({"roads": {"kind": "spiral"}, "n": 10, "sigma": 0.3}),
-            "invalid_json",
+            "invalid_request",
+        ),
+        (
+            json!({"roads": {"kind": "uniform"}, "n": 10}),
+            "missing_field",
+        ),
+        (
+            json!({"roads": {"kind": "uniform"}, "n": 10, "sigma": 0.3, "extra": 1}),
+            "unknown_field",
         ),
     ];
     for (body, code) in cases {
@@ -119,5 +127,5 @@ async fn bad_input_gives_error_codes() {
     }
     let (status, v) = post("{not json".into()).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
-    assert_eq!(v["error"]["code"], "invalid_json");
+    assert_eq!(v["error"]["code"], "malformed_json");
 }

@@ -2,7 +2,6 @@
 //! noise σ and half-width w (a design tool: "how many vehicles at this road diversity?").
 //! Thin handler: parse, validate, run [`crate::theory::expected_error`] on the compute pool.
 
-use axum::extract::rejection::JsonRejection;
 use axum::extract::State;
 use axum::routing::post;
 use axum::{Json, Router};
@@ -10,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::error::{ApiError, ErrorBody};
+use super::json::ApiJson;
 use super::state::AppState;
 use crate::theory::simulate::{default_threads, SimulationLimits};
 use crate::theory::{expected_error, ExpectedError, ExpectedErrorRequest, RoadModel, Summary};
@@ -164,16 +164,16 @@ fn to_request(input: ExpectedErrorInput) -> Result<ExpectedErrorRequest, ApiErro
     request_body = ExpectedErrorInput,
     responses(
         (status = 200, description = "Expected error summaries", body = ExpectedErrorOutput),
-        (status = 400, description = "Malformed JSON (`invalid_json`)", body = ErrorBody),
-        (status = 422, description = "Invalid values (`invalid_n`, `too_many_samples`, `invalid_sigma`, `invalid_half_width`, `invalid_roads`)", body = ErrorBody),
+        (status = 400, description = "Malformed JSON (`malformed_json`)", body = ErrorBody),
+        (status = 415, description = "Not JSON (`unsupported_media_type`)", body = ErrorBody),
+        (status = 422, description = "Invalid values (`invalid_n`, `too_many_samples`, `invalid_sigma`, `invalid_half_width`, `invalid_roads`) or schema errors (`unknown_field`, `missing_field`, `invalid_type`, `invalid_request`)", body = ErrorBody),
         (status = 503, description = "Compute pool saturated (`overloaded`)", body = ErrorBody),
     )
 )]
 pub async fn expected_error_handler(
     State(state): State<AppState>,
-    body: Result<Json<ExpectedErrorInput>, JsonRejection>,
+    ApiJson(input): ApiJson<ExpectedErrorInput>,
 ) -> Result<Json<ExpectedErrorOutput>, ApiError> {
-    let Json(input) = body.map_err(|e| ApiError::bad_request("invalid_json", e.body_text()))?;
     let request = to_request(input)?;
     let limits = SimulationLimits::default();
     request.validate(&limits)?;
