@@ -13,6 +13,9 @@
 //!
 //! The HTTP service lives in [`api`] only; [`cli`] holds the command-line front end.
 
+// `!(x > 0.0)` is the deliberate NaN-rejecting form throughout the numeric code.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod api;
 pub mod cli;
 pub mod estimator;
