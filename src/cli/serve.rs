@@ -79,6 +79,7 @@ pub fn init_logging(format: LogFormat) {
         LogFormat::Json => builder
             .json()
             .flatten_event(true)
+            .with_span_list(false)
             .with_current_span(true)
             .try_init(),
     };
