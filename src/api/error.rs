@@ -98,3 +98,9 @@ impl From<crate::geodesy::GeodesyError> for ApiError {
         ApiError::unprocessable(err.code(), err.to_string())
     }
 }
+
+impl From<crate::theory::TheoryError> for ApiError {
+    fn from(err: crate::theory::TheoryError) -> Self {
+        ApiError::unprocessable(err.code(), err.to_string())
+    }
+}

@@ -36,8 +36,7 @@ pub struct ApiDoc;
 pub fn openapi() -> utoipa::openapi::OpenApi {
     #[allow(unused_mut)]
     let mut doc = ApiDoc::openapi();
-    // Other modules add one line each here, e.g.:
-    // doc.merge(super::accuracy::AccuracyApi::openapi());
+    doc.merge(super::theory::TheoryApi::openapi());
     doc
 }
 
