@@ -233,9 +233,10 @@ async fn wgs84_zero_correction_returns_the_input() {
     }
 }
 
-/// `weighted` passes validation and reaches the estimator; its numbers are issue 4's tests.
+/// `weighted` passes validation and reaches the estimator (its numbers are tested by the
+/// weighted estimator's own tests; here only the response shape).
 #[tokio::test]
-async fn weighted_request_reaches_the_estimator_without_killing_the_service() {
+async fn weighted_request_gets_the_weighted_response_shape() {
     let app = app();
     let mut body = square_request(1.0, [0.0; 4], 0.3);
     body["method"] = json!("weighted");
@@ -243,16 +244,18 @@ async fn weighted_request_reaches_the_estimator_without_killing_the_service() {
     body["outlier_probability"] = json!(0.05);
     body["vehicles"][0]["outlier_probability"] = json!(0.2);
     let reply = estimate(&app, body.to_string()).await;
-    // 200 once issue 4 is merged; 500 `internal` while its body is still a stub.
-    assert!(
-        reply.status == StatusCode::OK || reply.json["error"]["code"] == "internal",
-        "{}",
-        reply.text
-    );
-    if reply.status == StatusCode::OK {
-        assert_eq!(reply.json["method"], "weighted");
-        assert!(reply.json["feasible"].is_boolean());
-        assert!(reply.json["per_vehicle"][0]["outlier_probability"].is_number());
+    assert_eq!(reply.status, StatusCode::OK, "{}", reply.text);
+    let r = &reply.json;
+    assert_eq!(r["method"], "weighted");
+    assert_eq!(r["status"], "ok");
+    assert_eq!(r["feasible"], true);
+    assert!(r["common_error"][0].is_number() && r["covariance"][1][1].is_number());
+    assert_eq!(r["area_m2"], Value::Null);
+    assert_eq!(r["corrected"].as_array().unwrap().len(), 4);
+    for v in r["per_vehicle"].as_array().unwrap() {
+        let p = v["outlier_probability"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&p), "{p}");
+        assert_eq!(v["jacobian"], Value::Null);
     }
     assert_still_fine(&app).await;
 }

@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use axum::body::Body;
 use axum::http::{HeaderMap, Method, Request, StatusCode};
@@ -23,10 +23,19 @@ pub fn limits(max_vehicles: usize, max_body_bytes: usize, request_timeout_ms: u6
     }
 }
 
+/// The embedded traffic service, built once per test binary.
+pub fn traffic() -> Arc<AccuracyService> {
+    static TRAFFIC: OnceLock<Arc<AccuracyService>> = OnceLock::new();
+    TRAFFIC
+        .get_or_init(|| {
+            Arc::new(AccuracyService::embedded_default().expect("embedded traffic distribution"))
+        })
+        .clone()
+}
+
 /// State with a loaded traffic service and a pool of the given capacity.
 pub fn state(limits: Limits, pool_capacity: usize) -> AppState {
-    let traffic = AccuracyService::embedded_default().expect("embedded traffic distribution");
-    AppState::new(limits, pool_capacity, Some(Arc::new(traffic)))
+    AppState::new(limits, pool_capacity, Some(traffic()))
 }
 
 /// The router with default limits.
