@@ -102,13 +102,25 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
 }
 
 /// Deserialises a JSON body, mapping every failure to an [`ApiError`] (see the module docs).
+///
+/// The fast path parses without tracking the JSON path; only a failed body is parsed again
+/// with path tracking, to name the offending field in the message.
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    match serde_json::from_slice(bytes) {
+        Ok(value) => Ok(value),
+        Err(plain) => Err(parse_with_path::<T>(bytes)
+            .err()
+            .unwrap_or_else(|| classify(String::new(), plain))),
+    }
+}
+
+fn parse_with_path<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     let mut deserializer = serde_json::Deserializer::from_slice(bytes);
     let value = serde_path_to_error::deserialize(&mut deserializer)
         .map_err(|err| classify(err.path().to_string(), err.into_inner()))?;
     deserializer
         .end()
-        .map_err(|err| classify(".".to_string(), err))?;
+        .map_err(|err| classify(String::new(), err))?;
     Ok(value)
 }
 
