@@ -238,7 +238,7 @@ async fn body_over_the_configured_limit_is_413() {
 #[tokio::test]
 async fn unknown_method_lists_the_valid_ones() {
     let mut body = one_vehicle(json!({}));
-    body["method"] = json!("particle");
+    body["method"] = json!("kalman");
     let reply = expect(
         body.to_string(),
         StatusCode::UNPROCESSABLE_ENTITY,
@@ -487,4 +487,33 @@ async fn request_ids_are_echoed_or_generated() {
     // Errors carry it too.
     let reply = estimate(&app, "{").await;
     assert!(reply.headers.contains_key("x-request-id"));
+}
+
+#[tokio::test]
+async fn particle_settings_are_validated() {
+    for settings in [
+        json!({"particles": 0}),
+        json!({"particles": 1_000_000}),
+        json!({"half_width_m": -1.0}),
+        json!({"half_width_m": 0.0}),
+        json!({"center": [1e300, 0.0]}),
+    ] {
+        let mut body = square_request(1.0, [0.0; 4], 0.3);
+        body["method"] = json!("particle");
+        body["particle"] = settings;
+        expect(
+            body.to_string(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_particle_settings",
+        )
+        .await;
+    }
+    let mut body = square_request(1.0, [0.0; 4], 0.3);
+    body["particle"] = json!({"particles": 10});
+    expect(
+        body.to_string(),
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "field_not_applicable",
+    )
+    .await;
 }

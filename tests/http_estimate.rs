@@ -391,3 +391,29 @@ proptest! {
         }
     }
 }
+
+/// The particle baseline on the square with a tiny sigma: weights are 1 inside Ω and vanish
+/// within a few sigma outside. Ω = (−0.6, 1.2) × (−0.7, 0.1) lies inside the box centred on
+/// its centroid (0.3, −0.3), so the weighted mean is that centroid up to Monte Carlo error
+/// (≈ 0.5 m / sqrt(25 000 particles inside) ≈ 0.003 m); equal seeds give equal answers.
+#[tokio::test]
+async fn particle_method_approaches_the_centroid_and_is_reproducible() {
+    let app = app();
+    let mut body = square_request(1.0, [0.4, -0.2, 0.3, 0.9], 0.01);
+    body["method"] = json!("particle");
+    body["particle"] =
+        json!({"particles": 100_000, "center": [0.3, -0.3], "half_width_m": 1.2, "seed": 3});
+    let first = estimate(&app, body.to_string()).await;
+    assert_eq!(first.status, StatusCode::OK, "{}", first.text);
+    assert_eq!(first.json["method"], "particle");
+    assert_eq!(first.json["feasible"], true);
+    approx(&first.json["common_error"][0], 0.3, 0.02);
+    approx(&first.json["common_error"][1], -0.3, 0.02);
+    let ess = first.json["effective_sample_size"].as_f64().unwrap();
+    assert!(ess > 15_000.0 && ess < 40_000.0, "{ess}");
+    let second = estimate(&app, body.to_string()).await;
+    assert_eq!(first.json["common_error"], second.json["common_error"]);
+    body["particle"]["seed"] = json!(4);
+    let other = estimate(&app, body.to_string()).await;
+    assert_ne!(first.json["common_error"], other.json["common_error"]);
+}

@@ -18,6 +18,7 @@ use utoipa::ToSchema;
 use super::error::{ApiError, ErrorBody};
 use super::json::{parse_json, JsonBytes};
 use super::state::{AppState, Limits};
+use crate::estimator::particle::{estimate_particle, ParticleParams};
 use crate::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
 use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
 use crate::geodesy::{Geodetic, LocalTangentPlane};
@@ -25,6 +26,11 @@ use crate::geodesy::{Geodetic, LocalTangentPlane};
 /// Default `sigma`, metres: σ² = 0.5 m², the non-common error variance of the paper's
 /// accuracy maps (section 4), so σ = √0.5 ≈ 0.7071 m.
 pub const DEFAULT_SIGMA_M: f64 = std::f64::consts::FRAC_1_SQRT_2;
+
+/// Most particles accepted for `method: "particle"`.
+pub const MAX_PARTICLES: usize = 100_000;
+/// Most particle-vehicle weight evaluations (particles × vehicles) in one request.
+pub const MAX_PARTICLE_EVALUATIONS: usize = 50_000_000;
 
 /// Largest accepted distance of a WGS84 position from the `origin`, metres. The tangent plane
 /// is a local approximation; V2V groups span a few kilometres.
@@ -43,12 +49,16 @@ pub enum EstimateMethod {
     Centroid,
     /// Posterior mean under a Gaussian prior with per-vehicle outlier probabilities (issue 4).
     Weighted,
+    /// The paper's particle baseline (section 4.2): seeded uniform particles in a box, weighted
+    /// by their lane-constraint violations.
+    Particle,
 }
 
 impl EstimateMethod {
-    const ALL: [(&'static str, EstimateMethod); 2] = [
+    const ALL: [(&'static str, EstimateMethod); 3] = [
         ("centroid", EstimateMethod::Centroid),
         ("weighted", EstimateMethod::Weighted),
+        ("particle", EstimateMethod::Particle),
     ];
 
     fn parse(name: Option<&str>) -> Result<Self, ApiError> {
@@ -128,7 +138,8 @@ impl From<Status> for EstimateStatus {
     ]
 }))]
 pub struct EstimateRequest {
-    /// Estimator: `centroid` (default) or `weighted`. Anything else is `unknown_method`.
+    /// Estimator: `centroid` (default), `weighted` or `particle`. Anything else is
+    /// `unknown_method`.
     #[schema(value_type = Option<EstimateMethod>, default = "centroid")]
     pub method: Option<String>,
     /// Frame of `fix` and `lane_point` (and of `corrected` in the response): `enu` (default,
@@ -144,6 +155,25 @@ pub struct EstimateRequest {
     pub prior: Option<PriorInput>,
     /// `weighted` only: request-wide outlier probability ε in [0, 1) (default 0.01).
     pub outlier_probability: Option<f64>,
+    /// `particle` only: the particle settings (defaults: 1000 particles, box centre `[0, 0]`,
+    /// box half-width 10 m, seed 0).
+    pub particle: Option<ParticleInput>,
+}
+
+/// Settings of `method: "particle"`.
+#[derive(Debug, Clone, Copy, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ParticleInput {
+    /// Number of particles, 1 to 100 000 (default 1000; particles × vehicles at most 5e7).
+    pub particles: Option<usize>,
+    /// Centre of the square sampling box of the common error, `[east, north]` metres
+    /// (default `[0, 0]`).
+    #[serde(default, deserialize_with = "optional_pair")]
+    pub center: Option<[f64; 2]>,
+    /// Half-width of the sampling box, metres, > 0 (default 10).
+    pub half_width_m: Option<f64>,
+    /// Seed of the ChaCha8 generator (default 0): equal requests give equal answers.
+    pub seed: Option<u64>,
 }
 
 /// Origin of the local tangent plane (WGS84).
@@ -208,7 +238,8 @@ pub struct PriorInput {
 /// not finite is `null`.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct EstimateResponse {
-    /// `ok`, `unbounded` or `infeasible` (the last two only for `centroid`).
+    /// `ok`, `unbounded` or `infeasible` (the last two only for `centroid`; `weighted` and
+    /// `particle` always answer `ok`).
     pub status: EstimateStatus,
     /// The estimator used.
     pub method: EstimateMethod,
@@ -235,6 +266,8 @@ pub struct EstimateResponse {
     /// Each fix minus the common error, in request order and in the request's frame
     /// (`[east, north]` m, or `[latitude, longitude]` deg); `null` unless `status` is `ok`.
     pub corrected: Option<Vec<Option<[f64; 2]>>>,
+    /// `particle` only: Kish effective sample size `(Σw)²/Σw²` of the particle weights.
+    pub effective_sample_size: Option<f64>,
     /// Per-vehicle details, in request order.
     pub per_vehicle: Vec<VehicleEstimate>,
 }
@@ -292,7 +325,7 @@ impl StageTimings {
         (status = 400, description = "`malformed_json` or `body_read_failed`", body = ErrorBody),
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
         (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
-        (status = 422, description = "Invalid values: `unknown_field`, `missing_field`, `invalid_type`, `non_finite`, `out_of_range`, `no_vehicles`, `too_many_vehicles`, `zero_normal`, `invalid_half_width`, `invalid_sigma`, `unknown_method`, `unknown_frame`, `missing_origin`, `field_not_applicable`, `invalid_latitude`, `invalid_longitude`, `invalid_height`, `too_far_from_origin`, `invalid_prior`, `invalid_outlier_probability`", body = ErrorBody),
+        (status = 422, description = "Invalid values: `unknown_field`, `missing_field`, `invalid_type`, `non_finite`, `out_of_range`, `no_vehicles`, `too_many_vehicles`, `zero_normal`, `invalid_half_width`, `invalid_sigma`, `unknown_method`, `unknown_frame`, `missing_origin`, `field_not_applicable`, `invalid_latitude`, `invalid_longitude`, `invalid_height`, `too_far_from_origin`, `invalid_prior`, `invalid_outlier_probability`, `invalid_particle_settings`", body = ErrorBody),
         (status = 503, description = "`overloaded` (with Retry-After) or `request_timeout`", body = ErrorBody),
     )
 )]
@@ -354,6 +387,7 @@ pub struct ValidatedRequest {
     vehicles: Vec<Vehicle>,
     ids: Vec<Option<String>>,
     weighted: Option<WeightedParams>,
+    particle: Option<ParticleParams>,
 }
 
 enum ValidatedFrame {
@@ -427,6 +461,60 @@ fn weighted_params(request: &EstimateRequest) -> Result<WeightedParams, ApiError
     Ok(params)
 }
 
+fn invalid_particle(message: String) -> ApiError {
+    ApiError::unprocessable("invalid_particle_settings", message)
+}
+
+fn particle_params(
+    input: Option<ParticleInput>,
+    vehicles: usize,
+) -> Result<ParticleParams, ApiError> {
+    let mut params = ParticleParams::default();
+    let Some(input) = input else {
+        return Ok(params);
+    };
+    if let Some(particles) = input.particles {
+        if particles == 0 || particles > MAX_PARTICLES {
+            return Err(invalid_particle(format!(
+                "particle.particles must be in 1..={MAX_PARTICLES}, got {particles}"
+            )));
+        }
+        params.particles = particles;
+    }
+    if params.particles.saturating_mul(vehicles) > MAX_PARTICLE_EVALUATIONS {
+        return Err(invalid_particle(format!(
+            "particles x vehicles = {} exceeds {MAX_PARTICLE_EVALUATIONS}; use fewer particles",
+            params.particles.saturating_mul(vehicles)
+        )));
+    }
+    let limits = VehicleLimits::default();
+    if let Some(center) = input.center {
+        if !center
+            .iter()
+            .all(|c| c.is_finite() && c.abs() <= limits.max_abs_coordinate_m)
+        {
+            return Err(invalid_particle(format!(
+                "particle.center must be finite with |component| <= {:e} m",
+                limits.max_abs_coordinate_m
+            )));
+        }
+        params.center = Vector2::new(center[0], center[1]);
+    }
+    if let Some(h) = input.half_width_m {
+        if !(h.is_finite() && h > 0.0 && h <= limits.max_length_m) {
+            return Err(invalid_particle(format!(
+                "particle.half_width_m must be finite, > 0 and <= {:e} m, got {h}",
+                limits.max_length_m
+            )));
+        }
+        params.half_width_m = h;
+    }
+    if let Some(seed) = input.seed {
+        params.seed = seed;
+    }
+    Ok(params)
+}
+
 impl ValidatedRequest {
     /// Validates every field; the first problem found is returned.
     pub fn new(request: EstimateRequest, limits: &Limits) -> Result<Self, ApiError> {
@@ -443,9 +531,16 @@ impl ValidatedRequest {
             }
             .into());
         }
+        if method != EstimateMethod::Particle && request.particle.is_some() {
+            return Err(not_applicable("particle", "to method \"particle\""));
+        }
+        let particle = match method {
+            EstimateMethod::Particle => Some(particle_params(request.particle, count)?),
+            _ => None,
+        };
         let weighted = match method {
             EstimateMethod::Weighted => Some(weighted_params(&request)?),
-            EstimateMethod::Centroid => {
+            EstimateMethod::Centroid | EstimateMethod::Particle => {
                 if request.prior.is_some() {
                     return Err(not_applicable("prior", "to method \"weighted\""));
                 }
@@ -529,6 +624,7 @@ impl ValidatedRequest {
             vehicles,
             ids,
             weighted,
+            particle,
         })
     }
 
@@ -537,6 +633,7 @@ impl ValidatedRequest {
         match self.method {
             EstimateMethod::Centroid => Ok(self.centroid()),
             EstimateMethod::Weighted => self.weighted(),
+            EstimateMethod::Particle => self.particle(),
         }
     }
 
@@ -574,6 +671,7 @@ impl ValidatedRequest {
             area_m2: estimate.area_m2.and_then(finite),
             predicted_rms_m: estimate.predicted_rms_m.and_then(finite),
             corrected,
+            effective_sample_size: None,
             per_vehicle,
         }
     }
@@ -609,6 +707,40 @@ impl ValidatedRequest {
             area_m2: None,
             predicted_rms_m: None,
             corrected,
+            effective_sample_size: None,
+            per_vehicle,
+        })
+    }
+
+    fn particle(self) -> Result<EstimateResponse, ApiError> {
+        let params = self.particle.unwrap_or_default();
+        let estimate = estimate_particle(&self.vehicles, &params)?;
+        let corrected = Some(self.corrected(estimate.common_error));
+        let feasible = estimate_centroid(&self.vehicles).status != Status::Infeasible;
+        let per_vehicle = self
+            .ids
+            .into_iter()
+            .enumerate()
+            .map(|(index, id)| VehicleEstimate {
+                index,
+                id,
+                jacobian: None,
+                active: None,
+                outlier_probability: None,
+            })
+            .collect();
+        Ok(EstimateResponse {
+            status: EstimateStatus::Ok,
+            method: EstimateMethod::Particle,
+            frame: self.frame.name(),
+            vehicles: self.vehicles.len(),
+            feasible,
+            common_error: finite_pair(estimate.common_error),
+            covariance: finite_matrix(estimate.covariance),
+            area_m2: None,
+            predicted_rms_m: None,
+            corrected,
+            effective_sample_size: finite(estimate.effective_sample_size),
             per_vehicle,
         })
     }
