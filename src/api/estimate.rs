@@ -679,44 +679,44 @@ impl ValidatedRequest {
     fn weighted(self) -> Result<EstimateResponse, ApiError> {
         let params = self.weighted.clone().unwrap_or_default();
         let estimate = estimate_weighted(&self.vehicles, &params)?;
-        let corrected = Some(self.corrected(estimate.common_error));
-        let per_vehicle = self
-            .ids
-            .into_iter()
-            .enumerate()
-            .map(|(index, id)| VehicleEstimate {
-                index,
-                id,
-                jacobian: None,
-                active: None,
-                outlier_probability: estimate
-                    .outlier_probability
-                    .get(index)
-                    .copied()
-                    .and_then(finite),
-            })
-            .collect();
-        Ok(EstimateResponse {
-            status: EstimateStatus::Ok,
-            method: EstimateMethod::Weighted,
-            frame: self.frame.name(),
-            vehicles: self.vehicles.len(),
-            feasible: estimate.feasible,
-            common_error: finite_pair(estimate.common_error),
-            covariance: finite_matrix(estimate.covariance),
-            area_m2: None,
-            predicted_rms_m: None,
-            corrected,
-            effective_sample_size: None,
-            per_vehicle,
-        })
+        Ok(self.point_estimate(
+            EstimateMethod::Weighted,
+            estimate.common_error,
+            estimate.covariance,
+            estimate.feasible,
+            Some(&estimate.outlier_probability),
+            None,
+        ))
     }
 
     fn particle(self) -> Result<EstimateResponse, ApiError> {
         let params = self.particle.unwrap_or_default();
         let estimate = estimate_particle(&self.vehicles, &params)?;
-        let corrected = Some(self.corrected(estimate.common_error));
         let feasible = estimate_centroid(&self.vehicles).status != Status::Infeasible;
+        Ok(self.point_estimate(
+            EstimateMethod::Particle,
+            estimate.common_error,
+            estimate.covariance,
+            feasible,
+            None,
+            Some(estimate.effective_sample_size),
+        ))
+    }
+
+    /// The response of an estimator that always gives a point estimate and a covariance
+    /// (`weighted`, `particle`).
+    fn point_estimate(
+        self,
+        method: EstimateMethod,
+        common_error: Vector2<f64>,
+        covariance: Matrix2<f64>,
+        feasible: bool,
+        outlier_probability: Option<&[f64]>,
+        effective_sample_size: Option<f64>,
+    ) -> EstimateResponse {
+        let corrected = Some(self.corrected(common_error));
+        let vehicles = self.vehicles.len();
+        let frame = self.frame.name();
         let per_vehicle = self
             .ids
             .into_iter()
@@ -726,23 +726,26 @@ impl ValidatedRequest {
                 id,
                 jacobian: None,
                 active: None,
-                outlier_probability: None,
+                outlier_probability: outlier_probability
+                    .and_then(|p| p.get(index))
+                    .copied()
+                    .and_then(finite),
             })
             .collect();
-        Ok(EstimateResponse {
+        EstimateResponse {
             status: EstimateStatus::Ok,
-            method: EstimateMethod::Particle,
-            frame: self.frame.name(),
-            vehicles: self.vehicles.len(),
+            method,
+            frame,
+            vehicles,
             feasible,
-            common_error: finite_pair(estimate.common_error),
-            covariance: finite_matrix(estimate.covariance),
+            common_error: finite_pair(common_error),
+            covariance: finite_matrix(covariance),
             area_m2: None,
             predicted_rms_m: None,
             corrected,
-            effective_sample_size: finite(estimate.effective_sample_size),
+            effective_sample_size: effective_sample_size.and_then(finite),
             per_vehicle,
-        })
+        }
     }
 
     /// `x_i − τ` for every vehicle, in the request's frame.
