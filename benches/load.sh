@@ -4,6 +4,7 @@
 #
 #   benches/load.sh                      # 10 s per run, 16 connections, 2 wrk threads
 #   DURATION=20s CONNECTIONS=32 benches/load.sh
+#   RUST_LOG=warn,cmm_accuracy=info benches/load.sh   # without per-request log lines
 #
 # Prints both request rates, their ratio and the latency percentiles of each run.
 set -euo pipefail
