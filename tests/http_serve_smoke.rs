@@ -21,15 +21,10 @@ fn http(addr: &str, request: &str) -> String {
 #[test]
 fn serve_starts_answers_and_stops_on_sigterm() {
     let mut child = Command::new(env!("CARGO_BIN_EXE_cmm-accuracy"))
-        .args([
-            "serve",
-            "--addr",
-            "127.0.0.1:0",
-            "--log-format",
-            "json",
-            "--pool-threads",
-            "1",
-        ])
+        .args(["serve", "--pool-threads", "1"])
+        // Address and log format by environment variable, the rest by flag.
+        .env("CMM_ADDR", "127.0.0.1:0")
+        .env("CMM_LOG_FORMAT", "json")
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -91,4 +86,37 @@ fn serve_starts_answers_and_stops_on_sigterm() {
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(exit.success(), "exit status {exit:?}");
+}
+
+/// A traffic file that cannot be loaded stops `serve` at start-up with an error, before it
+/// listens.
+#[test]
+fn serve_refuses_to_start_with_a_missing_traffic_file() {
+    let output = Command::new(env!("CARGO_BIN_EXE_cmm-accuracy"))
+        .args([
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--traffic",
+            "/nonexistent/traffic.json",
+        ])
+        .env("RUST_LOG", "info")
+        .output()
+        .expect("run the binary");
+    assert!(!output.status.success());
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(!stdout.contains("listening"), "{stdout}");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.starts_with("error:"), "{stderr}");
+}
+
+/// Bad flag values are rejected by the argument parser with a usage error.
+#[test]
+fn serve_rejects_bad_flag_values() {
+    let output = Command::new(env!("CARGO_BIN_EXE_cmm-accuracy"))
+        .args(["serve", "--max-vehicles", "many"])
+        .output()
+        .expect("run the binary");
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--max-vehicles"));
 }
