@@ -387,6 +387,78 @@ mod tests {
         assert!(enu.iter().all(|v| v.is_finite()));
     }
 
+    /// Real data: one SPMD vehicle at 10 Hz. Over 1 s windows at speed, the ENU displacement
+    /// between fixes must match the CAN speed × elapsed time (distance) and the reported
+    /// heading (degrees clockwise from north, i.e. atan2(east, north)). An independent check
+    /// of the gross scale (not of ellipsoid-level precision, which the exact tests above
+    /// cover) and of the east/north orientation of the tangent plane; tolerances allow for
+    /// the 1e-6° position rounding (≈ 0.1 m), GNSS noise and the curvature of the path.
+    #[test]
+    fn spmd_displacements_match_speed_and_heading() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/spmd/bsmp1-fhwa-one-vehicle-2013-04-01.csv");
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            eprintln!("skipping: {} is absent", path.display());
+            return;
+        };
+        // (time s, lat, lon, speed m/s, heading deg)
+        let rows: Vec<(f64, f64, f64, f64, f64)> = text
+            .lines()
+            .skip(1)
+            .filter_map(|line| {
+                let f: Vec<&str> = line.split(',').collect();
+                let num = |i: usize| f.get(i)?.trim().parse::<f64>().ok();
+                Some((num(3)? * 1e-6, num(7)?, num(8)?, num(10)?, num(11)?))
+            })
+            .filter(|r| (-90.0..=90.0).contains(&r.1) && r.1 > -89.0 && r.2 > -180.0)
+            .collect();
+        assert!(rows.len() > 1000, "{} rows", rows.len());
+        let mut distance_errors = Vec::new();
+        let mut heading_errors = Vec::new();
+        for pair in rows.windows(11) {
+            let (a, b) = (pair[0], pair[10]);
+            let dt = b.0 - a.0;
+            let speeds = pair.iter().map(|r| r.3);
+            let (min_speed, max_speed) =
+                speeds.fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+            let headings_steady = pair.iter().all(|r| {
+                let d = (r.4 - a.4 + 540.0).rem_euclid(360.0) - 180.0;
+                d.abs() < 2.0
+            });
+            if !(0.9..1.1).contains(&dt)
+                || min_speed < 8.0
+                || max_speed - min_speed > 1.0
+                || !headings_steady
+            {
+                continue;
+            }
+            let plane = LocalTangentPlane::new(geo(a.1, a.2, 0.0));
+            let enu = plane.to_enu(&geo(b.1, b.2, 0.0));
+            let mean_speed = pair.iter().map(|r| r.3).sum::<f64>() / pair.len() as f64;
+            let expected = mean_speed * dt;
+            distance_errors.push((enu.x.hypot(enu.y) - expected).abs() / expected);
+            let bearing = enu.x.atan2(enu.y).to_degrees();
+            heading_errors.push(((bearing - a.4 + 540.0).rem_euclid(360.0) - 180.0).abs());
+        }
+        assert!(
+            distance_errors.len() > 100,
+            "{} windows",
+            distance_errors.len()
+        );
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(|x, y| x.total_cmp(y));
+            v[v.len() / 2]
+        };
+        let distance = median(&mut distance_errors);
+        let heading = median(&mut heading_errors);
+        eprintln!(
+            "{} windows: median relative distance error {distance:.4}, median heading error {heading:.2} deg",
+            distance_errors.len()
+        );
+        assert!(distance < 0.03, "median relative distance error {distance}");
+        assert!(heading < 2.0, "median heading error {heading} deg");
+    }
+
     proptest! {
         #[test]
         fn geodetic_ecef_round_trip(
