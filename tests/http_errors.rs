@@ -438,6 +438,17 @@ async fn unknown_route_is_json_404_and_wrong_method_json_405() {
     reply.assert_error(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed");
     let reply = send(&app, Method::DELETE, "/healthz", None, Body::empty()).await;
     reply.assert_error(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed");
+    // The Swagger UI answers a missing asset with an empty 404; the router's last-resort
+    // converter turns it into the JSON error shape.
+    let reply = send(
+        &app,
+        Method::GET,
+        "/docs/no-such-asset.js",
+        None,
+        Body::empty(),
+    )
+    .await;
+    reply.assert_error(StatusCode::NOT_FOUND, "not_found");
     assert_still_fine(&app).await;
 }
 
