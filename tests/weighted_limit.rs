@@ -57,7 +57,7 @@ fn posterior_mean_converges_to_the_centroid() {
         assert!(distance < previous);
         previous = distance;
     }
-    // σ = 0 is computed with the 1 mm floor.
+    // σ = 0 is computed with the 1 cm floor (shift ≈ 0.16 × 1e-4 m).
     let hard = estimate_weighted(&vehicles(0.0), &flat()).unwrap();
     assert!((hard.common_error - target).norm() < 1e-3);
 }

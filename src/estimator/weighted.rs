@@ -19,27 +19,39 @@
 //! bounded below by `ε_i c_i`, so one vehicle can change `log p` by at most
 //! `log((1 − ε_i + ε_i c_i)/(ε_i c_i))` anywhere: its influence is bounded.
 //!
-//! `σ_i = 0` (hard constraint) is replaced by [`SIGMA_FLOOR_M`] = 1 mm: the result is the
-//! posterior with 1 mm noise, within O(1 mm) of the hard-constraint posterior.
+//! Every `σ_i` below [`SIGMA_FLOOR_M`] = 1 cm (in particular `σ_i = 0`, a hard constraint) is
+//! raised to it, so the integrand stays smooth enough to integrate adaptively. The mean moves
+//! by O(σ²) under this smoothing (measured 0.16 σ²/m on a 4 m pentagon, i.e. 2e-5 m at 1 cm;
+//! `tests/weighted_limit.rs`).
 //!
 //! # Numerics and error bound
-//! 1. The mode is found by damped Newton with Armijo backtracking on `−log p` from several
-//!    starts (the centroid of Ω if bounded, the prior mean, and for `ε > 0` the `ε = 0` mode);
-//!    the best is kept. Gradient and Hessian are analytic, with a stable `log Φ`
+//! 1. The mode is found by damped Newton with Armijo backtracking on `−log p`, started at the
+//!    centroid of Ω if bounded, else at the prior mean. For `ε > 0` it starts from the centroid
+//!    if bounded, else from the `ε = 0` mode, and, if some vehicle is there more likely an
+//!    outlier than not (a conflict that can make the posterior multimodal), also from the prior
+//!    mean, the centroid and, for the 32 likeliest outliers, the point nearest the prior mean on
+//!    each one's lane centre (with steps capped at `w_i/4`, to climb the local mode there). The
+//!    best is kept; the other local modes within the integration level join the integration
+//!    box. Gradient and Hessian are analytic, with a stable `log Φ`
 //!    ([`log_ndtr`]: erfc for `x ≥ −5`, the Laplace continued fraction of the Mills ratio
 //!    below, so no underflow for any finite `x`).
 //! 2. In the Laplace-whitened frame `τ = τ̂ + L z` (`L Lᵀ = H⁻¹`, `H = −∇² log p(τ̂)`) the
 //!    moments `∫ (1, z, z zᵀ) p` are computed by tensor Gauss–Hermite rules of orders
-//!    6, 10, 14, 20. The first pair of consecutive orders whose means differ by less than
+//!    4, 6, 10, 14, 20. The first pair of consecutive orders whose means differ by less than
 //!    [`MEAN_TOLERANCE_M`] (0.05 mm) and whose covariances and masses differ by less than
 //!    [`RELATIVE_TOLERANCE`] (0.1 %, Frobenius) is accepted; the higher order is returned.
-//! 3. If no pair agrees (sharp constraints, truncated or multimodal posteriors), the fallback
+//! 3. If no pair agrees (sharp constraints, truncated or multimodal posteriors), or if with
+//!    `ε > 0` some vehicle is more likely an outlier than not at the mode (a conflict, which
+//!    can leave distant light modes that a rule centred on the main mode cannot see), the
+//!    fallback
 //!    finds a box holding the posterior (the `log p ≥ log p(τ̂) − 36` level set found along 16
 //!    rays, widened by 25 %, then pushed out until no point of 65 per box edge is above that
-//!    level, which for a convex level set means it lies inside) and integrates adaptively: tensor Gauss–Kronrod (3, 7) cells,
-//!    always splitting the cell with the largest `|K₇ − G₃|` moment difference, until the sum
-//!    of those differences is below `1e-6 ×` mass (box-normalised units) or
-//!    [`MAX_ADAPTIVE_CELLS`] cells are used.
+//!    level, which for a convex level set means it lies inside) and integrates adaptively with
+//!    tensor Gauss–Kronrod (3, 7) cells (49 points). The cell with the largest moment difference
+//!    `|K⊗K − G⊗K| + |K⊗K − K⊗G|` is split, across the axis that carries the error (so cells
+//!    along a sharp constraint become strips; the frame's axes are the Hessian's eigenvectors,
+//!    which at a mode pressed against a constraint run along it), until the summed differences
+//!    are below `1e-6 ×` mass (box-normalised units) or [`MAX_ADAPTIVE_CELLS`] cells are used.
 //!
 //! The returned [`WeightedDiagnostics`] give the rule used and its a-posteriori error estimate
 //! (difference between the two accepted rules, or the summed Kronrod–Gauss difference). The
@@ -57,8 +69,8 @@ use super::{estimate_centroid, EstimatorError, Status, Vehicle};
 
 /// Width `B` of the corridor of the broad (outlier) component, metres: `c_i = min(1, 2w_i/B)`.
 pub const BROAD_CORRIDOR_M: f64 = 40.0;
-/// Noise floor replacing `σ_i = 0`, metres.
-pub const SIGMA_FLOOR_M: f64 = 1e-3;
+/// Noise floor: smaller σ_i (including 0) are raised to it, metres.
+pub const SIGMA_FLOOR_M: f64 = 1e-2;
 /// Accepted difference between the means of two quadrature rules, metres.
 pub const MEAN_TOLERANCE_M: f64 = 5e-5;
 /// Accepted relative difference of covariance (Frobenius) and mass between two rules.
@@ -66,7 +78,7 @@ pub const RELATIVE_TOLERANCE: f64 = 1e-3;
 /// Cell budget of the adaptive fallback (each cell costs 49 posterior evaluations).
 pub const MAX_ADAPTIVE_CELLS: usize = 20_000;
 /// Gauss–Hermite orders tried, in order.
-const HERMITE_ORDERS: [usize; 4] = [6, 10, 14, 20];
+const HERMITE_ORDERS: [usize; 5] = [4, 6, 10, 14, 20];
 /// Level (nats below the mode) that bounds the integration box of the adaptive fallback.
 const LEVEL_SET_DROP: f64 = 36.0;
 const ADAPTIVE_RELATIVE_TOLERANCE: f64 = 1e-6;
@@ -174,10 +186,11 @@ pub fn log_ndtr(x: f64) -> f64 {
     }
 }
 
-/// Inverse Mills ratio `φ(x)/Φ(x)`, stable for all finite `x` (≈ −x for x → −∞).
-fn inverse_mills(x: f64) -> f64 {
+/// Inverse Mills ratio `φ(x)/Φ(x)` given `log_cdf = ln Φ(x)`, stable for all finite `x`
+/// (≈ −x for x → −∞).
+fn inverse_mills(x: f64, log_cdf: f64) -> f64 {
     if x >= -5.0 {
-        (-0.5 * x * x - LN_SQRT_2PI - log_ndtr(x)).exp()
+        (-0.5 * x * x - LN_SQRT_2PI - log_cdf).exp()
     } else {
         1.0 / mills_ratio_tail(-x)
     }
@@ -203,14 +216,16 @@ pub fn log_ndtr_interval(lower: f64, upper: f64) -> f64 {
 /// `ln Φ(u)`.
 fn log_interval_derivatives(lower: f64, upper: f64) -> (f64, f64, f64) {
     if lower == f64::NEG_INFINITY {
-        let lambda = inverse_mills(upper);
-        return (log_ndtr(upper), lambda, -lambda * (upper + lambda));
+        let log_cdf = log_ndtr(upper);
+        let lambda = inverse_mills(upper, log_cdf);
+        return (log_cdf, lambda, -lambda * (upper + lambda));
     }
     if upper <= 0.0 {
-        let lambda = inverse_mills(upper);
-        let one_minus_cdf_ratio = -(log_ndtr(lower) - log_ndtr(upper)).exp_m1();
+        let log_upper = log_ndtr(upper);
+        let lambda = inverse_mills(upper, log_upper);
+        let one_minus_cdf_ratio = -(log_ndtr(lower) - log_upper).exp_m1();
         let pdf_ratio = (0.5 * (upper - lower) * (upper + lower)).exp();
-        let value = log_ndtr(upper) + one_minus_cdf_ratio.ln();
+        let value = log_upper + one_minus_cdf_ratio.ln();
         let d1 = lambda * -(0.5 * (upper - lower) * (upper + lower)).exp_m1() / one_minus_cdf_ratio;
         let d2 = lambda * (-upper + lower * pdf_ratio) / one_minus_cdf_ratio - d1 * d1;
         (value, d1, d2)
@@ -251,6 +266,9 @@ struct Posterior {
     log_inlier: Vec<f64>,
     /// `ln(ε_i c_i)`, `−∞` when ε_i = 0.
     log_outlier: Vec<f64>,
+    /// `1 − ε_i` and `ε_i c_i` in linear space.
+    inlier_weight: Vec<f64>,
+    outlier_weight: Vec<f64>,
     any_outlier: bool,
     prior_mean: Vector2<f64>,
     prior_precision: f64,
@@ -266,6 +284,8 @@ impl Posterior {
             gap: Vec::with_capacity(n),
             log_inlier: Vec::with_capacity(n),
             log_outlier: Vec::with_capacity(n),
+            inlier_weight: Vec::with_capacity(n),
+            outlier_weight: Vec::with_capacity(n),
             any_outlier: epsilon.iter().any(|&e| e > 0.0),
             prior_mean: prior.mean,
             prior_precision: 1.0 / (prior.std_m * prior.std_m),
@@ -283,6 +303,8 @@ impl Posterior {
             model.log_inlier.push((-eps).ln_1p());
             let broad = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
             model.log_outlier.push((eps * broad).ln());
+            model.inlier_weight.push(1.0 - eps);
+            model.outlier_weight.push(eps * broad);
         }
         model
     }
@@ -309,18 +331,62 @@ impl Posterior {
         -0.5 * self.prior_precision * (tau - self.prior_mean).norm_squared()
     }
 
+    /// `L_i` in linear space (may underflow to 0 far outside the lane).
+    fn likelihood(&self, i: usize, upper: f64) -> f64 {
+        let gap = self.gap[i];
+        let cdf = |x: f64| 0.5 * libm::erfc(-x * FRAC_1_SQRT_2);
+        if gap.is_infinite() {
+            cdf(upper)
+        } else {
+            let lower = upper - gap;
+            if upper <= 0.0 {
+                cdf(upper) - cdf(lower)
+            } else if lower >= 0.0 {
+                cdf(-lower) - cdf(-upper)
+            } else {
+                0.5 * (libm::erf(upper * FRAC_1_SQRT_2) - libm::erf(lower * FRAC_1_SQRT_2))
+            }
+        }
+    }
+
+    /// `ln M_i(τ)` and the outlier responsibility `ε_i c_i / M_i` at standardized `u`.
+    fn log_mixture(&self, i: usize, upper: f64) -> (f64, f64) {
+        let broad = self.log_outlier[i];
+        if broad == f64::NEG_INFINITY {
+            return (self.log_likelihood(i, upper), 0.0);
+        }
+        // Linear space is exact enough while M is far from underflow: M ≥ ε c.
+        let broad_linear = self.outlier_weight[i];
+        if broad_linear > 1e-200 {
+            let mixture = self.inlier_weight[i] * self.likelihood(i, upper) + broad_linear;
+            return (mixture.ln(), broad_linear / mixture);
+        }
+        let log_m = log_add_exp(self.log_inlier[i] + self.log_likelihood(i, upper), broad);
+        (log_m, (broad - log_m).exp())
+    }
+
     /// `ln p(τ)` up to an additive constant.
     fn log_density(&self, tau: &Vector2<f64>) -> f64 {
         let mut total = self.log_prior(tau);
         if self.any_outlier {
             for i in 0..self.len() {
-                let log_l = self.log_likelihood(i, self.standardized(i, tau));
-                total += log_add_exp(self.log_inlier[i] + log_l, self.log_outlier[i]);
+                total += self.log_mixture(i, self.standardized(i, tau)).0;
             }
         } else {
             for i in 0..self.len() {
                 total += self.log_likelihood(i, self.standardized(i, tau));
             }
+        }
+        total
+    }
+
+    /// `ln p(τ)` and, into `responsibilities`, each vehicle's `ε_i c_i / M_i(τ)`.
+    fn log_density_with_outliers(&self, tau: &Vector2<f64>, responsibilities: &mut [f64]) -> f64 {
+        let mut total = self.log_prior(tau);
+        for (i, r) in responsibilities.iter_mut().enumerate() {
+            let (log_m, outlier) = self.log_mixture(i, self.standardized(i, tau));
+            total += log_m;
+            *r = outlier;
         }
         total
     }
@@ -362,6 +428,16 @@ fn clamp_positive(matrix: &Matrix2<f64>, floor: f64) -> Matrix2<f64> {
 
 /// Damped Newton with Armijo backtracking on `−ln p` from `start`; returns (τ, −ln p).
 fn newton(posterior: &Posterior, start: Vector2<f64>) -> (Vector2<f64>, f64) {
+    newton_limited(posterior, start, f64::INFINITY)
+}
+
+/// [`newton`] with steps capped at `max_step` metres, so that it climbs to the local mode near
+/// `start` instead of jumping to a better one (used to find secondary modes).
+fn newton_limited(
+    posterior: &Posterior,
+    start: Vector2<f64>,
+    max_step: f64,
+) -> (Vector2<f64>, f64) {
     let floor = posterior.prior_precision * 1e-3;
     let mut tau = start;
     let (mut value, mut gradient, mut hessian) = posterior.objective(&tau);
@@ -373,6 +449,12 @@ fn newton(posterior: &Posterior, start: Vector2<f64>) -> (Vector2<f64>, f64) {
         if !step.iter().all(|s| s.is_finite()) {
             break;
         }
+        let length = step.norm();
+        let step = if length > max_step {
+            step * (max_step / length)
+        } else {
+            step
+        };
         let slope = gradient.dot(&step);
         let mut t = 1.0;
         let mut accepted = None;
@@ -533,22 +615,37 @@ fn gauss_hermite(
     frame: &Frame,
     order: usize,
     reference: f64,
-) -> Option<Summary> {
+) -> Option<(Summary, Vec<f64>)> {
     let (nodes, log_weights) = hermite_rule(order);
     let mut moments = Moments::zero();
+    let with_outliers = posterior.any_outlier;
+    let mut scratch = vec![0.0; if with_outliers { posterior.len() } else { 0 }];
+    let mut outliers = vec![0.0; posterior.len()];
     for (&x, &lwx) in nodes.iter().zip(log_weights) {
         for (&y, &lwy) in nodes.iter().zip(log_weights) {
             let z = Vector2::new(x, y);
-            let log_f = posterior.log_density(&frame.to_tau(&z)) - reference;
-            let weight = (lwx + lwy + 0.5 * (x * x + y * y) + log_f).exp();
+            let tau = frame.to_tau(&z);
+            let log_p = if with_outliers {
+                posterior.log_density_with_outliers(&tau, &mut scratch)
+            } else {
+                posterior.log_density(&tau)
+            };
+            let weight = (lwx + lwy + 0.5 * (x * x + y * y) + log_p - reference).exp();
             moments.add(weight, &z);
+            for (sum, r) in outliers.iter_mut().zip(&scratch) {
+                *sum += weight * r;
+            }
         }
     }
     if !moments.mass.is_finite() {
         return None;
     }
     let (mean, covariance) = frame.summarize(&moments)?;
-    Some(Summary { mean, covariance })
+    let outliers = outliers
+        .iter()
+        .map(|o| (o / moments.mass).clamp(0.0, 1.0))
+        .collect();
+    Some((Summary { mean, covariance }, outliers))
 }
 
 fn relative_difference(a: &Matrix2<f64>, b: &Matrix2<f64>) -> f64 {
@@ -590,7 +687,11 @@ struct Cell {
     center: Vector2<f64>,
     half: Vector2<f64>,
     moments: Moments,
+    /// `|K⊗K − G⊗K| + |K⊗K − K⊗G|`: the error estimate used for ordering and stopping.
     error: f64,
+    /// Share of `error` from the x and the y direction (each rule degraded in one axis).
+    error_x: f64,
+    error_y: f64,
 }
 
 impl PartialEq for Cell {
@@ -610,11 +711,12 @@ impl Ord for Cell {
     }
 }
 
-/// Tensor points of the (3, 7) rule on a cell: (y, Kronrod weight, Gauss weight).
+/// Tensor points of the (3, 7) rule on a cell: (y, Kronrod weight, x-Gauss/y-Kronrod weight,
+/// x-Kronrod/y-Gauss weight).
 fn cell_points(
     center: &Vector2<f64>,
     half: &Vector2<f64>,
-) -> impl Iterator<Item = (Vector2<f64>, f64, f64)> {
+) -> impl Iterator<Item = (Vector2<f64>, f64, f64, f64)> {
     let (center, half) = (*center, *half);
     let area = half.x * half.y;
     (0..7).flat_map(move |i| {
@@ -626,7 +728,8 @@ fn cell_points(
             (
                 y,
                 area * KRONROD_WEIGHTS[i] * KRONROD_WEIGHTS[j],
-                area * GAUSS3_WEIGHTS[i] * GAUSS3_WEIGHTS[j],
+                area * GAUSS3_WEIGHTS[i] * KRONROD_WEIGHTS[j],
+                area * KRONROD_WEIGHTS[i] * GAUSS3_WEIGHTS[j],
             )
         })
     })
@@ -641,24 +744,31 @@ fn evaluate_cell(
     reference: f64,
 ) -> (Cell, f64) {
     let mut kronrod = Moments::zero();
-    let mut gauss = Moments::zero();
+    let mut gauss_x = Moments::zero();
+    let mut gauss_y = Moments::zero();
     let mut highest = f64::NEG_INFINITY;
-    for (y, wk, wg) in cell_points(&center, &half) {
+    for (y, wk, wgx, wgy) in cell_points(&center, &half) {
         let log_f = posterior.log_density(&frame.to_tau(&y)) - reference;
         highest = highest.max(log_f);
         let f = log_f.exp();
         kronrod.add(wk * f, &y);
-        if wg > 0.0 {
-            gauss.add(wg * f, &y);
+        if wgx > 0.0 {
+            gauss_x.add(wgx * f, &y);
+        }
+        if wgy > 0.0 {
+            gauss_y.add(wgy * f, &y);
         }
     }
-    let error = kronrod.distance(&gauss);
+    let error_x = kronrod.distance(&gauss_x);
+    let error_y = kronrod.distance(&gauss_y);
     (
         Cell {
             center,
             half,
             moments: kronrod,
-            error,
+            error: error_x + error_y,
+            error_x,
+            error_y,
         },
         highest,
     )
@@ -719,10 +829,24 @@ struct AdaptiveResult {
     reference: f64,
 }
 
-fn adaptive(posterior: &Posterior, laplace: &Frame, mut reference: f64) -> AdaptiveResult {
-    // Box in the Laplace frame from 16 rays, widened by 25 %.
+fn adaptive(
+    posterior: &Posterior,
+    laplace: &Frame,
+    mut reference: f64,
+    other_modes: &[(Vector2<f64>, f64)],
+) -> AdaptiveResult {
+    // Box in the Laplace frame from 16 rays and the other local modes, widened by 25 %.
     let mut low = Vector2::repeat(f64::INFINITY);
     let mut high = Vector2::repeat(f64::NEG_INFINITY);
+    if let Some(inverse) = laplace.map.try_inverse() {
+        for (tau, _) in other_modes {
+            let z = inverse * (tau - laplace.origin);
+            if z.iter().all(|v| v.is_finite()) {
+                low = low.inf(&z);
+                high = high.sup(&z);
+            }
+        }
+    }
     for k in 0..16 {
         let angle = 2.0 * PI * k as f64 / 16.0;
         let direction = Vector2::new(angle.cos(), angle.sin());
@@ -778,14 +902,49 @@ fn adaptive(posterior: &Posterior, laplace: &Frame, mut reference: f64) -> Adapt
         origin: laplace.to_tau(&center),
         map: laplace.map * Matrix2::from_diagonal(&half),
     };
-    // Box-normalised frame y ∈ [−1, 1]²: 4 × 4 initial cells.
+    // Box-normalised frame y ∈ [−1, 1]²: 4 × 4 initial cells, split further around each local
+    // mode until the cell is no wider than twice the mode's narrowest scale (a thin far mode
+    // would otherwise fall between the nodes and never be refined).
+    let to_y = frame.map.try_inverse();
+    let targets: Vec<(Vector2<f64>, f64)> = match to_y {
+        Some(inverse) => other_modes
+            .iter()
+            .map(|(tau, scale)| (inverse * (tau - frame.origin), *scale))
+            .filter(|(y, _)| y.iter().all(|v| v.is_finite() && v.abs() <= 1.0))
+            .collect(),
+        None => Vec::new(),
+    };
     let mut heap = BinaryHeap::new();
     let mut done = Vec::new();
+    let mut pending = Vec::new();
     let initial_half = Vector2::new(0.25, 0.25);
     for i in 0..4 {
         for j in 0..4 {
-            let c = Vector2::new(-0.75 + 0.5 * i as f64, -0.75 + 0.5 * j as f64);
-            let (cell, highest) = evaluate_cell(posterior, &frame, c, initial_half, reference);
+            pending.push((
+                Vector2::new(-0.75 + 0.5 * i as f64, -0.75 + 0.5 * j as f64),
+                initial_half,
+            ));
+        }
+    }
+    while let Some((c, half)) = pending.pop() {
+        let width_m = (frame.map * Matrix2::from_diagonal(&half))
+            .column_iter()
+            .map(|col| col.norm())
+            .fold(0.0, f64::max);
+        let contains =
+            |y: &Vector2<f64>| (y - c).iter().zip(half.iter()).all(|(d, h)| d.abs() <= *h);
+        let split = half.x > 1e-9
+            && pending.len() + heap.len() < MAX_ADAPTIVE_CELLS / 4
+            && targets
+                .iter()
+                .any(|(y, scale)| contains(y) && width_m > 2.0 * scale);
+        if split {
+            let quarter = half * 0.5;
+            for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                pending.push((c + Vector2::new(sx * quarter.x, sy * quarter.y), quarter));
+            }
+        } else {
+            let (cell, highest) = evaluate_cell(posterior, &frame, c, half, reference);
             heap.push(cell);
             if highest > 20.0 {
                 rescale(&mut heap, &mut done, &mut reference, highest);
@@ -809,17 +968,28 @@ fn adaptive(posterior: &Posterior, laplace: &Frame, mut reference: f64) -> Adapt
             break;
         }
         let Some(cell) = heap.pop() else { break };
-        if cell.half.x < 1e-12 || cell.error == 0.0 {
+        if cell.half.x.min(cell.half.y) < 1e-12 || cell.error == 0.0 {
             done.push(cell);
             continue;
         }
-        let quarter = cell.half * 0.5;
-        for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-            let c = cell.center + Vector2::new(sx * quarter.x, sy * quarter.y);
-            let (child, highest) = evaluate_cell(posterior, &frame, c, quarter, reference);
-            heap.push(child);
-            if highest > 20.0 {
-                rescale(&mut heap, &mut done, &mut reference, highest);
+        // Split across the axis that carries the error (both when comparable): cells along a
+        // sharp constraint parallel to an axis become thin strips instead of many squares.
+        let split_x = cell.error_x >= 0.25 * cell.error_y;
+        let split_y = cell.error_y >= 0.25 * cell.error_x;
+        let half = Vector2::new(
+            if split_x { 0.5 } else { 1.0 } * cell.half.x,
+            if split_y { 0.5 } else { 1.0 } * cell.half.y,
+        );
+        let xs: &[f64] = if split_x { &[-1.0, 1.0] } else { &[0.0] };
+        let ys: &[f64] = if split_y { &[-1.0, 1.0] } else { &[0.0] };
+        for &sx in xs {
+            for &sy in ys {
+                let c = cell.center + Vector2::new(sx * half.x, sy * half.y);
+                let (child, highest) = evaluate_cell(posterior, &frame, c, half, reference);
+                heap.push(child);
+                if highest > 20.0 {
+                    rescale(&mut heap, &mut done, &mut reference, highest);
+                }
             }
         }
     }
@@ -857,11 +1027,15 @@ fn rescale(heap: &mut BinaryHeap<Cell>, done: &mut [Cell], reference: &mut f64, 
     for mut cell in cells {
         cell.moments = cell.moments.scaled(factor);
         cell.error *= factor;
+        cell.error_x *= factor;
+        cell.error_y *= factor;
         heap.push(cell);
     }
     for cell in done.iter_mut() {
         cell.moments = cell.moments.scaled(factor);
         cell.error *= factor;
+        cell.error_x *= factor;
+        cell.error_y *= factor;
     }
     *reference += highest;
 }
@@ -929,33 +1103,86 @@ pub fn estimate_weighted(
     let feasible = centroid.status != Status::Infeasible;
     let posterior = Posterior::new(vehicles, &params.prior, &epsilon);
 
-    // Mode: several starts, keep the best.
-    let mut starts = vec![params.prior.mean];
-    if let Some(c) = centroid.common_error {
-        starts.push(c);
-    }
-    let mut best = (params.prior.mean, f64::INFINITY);
-    if posterior.any_outlier {
-        let robust = Posterior::new(vehicles, &params.prior, &vec![0.0; vehicles.len()]);
-        starts.push(newton(&robust, starts[starts.len() - 1]).0);
-    }
-    for start in starts {
-        let candidate = newton(&posterior, start);
-        if candidate.1 < best.1 || !best.1.is_finite() {
-            best = candidate;
+    // Mode. With ε = 0 the posterior is log-concave: one start (the centroid of Ω when it
+    // exists, else the prior mean). With ε > 0 start from the ε = 0 mode, the prior mean and
+    // the centroid, and keep the best.
+    let first_start = centroid.common_error.unwrap_or(params.prior.mean);
+    let mut conflict = false;
+    let mut local_modes: Vec<(Vector2<f64>, f64)> = Vec::new();
+    let best = if posterior.any_outlier {
+        // The centroid of Ω, when it exists, is already a consistent start; otherwise the
+        // unique ε = 0 mode is.
+        let start = centroid.common_error.unwrap_or_else(|| {
+            let log_concave = Posterior::new(vehicles, &params.prior, &vec![0.0; vehicles.len()]);
+            newton(&log_concave, first_start).0
+        });
+        let mut best = newton(&posterior, start);
+        // Other modes need a conflict: some vehicle more likely an outlier than not here.
+        conflict = (0..posterior.len()).any(|i| {
+            posterior
+                .log_mixture(i, posterior.standardized(i, &best.0))
+                .1
+                > 0.5
+        });
+        if conflict {
+            // Starts: the prior mean, the centroid, and for the (at most 32) vehicles most
+            // likely to be outliers the point nearest the prior mean on their lane centre
+            // (`n_i·τ = d_i`), where a mode that trusts that vehicle would lie.
+            let mut starts = vec![params.prior.mean];
+            starts.extend(centroid.common_error);
+            let mut suspects: Vec<(f64, usize)> = (0..posterior.len())
+                .map(|i| {
+                    (
+                        posterior
+                            .log_mixture(i, posterior.standardized(i, &best.0))
+                            .1,
+                        i,
+                    )
+                })
+                .collect();
+            suspects.sort_by(|a, b| b.0.total_cmp(&a.0));
+            let mut caps = vec![f64::INFINITY; starts.len()];
+            for &(_, i) in suspects.iter().take(32) {
+                let v = &vehicles[i];
+                let mu = params.prior.mean;
+                starts.push(mu + v.normal * (v.offset() - v.normal.dot(&mu)));
+                caps.push(0.25 * v.half_width);
+            }
+            for (start, cap) in starts.into_iter().zip(caps) {
+                let candidate = newton_limited(&posterior, start, cap);
+                local_modes.push(candidate);
+                if candidate.1 < best.1 {
+                    best = candidate;
+                }
+            }
         }
-    }
+        best
+    } else {
+        newton(&posterior, first_start)
+    };
     let mode = best.0;
     let reference = posterior.log_density(&mode);
     let (_, _, hessian) = posterior.objective(&mode);
     let eigen_floor = (hessian.norm() * 1e-12).max(posterior.prior_precision * 1e-6);
-    let covariance_laplace = clamp_positive(&hessian, eigen_floor)
-        .try_inverse()
-        .unwrap_or_else(|| Matrix2::identity() * params.prior.std_m.powi(2));
-    let root = covariance_laplace
-        .cholesky()
-        .map(|c| c.l())
-        .unwrap_or_else(|| Matrix2::identity() * params.prior.std_m);
+    // Whitening root along the Hessian's eigenvectors, `L = V Λ^{-1/2}`: at a mode pressed
+    // against a sharp constraint the axes of the frame (and the adaptive cells) then run along
+    // and across that constraint.
+    let eigen = SymmetricEigen::new(hessian);
+    let scales = eigen.eigenvalues.map(|v| {
+        let v = if v.is_finite() {
+            v.max(eigen_floor)
+        } else {
+            eigen_floor
+        };
+        1.0 / v.sqrt()
+    });
+    let root = eigen.eigenvectors * Matrix2::from_diagonal(&scales);
+    let root = if root.iter().all(|v| v.is_finite()) && root.determinant().abs() > 0.0 {
+        root
+    } else {
+        Matrix2::identity() * params.prior.std_m
+    };
+    let covariance_laplace = root * root.transpose();
     let laplace = Frame {
         origin: mode,
         map: root,
@@ -963,12 +1190,15 @@ pub fn estimate_weighted(
 
     // Gauss–Hermite ladder.
     let mut evaluations = 0;
-    let mut previous: Option<Summary> = None;
+    let mut previous: Option<(Summary, Vec<f64>)> = None;
     let mut accepted = None;
-    for &order in &HERMITE_ORDERS {
+    // A conflict (ε > 0) may leave far, light modes that a Gauss–Hermite rule centred on the
+    // main mode cannot see; such posteriors go straight to the adaptive box search.
+    let hermite_orders: &[usize] = if conflict { &[] } else { &HERMITE_ORDERS };
+    for &order in hermite_orders {
         evaluations += order * order;
         let current = gauss_hermite(&posterior, &laplace, order, reference);
-        if let (Some(p), Some(c)) = (&previous, &current) {
+        if let (Some((p, _)), Some((c, _))) = (&previous, &current) {
             let mean_difference = (c.mean - p.mean).norm();
             let covariance_difference = relative_difference(&p.covariance, &c.covariance);
             let positive = c.covariance.determinant() > 0.0 && c.covariance[(0, 0)] > 0.0;
@@ -988,12 +1218,9 @@ pub fn estimate_weighted(
 
     let epsilon_positive = posterior.any_outlier;
     let (mean, covariance, diagnostics, outlier_probability) =
-        if let (Some((order, mean_error, cov_error)), Some(summary)) = (accepted, previous) {
-            let outliers = if epsilon_positive {
-                outlier_expectation_hermite(&posterior, &laplace, order, reference)
-            } else {
-                vec![0.0; vehicles.len()]
-            };
+        if let (Some((order, mean_error, cov_error)), Some((summary, outliers))) =
+            (accepted, previous)
+        {
             (
                 summary.mean,
                 summary.covariance,
@@ -1008,7 +1235,31 @@ pub fn estimate_weighted(
                 outliers,
             )
         } else {
-            let result = adaptive(&posterior, &laplace, reference);
+            // Other local modes within the level, each with its narrowest scale
+            // 1/√λ_max(H); the main mode's scale comes from its Laplace frame.
+            let main_scale = laplace
+                .map
+                .column_iter()
+                .map(|c| c.norm())
+                .fold(f64::INFINITY, f64::min);
+            let other_modes: Vec<(Vector2<f64>, f64)> = std::iter::once((mode, main_scale))
+                .chain(
+                    local_modes
+                        .iter()
+                        .filter(|(_, value)| -value >= reference - LEVEL_SET_DROP)
+                        .map(|(tau, _)| {
+                            let h = posterior.objective(tau).2;
+                            let top = SymmetricEigen::new(h).eigenvalues.max();
+                            let scale = if top > 0.0 {
+                                1.0 / top.sqrt()
+                            } else {
+                                f64::INFINITY
+                            };
+                            (*tau, scale)
+                        }),
+                )
+                .collect();
+            let result = adaptive(&posterior, &laplace, reference, &other_modes);
             let cells = result.cells.len();
             evaluations += 49 * cells + 16 * 200;
             let (mean, covariance) = match &result.summary {
@@ -1060,52 +1311,22 @@ pub fn estimate_weighted(
     })
 }
 
-/// Adds `weight · ε_i c_i / M_i(τ)` per vehicle.
-fn accumulate_outliers(posterior: &Posterior, tau: &Vector2<f64>, weight: f64, sums: &mut [f64]) {
-    for (i, sum) in sums.iter_mut().enumerate() {
-        let log_out = posterior.log_outlier[i];
-        if log_out == f64::NEG_INFINITY {
-            continue;
-        }
-        let log_l = posterior.log_likelihood(i, posterior.standardized(i, tau));
-        let log_m = log_add_exp(posterior.log_inlier[i] + log_l, log_out);
-        *sum += weight * (log_out - log_m).exp();
-    }
-}
-
-fn outlier_expectation_hermite(
-    posterior: &Posterior,
-    frame: &Frame,
-    order: usize,
-    reference: f64,
-) -> Vec<f64> {
-    let (nodes, log_weights) = hermite_rule(order);
-    let mut sums = vec![0.0; posterior.len()];
-    let mut mass = 0.0;
-    for (&x, &lwx) in nodes.iter().zip(log_weights) {
-        for (&y, &lwy) in nodes.iter().zip(log_weights) {
-            let tau = frame.to_tau(&Vector2::new(x, y));
-            let log_f = posterior.log_density(&tau) - reference;
-            let weight = (lwx + lwy + 0.5 * (x * x + y * y) + log_f).exp();
-            mass += weight;
-            accumulate_outliers(posterior, &tau, weight, &mut sums);
-        }
-    }
-    sums.iter().map(|s| (s / mass).clamp(0.0, 1.0)).collect()
-}
-
 fn outlier_expectation_cells(posterior: &Posterior, result: &AdaptiveResult) -> Vec<f64> {
     let mut sums = vec![0.0; posterior.len()];
+    let mut scratch = vec![0.0; posterior.len()];
     let mut mass = 0.0;
     for cell in &result.cells {
         if cell.moments.mass <= 0.0 {
             continue;
         }
-        for (y, wk, _) in cell_points(&cell.center, &cell.half) {
+        for (y, wk, _, _) in cell_points(&cell.center, &cell.half) {
             let tau = result.frame.to_tau(&y);
-            let weight = wk * (posterior.log_density(&tau) - result.reference).exp();
+            let log_p = posterior.log_density_with_outliers(&tau, &mut scratch);
+            let weight = wk * (log_p - result.reference).exp();
             mass += weight;
-            accumulate_outliers(posterior, &tau, weight, &mut sums);
+            for (sum, r) in sums.iter_mut().zip(&scratch) {
+                *sum += weight * r;
+            }
         }
     }
     if !(mass > 0.0) {

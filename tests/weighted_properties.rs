@@ -1,0 +1,229 @@
+//! Properties of the weighted posterior on random (including extreme) input: it never fails,
+//! its outputs are well formed, and it is equivariant under translations and rotations of the
+//! whole scene (a metamorphic check independent of the quadrature).
+
+use cmm_accuracy::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
+use cmm_accuracy::estimator::{Vehicle, VehicleLimits};
+use nalgebra::{Rotation2, Vector2};
+use proptest::prelude::*;
+
+#[derive(Debug, Clone)]
+struct Report {
+    fix: [f64; 2],
+    lane: [f64; 2],
+    angle: f64,
+    half_width: f64,
+    sigma: f64,
+    two_sided: bool,
+}
+
+fn report() -> impl Strategy<Value = Report> {
+    (
+        prop::array::uniform2(-60.0..60.0f64),
+        prop::array::uniform2(-50.0..50.0f64),
+        0.0..std::f64::consts::TAU,
+        0.2..5.0f64,
+        prop_oneof![Just(0.0), 0.0..3.0f64],
+        any::<bool>(),
+    )
+        .prop_map(|(fix, lane, angle, half_width, sigma, two_sided)| Report {
+            fix,
+            lane,
+            angle,
+            half_width,
+            sigma,
+            two_sided,
+        })
+}
+
+fn build(reports: &[Report], shift: Vector2<f64>, rotation: f64) -> Vec<Vehicle> {
+    let r = Rotation2::new(rotation);
+    reports
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let fix = r * Vector2::from(p.fix) + shift;
+            let lane = r * Vector2::from(p.lane);
+            let normal = r * Vector2::new(p.angle.cos(), p.angle.sin());
+            Vehicle::new(
+                i,
+                [fix.x, fix.y],
+                [lane.x, lane.y],
+                [normal.x, normal.y],
+                p.half_width,
+                p.sigma,
+                p.two_sided,
+                &VehicleLimits::default(),
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 40, ..ProptestConfig::default() })]
+
+    #[test]
+    fn never_fails_and_is_well_formed(
+        reports in prop::collection::vec(report(), 1..12),
+        std_m in prop_oneof![0.1..5.0f64, 5.0..1000.0f64],
+        mean in prop::array::uniform2(-20.0..20.0f64),
+        eps in prop_oneof![Just(0.0), 0.0..0.5f64],
+    ) {
+        let vehicles = build(&reports, Vector2::zeros(), 0.0);
+        let params = WeightedParams {
+            prior: Prior { mean: Vector2::from(mean), std_m },
+            outlier_probability: eps,
+            vehicle_outlier_probability: Vec::new(),
+        };
+        let estimate = estimate_weighted(&vehicles, &params).unwrap();
+        prop_assert!(estimate.common_error.iter().all(|v| v.is_finite()));
+        let c = estimate.covariance;
+        prop_assert!(c[(0, 0)] > 0.0 && c[(1, 1)] > 0.0 && c.determinant() >= -1e-12 * c.norm_squared());
+        prop_assert!((c[(0, 1)] - c[(1, 0)]).abs() <= 1e-12 * c.norm());
+        prop_assert_eq!(estimate.outlier_probability.len(), vehicles.len());
+        for p in &estimate.outlier_probability {
+            prop_assert!((0.0..=1.0).contains(p));
+            if eps == 0.0 { prop_assert_eq!(*p, 0.0); }
+        }
+    }
+
+    #[test]
+    fn equivariant_under_translation_and_rotation(
+        reports in prop::collection::vec(report(), 1..8),
+        shift in prop::array::uniform2(-10.0..10.0f64),
+        rotation in 0.0..std::f64::consts::TAU,
+        eps in prop_oneof![Just(0.0), 0.01..0.2f64],
+    ) {
+        let params = WeightedParams {
+            prior: Prior { mean: Vector2::zeros(), std_m: 8.0 },
+            outlier_probability: eps,
+            vehicle_outlier_probability: Vec::new(),
+        };
+        let base = estimate_weighted(&build(&reports, Vector2::zeros(), 0.0), &params).unwrap();
+        let shift = Vector2::from(shift);
+        let moved_params = WeightedParams {
+            prior: Prior { mean: shift, ..params.prior },
+            ..params.clone()
+        };
+        let moved = estimate_weighted(&build(&reports, shift, rotation), &moved_params).unwrap();
+        let r = Rotation2::new(rotation);
+        let expected_mean = r * base.common_error + shift;
+        let expected_cov = r.matrix() * base.covariance * r.matrix().transpose();
+        // Both runs carry independent quadrature errors of at most ~1e-4 m / 1e-3 (relative).
+        prop_assert!((moved.common_error - expected_mean).norm() < 1e-3,
+            "{:?} vs {:?}", moved.common_error, expected_mean);
+        prop_assert!((moved.covariance - expected_cov).norm() <= 0.01 * expected_cov.norm());
+    }
+}
+
+#[test]
+fn invalid_parameters_get_stable_codes() {
+    let vehicles = build(
+        &[Report {
+            fix: [0.0, 0.0],
+            lane: [0.0, 0.0],
+            angle: 0.0,
+            half_width: 2.0,
+            sigma: 1.0,
+            two_sided: false,
+        }],
+        Vector2::zeros(),
+        0.0,
+    );
+    let code = |params: WeightedParams| estimate_weighted(&vehicles, &params).unwrap_err().code();
+    let base = WeightedParams::default();
+    for std_m in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let params = WeightedParams {
+            prior: Prior {
+                std_m,
+                ..base.prior
+            },
+            ..base.clone()
+        };
+        assert_eq!(code(params), "invalid_prior");
+    }
+    let params = WeightedParams {
+        prior: Prior {
+            mean: Vector2::new(f64::NAN, 0.0),
+            ..base.prior
+        },
+        ..base.clone()
+    };
+    assert_eq!(code(params), "invalid_prior");
+    for eps in [-0.1, 1.0, 1.5, f64::NAN] {
+        let params = WeightedParams {
+            outlier_probability: eps,
+            ..base.clone()
+        };
+        assert_eq!(code(params), "invalid_outlier_probability");
+        let params = WeightedParams {
+            vehicle_outlier_probability: vec![Some(eps)],
+            ..base.clone()
+        };
+        assert_eq!(code(params), "invalid_outlier_probability");
+    }
+    let params = WeightedParams {
+        vehicle_outlier_probability: vec![None, None],
+        ..base.clone()
+    };
+    assert_eq!(code(params), "invalid_outlier_probability");
+    assert_eq!(
+        estimate_weighted(&[], &base).unwrap_err().code(),
+        "no_vehicles"
+    );
+}
+
+/// A per-vehicle override changes only that vehicle's mixture: with ε = 0 everywhere except a
+/// far-off wrong-lane vehicle, that vehicle is flagged and its pull removed.
+#[test]
+fn per_vehicle_override_flags_a_bad_vehicle() {
+    let square: Vec<Report> = [0.0, 0.5, 1.0, 1.5]
+        .iter()
+        .map(|k| {
+            let angle = k * std::f64::consts::PI;
+            Report {
+                fix: [0.0, 0.0],
+                lane: [0.0, 0.0],
+                angle,
+                half_width: 2.0,
+                sigma: 0.3,
+                two_sided: false,
+            }
+        })
+        .collect();
+    let mut reports = square.clone();
+    // d = 8 − τ_x < 2 claims τ_x > 6 m: contradicts the square |τ| < 2 m.
+    reports.push(Report {
+        fix: [8.0, 0.0],
+        lane: [0.0, 0.0],
+        angle: 0.0,
+        half_width: 2.0,
+        sigma: 0.3,
+        two_sided: false,
+    });
+    let vehicles = build(&reports, Vector2::zeros(), 0.0);
+    let mut params = WeightedParams {
+        outlier_probability: 0.0,
+        ..WeightedParams::default()
+    };
+    let dragged = estimate_weighted(&vehicles, &params).unwrap();
+    params.vehicle_outlier_probability = vec![None, None, None, None, Some(0.05)];
+    let robust = estimate_weighted(&vehicles, &params).unwrap();
+    let clean = estimate_weighted(
+        &build(&square, Vector2::zeros(), 0.0),
+        &WeightedParams {
+            outlier_probability: 0.0,
+            ..WeightedParams::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        robust.outlier_probability[4] > 0.99,
+        "{:?}",
+        robust.outlier_probability
+    );
+    assert!(robust.outlier_probability[..4].iter().all(|&p| p == 0.0));
+    assert!((robust.common_error - clean.common_error).norm() < 0.01);
+    assert!((dragged.common_error - clean.common_error).norm() > 1.0);
+}
