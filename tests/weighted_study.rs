@@ -33,7 +33,12 @@ fn fig5_uniform_roads_decay_faster() {
         "log-log slopes: orthogonal {:.3}, uniform {:.3}",
         result.orthogonal_slope, result.uniform_slope
     );
+    println!(
+        "log-log slopes over N >= 16: orthogonal {:.3}, uniform {:.3}",
+        result.orthogonal_slope_large_n, result.uniform_slope_large_n
+    );
     assert!(result.uniform_slope < result.orthogonal_slope);
+    assert!(result.uniform_slope_large_n < result.orthogonal_slope_large_n);
 }
 
 #[test]

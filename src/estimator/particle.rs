@@ -79,7 +79,7 @@ pub fn estimate_particle(
             value: 0.0,
         });
     }
-    if !(params.half_width_m > 0.0) || !params.half_width_m.is_finite() {
+    if !(params.half_width_m.is_finite() && params.half_width_m > 0.0) {
         return Err(EstimatorError::InvalidParticleSettings {
             field: "half_width_m",
             value: params.half_width_m,

@@ -159,8 +159,13 @@ pub struct Fig5Row {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fig5 {
     pub rows: Vec<Fig5Row>,
+    /// Slopes fitted over all N.
     pub orthogonal_slope: f64,
     pub uniform_slope: f64,
+    /// Slopes fitted over N ≥ 16 only (small uniform snapshots are often unbounded, so their
+    /// error is set by the prior, which steepens the all-N fit).
+    pub orthogonal_slope_large_n: f64,
+    pub uniform_slope_large_n: f64,
 }
 
 /// Fig. 5: one-sided lanes (the paper's constraints), weighted estimator with default
@@ -197,17 +202,19 @@ pub fn fig5(config: &Fig5Config) -> Fig5 {
             });
         }
     }
-    let slope = |layout| {
+    let slope = |layout, smallest: usize| {
         let (xs, ys): (Vec<f64>, Vec<f64>) = rows
             .iter()
-            .filter(|r| r.layout == layout)
+            .filter(|r| r.layout == layout && r.vehicles >= smallest)
             .map(|r| (r.vehicles as f64, r.mse_m2))
             .unzip();
         log_log_slope(&xs, &ys)
     };
     Fig5 {
-        orthogonal_slope: slope(RoadLayout::Orthogonal),
-        uniform_slope: slope(RoadLayout::Uniform),
+        orthogonal_slope: slope(RoadLayout::Orthogonal, 0),
+        uniform_slope: slope(RoadLayout::Uniform, 0),
+        orthogonal_slope_large_n: slope(RoadLayout::Orthogonal, 16),
+        uniform_slope_large_n: slope(RoadLayout::Uniform, 16),
         rows,
     }
 }

@@ -571,7 +571,7 @@ impl Moments {
 
     /// Mean and covariance, if the mass is positive and the covariance finite.
     fn mean_covariance(&self) -> Option<(Vector2<f64>, Matrix2<f64>)> {
-        if !(self.mass > 0.0) || !self.mass.is_finite() {
+        if !(self.mass.is_finite() && self.mass > 0.0) {
             return None;
         }
         let mean = self.first / self.mass;
@@ -676,7 +676,7 @@ const GAUSS3_WEIGHTS: [f64; 7] = [
     0.0,
     0.555_555_555_555_555_6,
     0.0,
-    0.888_888_888_888_888_9,
+    0.888_888_888_888_888_8,
     0.0,
     0.555_555_555_555_555_6,
     0.0,
@@ -1047,7 +1047,7 @@ fn validate(vehicles: &[Vehicle], params: &WeightedParams) -> Result<Vec<f64>, E
         return Err(EstimatorError::NoVehicles);
     }
     let prior = &params.prior;
-    if !(prior.std_m > 0.0) || !prior.std_m.is_finite() {
+    if !(prior.std_m.is_finite() && prior.std_m > 0.0) {
         return Err(EstimatorError::InvalidPrior {
             field: "std_m",
             value: prior.std_m,
@@ -1329,7 +1329,7 @@ fn outlier_expectation_cells(posterior: &Posterior, result: &AdaptiveResult) -> 
             }
         }
     }
-    if !(mass > 0.0) {
+    if mass.is_nan() || mass <= 0.0 {
         return vec![0.0; posterior.len()];
     }
     sums.iter().map(|s| (s / mass).clamp(0.0, 1.0)).collect()
@@ -1343,7 +1343,7 @@ mod tests {
     #[test]
     fn log_ndtr_matches_references_across_tails() {
         let references = [
-            (0.0, -0.693_147_180_559_945_3),
+            (0.0, -std::f64::consts::LN_2),
             (1.0, -0.172_753_779_023_449_9),
             (-1.0, -1.841_021_645_009_263_5),
             (3.0, -0.001_350_809_964_748_193_8),
