@@ -21,7 +21,7 @@
 //!
 //! Every `σ_i` below [`SIGMA_FLOOR_M`] = 1 cm (in particular `σ_i = 0`, a hard constraint) is
 //! raised to it, so the integrand stays smooth enough to integrate adaptively. The mean moves
-//! by O(σ²) under this smoothing (measured 0.16 σ²/m on a 4 m pentagon, i.e. 2e-5 m at 1 cm;
+//! by O(σ²) under this smoothing (measured 0.16 m⁻¹ × σ² on a 4 m pentagon, i.e. 2e-5 m at 1 cm;
 //! `tests/weighted_limit.rs`).
 //!
 //! # Numerics and error bound
@@ -43,10 +43,10 @@
 //! 3. If no pair agrees (sharp constraints, truncated or multimodal posteriors), or if with
 //!    `ε > 0` some vehicle is more likely an outlier than not at the mode (a conflict, which
 //!    can leave distant light modes that a rule centred on the main mode cannot see), the
-//!    fallback
-//!    finds a box holding the posterior (the `log p ≥ log p(τ̂) − 36` level set found along 16
+//!    fallback finds a box holding the posterior (the `log p ≥ log p(τ̂) − 36` level set found along 16
 //!    rays, widened by 25 %, then pushed out until no point of 65 per box edge is above that
-//!    level, which for a convex level set means it lies inside) and integrates adaptively with
+//!    level, which for a convex level set means it lies inside; cells holding a local mode are
+//!    first split down to that mode's narrowest scale) and integrates adaptively with
 //!    tensor Gauss–Kronrod (3, 7) cells (49 points). The cell with the largest moment difference
 //!    `|K⊗K − G⊗K| + |K⊗K − K⊗G|` is split, across the axis that carries the error (so cells
 //!    along a sharp constraint become strips; the frame's axes are the Hessian's eigenvectors,
@@ -55,9 +55,13 @@
 //!
 //! The returned [`WeightedDiagnostics`] give the rule used and its a-posteriori error estimate
 //! (difference between the two accepted rules, or the summed Kronrod–Gauss difference). The
-//! estimate is conservative: the tests check it against brute-force fine-grid integration
-//! (1 mm on the mean, 1 % on the covariance, in practice far better). Known limit: with
-//! `ε > 0` a secondary mode that lies outside every ray's level set is missed.
+//! estimate is conservative: against brute-force fine-grid integration (`tests/
+//! weighted_accuracy.rs`: few/many vehicles, one- and two-sided, sharp, infeasible, outliers)
+//! the mean is within 6e-7 m and the covariance within 1.2e-5 (relative) where 1 mm and 1 %
+//! are required. Known limit: with `ε > 0`, light modes far from the main one (a posterior
+//! weight ~1e-5 tens of metres away) can be under-resolved or missed if no start and no ray
+//! finds them; in an adversarial property-test case two rotated copies of one scene agreed
+//! to 0.6 mm only.
 
 use std::collections::BinaryHeap;
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
