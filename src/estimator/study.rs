@@ -111,7 +111,7 @@ fn trial_seed(seed: u64, study: u64, n: usize, trial: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Least-squares slope of `ln y` against `ln x`.
+/// Least-squares slope of `ln y` against `ln x` (NaN with fewer than two points).
 pub fn log_log_slope(xs: &[f64], ys: &[f64]) -> f64 {
     let points: Vec<(f64, f64)> = xs.iter().zip(ys).map(|(x, y)| (x.ln(), y.ln())).collect();
     let n = points.len() as f64;
@@ -481,7 +481,11 @@ mod tests {
             trials: 3,
             ..Fig5Config::default()
         };
-        assert_eq!(fig5(&config), fig5(&config));
+        // Debug strings: with N < 16 only, the large-N slopes are NaN, and NaN ≠ NaN.
+        assert_eq!(
+            format!("{:?}", fig5(&config)),
+            format!("{:?}", fig5(&config))
+        );
         let outliers = OutlierConfig {
             vehicles: 8,
             trials: 2,
