@@ -62,17 +62,9 @@ async fn unknown_fields_are_rejected_at_every_level() {
     )
     .await;
     let message = reply.json["error"]["message"].as_str().unwrap();
-    assert!(
-        message.contains("speed") && message.contains("vehicles[0]"),
-        "{message}"
-    );
+    assert!(message.contains("speed") && message.contains("vehicles[0]"), "{message}");
     let body = json!({"method": "weighted", "prior": {"std": 1.0}, "vehicles": []});
-    expect(
-        body.to_string(),
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "unknown_field",
-    )
-    .await;
+    expect(body.to_string(), StatusCode::UNPROCESSABLE_ENTITY, "unknown_field").await;
 }
 
 #[tokio::test]
@@ -274,10 +266,7 @@ async fn wrong_or_missing_content_type_is_415() {
         assert_still_fine(&app).await;
     }
     // Parameters and +json subtypes are fine.
-    for content_type in [
-        "application/json; charset=utf-8",
-        "application/vnd.cmm+json",
-    ] {
+    for content_type in ["application/json; charset=utf-8", "application/vnd.cmm+json"] {
         let reply = send(
             &app(),
             Method::POST,
@@ -286,12 +275,7 @@ async fn wrong_or_missing_content_type_is_415() {
             body.clone(),
         )
         .await;
-        assert_eq!(
-            reply.status,
-            StatusCode::OK,
-            "{content_type}: {}",
-            reply.text
-        );
+        assert_eq!(reply.status, StatusCode::OK, "{content_type}: {}", reply.text);
     }
 }
 
@@ -336,16 +320,8 @@ async fn wgs84_position_errors() {
     for (fix, origin, code) in [
         ([91.0, -83.74], origin.clone(), "invalid_latitude"),
         ([42.28, -183.0], origin.clone(), "invalid_longitude"),
-        (
-            [42.28, -83.74],
-            json!({"lat": -90.5, "lon": 0.0}),
-            "invalid_latitude",
-        ),
-        (
-            [42.28, -83.74],
-            json!({"lat": 42.28, "lon": 0.0, "height_m": 1e6}),
-            "invalid_height",
-        ),
+        ([42.28, -83.74], json!({"lat": -90.5, "lon": 0.0}), "invalid_latitude"),
+        ([42.28, -83.74], json!({"lat": 42.28, "lon": 0.0, "height_m": 1e6}), "invalid_height"),
         // 1 degree of latitude is about 111 km, beyond the 100 km limit.
         ([43.28, -83.74], origin.clone(), "too_far_from_origin"),
     ] {
@@ -479,10 +455,7 @@ async fn request_ids_are_echoed_or_generated() {
     assert_eq!(reply.headers["x-request-id"], "my-id-42");
     let first = send(&app, Method::GET, "/healthz", None, Body::empty()).await;
     let second = send(&app, Method::GET, "/healthz", None, Body::empty()).await;
-    let (a, b) = (
-        &first.headers["x-request-id"],
-        &second.headers["x-request-id"],
-    );
+    let (a, b) = (&first.headers["x-request-id"], &second.headers["x-request-id"]);
     assert!(a.len() >= 32 && a != b, "{a:?} {b:?}");
     // Errors carry it too.
     let reply = estimate(&app, "{").await;

@@ -61,12 +61,7 @@ async fn square_matches_its_closed_form() {
 #[tokio::test]
 async fn defaults_and_normalisation() {
     let mut body = square_request(1.0, [0.0; 4], 0.0);
-    for (i, v) in body["vehicles"]
-        .as_array_mut()
-        .unwrap()
-        .iter_mut()
-        .enumerate()
-    {
+    for (i, v) in body["vehicles"].as_array_mut().unwrap().iter_mut().enumerate() {
         let o = v.as_object_mut().unwrap();
         o.remove("sigma");
         o.remove("id");
@@ -74,10 +69,7 @@ async fn defaults_and_normalisation() {
         let scale = [3.0, 1e-3, 250.0, 7.5][i];
         o.insert(
             "normal".into(),
-            json!([
-                n[0].as_f64().unwrap() * scale,
-                n[1].as_f64().unwrap() * scale
-            ]),
+            json!([n[0].as_f64().unwrap() * scale, n[1].as_f64().unwrap() * scale]),
         );
     }
     let reply = estimate(&app(), body.to_string()).await;
@@ -126,11 +118,7 @@ async fn two_sided_crossing_lanes_are_a_rectangle() {
     approx(&reply.json["common_error"][1], -0.25, 1e-12);
     approx(&reply.json["area_m2"], 2.0 * 4.0, 1e-12);
     // Ω₀ is centred: eq. 24 reduces to the noise term; each J has |J| = 1 (both sides move).
-    approx(
-        &reply.json["predicted_rms_m"],
-        (2.0 * 0.5_f64).sqrt(),
-        1e-12,
-    );
+    approx(&reply.json["predicted_rms_m"], (2.0 * 0.5_f64).sqrt(), 1e-12);
 }
 
 /// Offsets that leave no common error for the east pair: τ_e > 0.5 and τ_e < −0.5.
@@ -155,12 +143,7 @@ async fn contradictory_lanes_are_infeasible() {
 async fn server_timing_header_lists_the_stages() {
     let reply = estimate(&app(), square_request(1.0, [0.0; 4], 0.3).to_string()).await;
     let timing = reply.headers["server-timing"].to_str().unwrap();
-    for stage in [
-        "parse;dur=",
-        "validate;dur=",
-        "estimate;dur=",
-        "serialise;dur=",
-    ] {
+    for stage in ["parse;dur=", "validate;dur=", "estimate;dur=", "serialise;dur="] {
         assert!(timing.contains(stage), "{timing}");
     }
 }
@@ -219,12 +202,12 @@ async fn wgs84_round_trip() {
 #[tokio::test]
 async fn wgs84_zero_correction_returns_the_input() {
     let body = json!({"frame": "wgs84", "origin": {"lat": -33.8688, "lon": 151.2093},
-    "vehicles": [
-        {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [1.0, 0.0], "half_width": 1.0},
-        {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [-1.0, 0.0], "half_width": 1.0},
-        {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [0.0, 1.0], "half_width": 1.0},
-        {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [0.0, -1.0], "half_width": 1.0}
-    ]});
+        "vehicles": [
+            {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [1.0, 0.0], "half_width": 1.0},
+            {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [-1.0, 0.0], "half_width": 1.0},
+            {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [0.0, 1.0], "half_width": 1.0},
+            {"fix": [-33.8688, 151.2093], "lane_point": [-33.8688, 151.2093], "normal": [0.0, -1.0], "half_width": 1.0}
+        ]});
     let reply = estimate(&app(), body.to_string()).await;
     assert_eq!(reply.status, StatusCode::OK, "{}", reply.text);
     for i in 0..4 {
@@ -287,11 +270,7 @@ async fn openapi_and_offline_docs_are_served() {
     assert!(reply.json["paths"]["/cmm/estimate"]["post"].is_object());
     let reply = send(&app, Method::GET, "/docs/", None, Body::empty()).await;
     assert_eq!(reply.status, StatusCode::OK);
-    assert!(
-        reply.text.contains("swagger"),
-        "{}",
-        &reply.text[..200.min(reply.text.len())]
-    );
+    assert!(reply.text.contains("swagger"), "{}", &reply.text[..200.min(reply.text.len())]);
     let reply = send(
         &app,
         Method::GET,
@@ -300,11 +279,7 @@ async fn openapi_and_offline_docs_are_served() {
         Body::empty(),
     )
     .await;
-    assert_eq!(
-        reply.status,
-        StatusCode::OK,
-        "vendored assets are in the binary"
-    );
+    assert_eq!(reply.status, StatusCode::OK, "vendored assets are in the binary");
     assert!(reply.text.len() > 100_000);
 }
 

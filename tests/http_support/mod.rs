@@ -80,11 +80,7 @@ pub async fn send(
 
 /// Sends a prepared request through a clone of `app`.
 pub async fn send_request(app: &Router, request: Request<Body>) -> Reply {
-    let response = app
-        .clone()
-        .oneshot(request)
-        .await
-        .expect("infallible router");
+    let response = app.clone().oneshot(request).await.expect("infallible router");
     let status = response.status();
     let headers = response.headers().clone();
     let bytes = response.into_body().collect().await.unwrap().to_bytes();
@@ -137,11 +133,7 @@ pub fn square_request(w: f64, d: [f64; 4], sigma: f64) -> Value {
 
 /// Asserts that a valid request still succeeds (the service survived the previous one).
 pub async fn assert_still_fine(app: &Router) {
-    let reply = estimate(
-        app,
-        square_request(1.0, [0.2, -0.1, 0.0, 0.3], 0.3).to_string(),
-    )
-    .await;
+    let reply = estimate(app, square_request(1.0, [0.2, -0.1, 0.0, 0.3], 0.3).to_string()).await;
     assert_eq!(reply.status, StatusCode::OK, "{}", reply.text);
     assert_eq!(reply.json["status"], "ok", "{}", reply.text);
 }
