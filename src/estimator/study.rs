@@ -111,7 +111,7 @@ fn trial_seed(seed: u64, study: u64, n: usize, trial: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Least-squares slope of `ln y` against `ln x`.
+/// Least-squares slope of `ln y` against `ln x` (NaN with fewer than two points).
 pub fn log_log_slope(xs: &[f64], ys: &[f64]) -> f64 {
     let points: Vec<(f64, f64)> = xs.iter().zip(ys).map(|(x, y)| (x.ln(), y.ln())).collect();
     let n = points.len() as f64;
@@ -159,8 +159,13 @@ pub struct Fig5Row {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fig5 {
     pub rows: Vec<Fig5Row>,
+    /// Slopes fitted over all N.
     pub orthogonal_slope: f64,
     pub uniform_slope: f64,
+    /// Slopes fitted over N ≥ 16 only (small uniform snapshots are often unbounded, so their
+    /// error is set by the prior, which steepens the all-N fit).
+    pub orthogonal_slope_large_n: f64,
+    pub uniform_slope_large_n: f64,
 }
 
 /// Fig. 5: one-sided lanes (the paper's constraints), weighted estimator with default
@@ -197,17 +202,19 @@ pub fn fig5(config: &Fig5Config) -> Fig5 {
             });
         }
     }
-    let slope = |layout| {
+    let slope = |layout, smallest: usize| {
         let (xs, ys): (Vec<f64>, Vec<f64>) = rows
             .iter()
-            .filter(|r| r.layout == layout)
+            .filter(|r| r.layout == layout && r.vehicles >= smallest)
             .map(|r| (r.vehicles as f64, r.mse_m2))
             .unzip();
         log_log_slope(&xs, &ys)
     };
     Fig5 {
-        orthogonal_slope: slope(RoadLayout::Orthogonal),
-        uniform_slope: slope(RoadLayout::Uniform),
+        orthogonal_slope: slope(RoadLayout::Orthogonal, 0),
+        uniform_slope: slope(RoadLayout::Uniform, 0),
+        orthogonal_slope_large_n: slope(RoadLayout::Orthogonal, 16),
+        uniform_slope_large_n: slope(RoadLayout::Uniform, 16),
         rows,
     }
 }
@@ -474,7 +481,11 @@ mod tests {
             trials: 3,
             ..Fig5Config::default()
         };
-        assert_eq!(fig5(&config), fig5(&config));
+        // Debug strings: with N < 16 only, the large-N slopes are NaN, and NaN ≠ NaN.
+        assert_eq!(
+            format!("{:?}", fig5(&config)),
+            format!("{:?}", fig5(&config))
+        );
         let outliers = OutlierConfig {
             vehicles: 8,
             trials: 2,
