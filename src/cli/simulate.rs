@@ -13,6 +13,7 @@ use std::time::Instant;
 use plotters::prelude::*;
 
 use super::CliError;
+use crate::estimator::study::{fig5, Fig5Config, RoadLayout};
 use crate::theory::exact::{
     corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error,
 };
@@ -29,7 +30,7 @@ pub enum Figure {
     Fig3,
     #[value(name = "4")]
     Fig4,
-    /// Fig. 5 needs the weighted estimator (issue 4): not implemented here, see [`figure5_hook`].
+    /// Fig. 5: the weighted posterior (issue 4) at σ = 1 m.
     #[value(name = "5")]
     Fig5,
     #[value(name = "6")]
@@ -63,6 +64,9 @@ pub struct SimulateArgs {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Trials per point for Fig. 5 (the weighted posterior costs ~1 ms per trial).
+    #[arg(long, default_value_t = 200)]
+    pub weighted_trials: usize,
 }
 
 fn failed(e: impl std::fmt::Display) -> CliError {
@@ -575,16 +579,62 @@ fn optimality(r: &Runner) -> Result<(), CliError> {
     )
 }
 
-/// HOOK for Fig. 5 (σ = 1 m, weighted estimator of issue 4; not implemented here): the
-/// weighted-estimator helper adds the figure by calling
-/// `crate::estimator::weighted::estimate_weighted` on vehicles from
-/// [`crate::theory::simulate::draw_vehicles`] for orthogonal and uniform roads, N = 10..50,
-/// σ = 1 m, and writing `fig5_weighted.{csv,svg}` with the same `line_chart` helper.
-pub fn figure5_hook(_out: &Path) -> Result<(), CliError> {
-    Err(CliError::Failed(
-        "Fig. 5 needs the weighted estimator (issue 4); it is not implemented in `simulate` yet"
-            .into(),
-    ))
+/// Fig. 5: mean square error of the weighted posterior (issue 4, `estimator::study::fig5`)
+/// against N for orthogonal and uniformly random roads, σ = 1 m, w = 2 m, with fitted
+/// log-log slopes. Trials run sequentially with per-trial seeds from (seed, layout, N, trial).
+fn figure5(r: &Runner) -> Result<(), CliError> {
+    let config = Fig5Config {
+        trials: r.args.weighted_trials.max(2),
+        seed: r.args.seed,
+        ..Fig5Config::default()
+    };
+    eprintln!(
+        "fig5 weighted: {} trials x {} N x 2 layouts (sigma = {} m)",
+        config.trials,
+        config.counts.len(),
+        config.sigma_m
+    );
+    let result = fig5(&config);
+    let mut csv = String::from("layout,n,trials,mse_m2,mse_stderr_m2\n");
+    let mut series: [Vec<(f64, f64)>; 2] = Default::default();
+    for row in &result.rows {
+        let (name, slot) = match row.layout {
+            RoadLayout::Orthogonal => ("orthogonal", 0),
+            RoadLayout::Uniform => ("uniform", 1),
+        };
+        writeln!(
+            csv,
+            "{name},{},{},{:.6e},{:.6e}",
+            row.vehicles, row.trials, row.mse_m2, row.mse_standard_error_m2
+        )
+        .map_err(failed)?;
+        series[slot].push((row.vehicles as f64, row.mse_m2));
+    }
+    writeln!(
+        csv,
+        "# log-log slope of MSE against N: orthogonal {:.3}, uniform {:.3}",
+        result.orthogonal_slope, result.uniform_slope
+    )
+    .map_err(failed)?;
+    let out = &r.args.out;
+    write(&out.join("fig5_weighted.csv"), &csv)?;
+    let [orthogonal, uniform] = series;
+    line_chart(
+        &out.join("fig5_weighted.svg"),
+        "Fig. 5: weighted posterior, sigma = 1 m, w = 2 m",
+        "N (vehicles)",
+        "mean square error (m^2)",
+        &[
+            (
+                &format!("orthogonal roads (slope {:.2})", result.orthogonal_slope),
+                orthogonal,
+            ),
+            (
+                &format!("uniform roads (slope {:.2})", result.uniform_slope),
+                uniform,
+            ),
+        ],
+    )
 }
 
 /// Runs `cmm-accuracy simulate`.
@@ -607,11 +657,8 @@ pub fn run(args: SimulateArgs) -> Result<(), CliError> {
     if all || figure == Figure::Fig4 {
         figure4(&runner)?;
     }
-    if figure == Figure::Fig5 {
-        figure5_hook(&runner.args.out)?;
-    }
-    if all {
-        eprintln!("Fig. 5 skipped: it needs the weighted estimator (issue 4), see figure5_hook");
+    if all || figure == Figure::Fig5 {
+        figure5(&runner)?;
     }
     if all || figure == Figure::Fig6 {
         figure6(&runner)?;
