@@ -92,3 +92,23 @@ impl From<crate::estimator::EstimatorError> for ApiError {
         ApiError::unprocessable(err.code(), err.to_string())
     }
 }
+
+impl From<crate::traffic::TrafficError> for ApiError {
+    fn from(err: crate::traffic::TrafficError) -> Self {
+        use crate::traffic::TrafficError as T;
+        let status = match &err {
+            T::InvalidLatitude(_)
+            | T::InvalidLongitude(_)
+            | T::InvalidTime(_)
+            | T::InvalidBbox(_)
+            | T::InvalidParameter { .. } => StatusCode::BAD_REQUEST,
+            T::OutsideCoverage { .. }
+            | T::NTooLarge { .. }
+            | T::KTooLarge { .. }
+            | T::BboxTooLarge { .. }
+            | T::BatchTooLarge { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            _ => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        ApiError::new(status, err.code(), err.to_string())
+    }
+}

@@ -466,7 +466,7 @@ pub fn ingest_files(
             // Report progress while the workers run.
             while !handles.iter().all(|h| h.is_finished()) {
                 progress(done.load(Ordering::Relaxed).min(total), total);
-                std::thread::sleep(std::time::Duration::from_millis(200));
+                std::thread::sleep(std::time::Duration::from_millis(10));
             }
             handles
                 .into_iter()

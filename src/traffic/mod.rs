@@ -11,6 +11,7 @@ pub mod distribution;
 mod error;
 pub mod map;
 pub mod predict;
+pub mod report;
 pub mod service;
 pub mod synthetic;
 

@@ -7,21 +7,24 @@
 //!   200 m cells, America/Detroit time.
 //! - **Fleet** 2 800 equipped vehicles (SPMD had ≈ 2 800–3 000). At the busiest hour
 //!   (weekday 4–5 p.m.) 12 % of them, 336, are present in the box; the hourly shape below
-//!   scales that number.
+//!   scales that number. With the paper's 3 % penetration that is ≈ 11 000 vehicles in the
+//!   box at the evening peak, ≈ 2 500 within a mile of downtown.
 //! - **Spatial density** (share of present vehicles): 45 % in an isotropic Gaussian of
-//!   σ = 1.5 km around downtown (State St / Liberty St, 42.2808 N, 83.7430 W), 10 % each
-//!   around North Campus (42.2930, −83.7160, σ = 0.8 km) and Briarwood / I-94
-//!   (42.2420, −83.7460, σ = 0.8 km), 35 % uniform over the box.
+//!   σ = 1.5 km around downtown (State St / Liberty St, 42.2808 N, 83.7430 W), 8 % each
+//!   around North Campus (42.2930, −83.7160, σ = 1 km) and Briarwood / I-94
+//!   (42.2420, −83.7460, σ = 1 km), 39 % uniform over the box.
 //! - **Headings**: a street grid aligned with north (75 % of the weight, split evenly over
 //!   0°/90°/180°/270°, ±10° of spread) plus diagonal arterials (25 %) whose bearing turns
 //!   smoothly with position between 30° and 60° (and their reverses), as Washtenaw Ave,
 //!   Plymouth Rd and Jackson Ave cut across the grid. Fixed per cell, the same in every hour.
-//! - **Hour-of-week shape** (relative presence, max 1): weekdays have a night floor of 0.04,
-//!   a morning peak at 7:30 (height 0.75, σ = 1.0 h), a midday plateau (0.45, centred 12:30,
-//!   σ = 2.5 h) and an evening peak at 16:45 (height 0.8, σ = 1.4 h); Saturday and Sunday have
-//!   the same floor and a single broad peak at 13:30 (height 0.7 on Saturday, 0.6 on Sunday,
-//!   σ = 3.2 h). Friday evening is 10 % busier after 18:00. Shape checked against the hour-of-
-//!   week counts of `bsmp1-trip-starts-2013-04.csv` (test `traffic_synthetic`).
+//! - **Hour-of-week shape** (sum of Gaussians in local hours, then scaled so that the busiest
+//!   hour holds the peak presence): weekdays have a night floor of 0.01, a morning peak at
+//!   7:54 (height 0.55, σ = 0.8 h), a midday plateau (0.35, centred 13:00, σ = 3.2 h), an
+//!   evening peak at 16:54 (0.45, σ = 1.2 h) and an evening tail (0.15 at 20:00, σ = 1.8 h,
+//!   10 % more on Friday); Saturday and Sunday have the same floor and one broad peak at 14:00
+//!   (0.36 and 0.30, σ = 3.6 h). Fitted by eye to the hour-of-week counts of
+//!   `bsmp1-trip-starts-2013-04.csv`: Pearson correlation 0.88 over the 168 bins (test
+//!   `traffic_synthetic`).
 //! - **Months**: presence factors Jan..Dec 0.93, 0.95, 0.98, 1.00, 0.97, 0.88, 0.86, 0.90,
 //!   1.02, 1.01, 0.99, 0.90 (university terms), applied to the weekday-averaged hour shape.
 //! - `days_observed`: 52 per weekday (one synthetic year) and the month's days.
@@ -44,14 +47,18 @@ pub fn hour_of_week_shape(hour_of_week: usize) -> f64 {
     let day = hour_of_week / 24;
     let t = (hour_of_week % 24) as f64 + 0.5;
     let g = |centre: f64, sigma: f64| (-(t - centre).powi(2) / (2.0 * sigma * sigma)).exp();
-    let floor = 0.04;
+    let floor = 0.01;
     match day {
         0..=4 => {
             let friday = if day == 4 && t > 18.0 { 1.1 } else { 1.0 };
-            floor + friday * (0.75 * g(7.5, 1.0) + 0.45 * g(12.5, 2.5) + 0.8 * g(16.75, 1.4))
+            floor
+                + 0.55 * g(7.9, 0.8)
+                + 0.35 * g(13.0, 3.2)
+                + 0.45 * g(16.9, 1.2)
+                + friday * 0.15 * g(20.0, 1.8)
         }
-        5 => floor + 0.7 * g(13.5, 3.2),
-        _ => floor + 0.6 * g(13.5, 3.2),
+        5 => floor + 0.36 * g(14.0, 3.6),
+        _ => floor + 0.30 * g(14.0, 3.6),
     }
 }
 
@@ -85,7 +92,7 @@ impl SyntheticCity {
         Self {
             fleet: 2800.0,
             peak_present_share: 0.12,
-            uniform_share: 0.35,
+            uniform_share: 0.39,
             centres: vec![
                 Centre {
                     lat: 42.2808,
@@ -96,14 +103,14 @@ impl SyntheticCity {
                 Centre {
                     lat: 42.2930,
                     lon: -83.7160,
-                    sigma_m: 800.0,
-                    share: 0.10,
+                    sigma_m: 1000.0,
+                    share: 0.08,
                 },
                 Centre {
                     lat: 42.2420,
                     lon: -83.7460,
-                    sigma_m: 800.0,
-                    share: 0.10,
+                    sigma_m: 1000.0,
+                    share: 0.08,
                 },
             ],
             grid_heading_share: 0.75,
@@ -257,7 +264,7 @@ mod tests {
         let best = (0..24)
             .max_by(|a, b| saturday(*a).total_cmp(&saturday(*b)))
             .unwrap();
-        assert_eq!(best, 13);
+        assert!(best == 13 || best == 14, "{best}");
     }
 
     #[test]

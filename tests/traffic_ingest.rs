@@ -1,0 +1,252 @@
+//! BsmP1 ingest: generated files with known counts (every invalid kind), DST boundaries in
+//! America/Detroit, thread-count independence, and the real shared files (skipped if absent).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use chrono::{TimeZone, Utc};
+use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig, GENTIME_EPOCH_UNIX_S};
+use cmm_accuracy::traffic::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
+
+const DOWNTOWN: (f64, f64) = (42.2808, -83.7430);
+
+fn gentime(y: i32, mo: u32, d: u32, h: u32, mi: u32, s: u32) -> u64 {
+    let unix = Utc
+        .with_ymd_and_hms(y, mo, d, h, mi, s)
+        .unwrap()
+        .timestamp();
+    ((unix - GENTIME_EPOCH_UNIX_S) * 1_000_000) as u64
+}
+
+#[allow(clippy::too_many_arguments)]
+fn row(rx: u32, file: u64, t: u64, lat: f64, lon: f64, speed: f64, heading: f64) -> String {
+    format!(
+        "{rx},{file},{rx},{t},123,7,3500,{lat},{lon},250.1,{speed},{heading},0.1,0.2,0.0,0.3,5.0,3276.7,50"
+    )
+}
+
+fn write_temp(name: &str, lines: &[String]) -> PathBuf {
+    let path = std::env::temp_dir().join(format!("cmm-traffic-{}-{name}", std::process::id()));
+    let mut f = std::fs::File::create(&path).unwrap();
+    for l in lines {
+        f.write_all(l.as_bytes()).unwrap();
+        f.write_all(b"\n").unwrap();
+    }
+    path
+}
+
+fn ingest(path: &Path, threads: usize) -> cmm_accuracy::traffic::bsmp1::IngestOutcome {
+    let config = IngestConfig {
+        threads,
+        ..IngestConfig::default()
+    };
+    ingest_files(&[path.to_path_buf()], &config, |_, _| {}).unwrap()
+}
+
+/// (cx, cy, mean, profile) of every cell of a bin, sorted, for content comparison.
+fn resolved(d: &TrafficDistribution, bin: &TimeBin) -> Vec<(u16, u16, f64, Vec<f64>)> {
+    let mut v: Vec<_> = bin
+        .cells
+        .iter()
+        .map(|c| {
+            (
+                c.cx,
+                c.cy,
+                c.mean_vehicles,
+                d.heading_profiles[c.heading_profile as usize].clone(),
+            )
+        })
+        .collect();
+    v.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    v
+}
+
+#[test]
+fn generated_file_counts_every_kind() {
+    let (lat, lon) = DOWNTOWN;
+    // Monday 2013-04-15 08:10 EDT = 12:10 UTC.
+    let t0 = gentime(2013, 4, 15, 12, 10, 0);
+    let full = row(9, 90, t0, lat, lon, 10.0, 90.0);
+    let lines = vec![
+        "RxDevice,FileId,TxDevice,Gentime,TxRandom,MsgCount,DSecond,Latitude,Longitude,Elevation,Speed,Heading,Ax,Ay,Az,Yawrate,PathCount,RadiusOfCurve,Confidence".to_string(),
+        row(1, 10, t0, lat, lon, 10.0, 90.0),
+        row(1, 10, t0 + 1_000_000, lat, lon, 10.0, 90.0) + "\r",
+        row(1, 10, t0 + 2_000_000, lat, lon, 10.0, 90.0),
+        row(2, 20, t0 + 600_000_000, lat, lon, 10.0, 0.0),
+        row(2, 20, t0 + 600_000_000, lat, lon, 10.0, 0.0), // duplicate
+        row(3, 30, t0, lat, lon, 0.1, 45.0),               // standstill: heading dropped
+        row(4, 40, t0, -89.999992, -180.0, 10.0, 90.0),    // sentinel
+        row(5, 50, t0, 42.5, lon, 10.0, 90.0),             // outside coverage
+        row(6, 60, t0, lat, lon, 10.0, 400.0),             // bad heading
+        full[..full.len() / 2].to_string(),                // truncated
+        String::new(),                                     // blank
+    ];
+    let path = write_temp("kinds.csv", &lines);
+    let out = ingest(&path, 1);
+    let c = &out.counts;
+    assert_eq!(c.lines, 12);
+    assert_eq!(c.header_lines, 1);
+    assert_eq!(c.blank_lines, 1);
+    assert_eq!(c.accepted, 5);
+    assert_eq!(c.heading_at_standstill, 1);
+    assert_eq!(c.duplicate, 1);
+    assert_eq!(c.invalid_position, 1);
+    assert_eq!(c.outside_coverage, 1);
+    assert_eq!(c.bad_heading, 1);
+    assert_eq!(c.truncated, 1);
+    assert_eq!(c.skipped(), 5);
+    assert_eq!(out.distinct_vehicles, 3);
+    assert_eq!(out.days_observed, 1);
+
+    let d = &out.distribution;
+    // Monday 08:00-09:00 local is hour-of-week bin 8; one Monday observed; 3 vehicles.
+    let bin = &d.hour_of_week[8];
+    assert_eq!(bin.days_observed, 1);
+    let cells = resolved(d, bin);
+    assert_eq!(cells.len(), 1);
+    assert_eq!(cells[0].2, 3.0);
+    let mut expected = vec![0.0; HEADING_BINS];
+    expected[9] = 3.0; // three records at 90°
+    expected[0] = 1.0; // one at 0°
+    assert_eq!(cells[0].3, expected);
+    assert!(d.hour_of_week[12].cells.is_empty());
+    // Tuesdays were never observed.
+    assert_eq!(d.hour_of_week[24 + 8].days_observed, 0);
+    // April (month 3) 08:00.
+    assert_eq!(d.month_hour[3 * 24 + 8].days_observed, 1);
+    assert_eq!(resolved(d, &d.month_hour[3 * 24 + 8])[0].2, 3.0);
+    std::fs::remove_file(path).ok();
+}
+
+#[test]
+fn dst_boundaries_in_detroit() {
+    let (lat, lon) = DOWNTOWN;
+    let lines = vec![
+        // Spring forward, Sunday 2013-03-10: 06:30Z = 01:30 EST, 07:30Z = 03:30 EDT.
+        row(7, 1, gentime(2013, 3, 10, 6, 30, 0), lat, lon, 10.0, 90.0),
+        row(7, 1, gentime(2013, 3, 10, 7, 30, 0), lat, lon, 10.0, 90.0),
+        // Fall back, Sunday 2013-11-03: 05:30Z = 01:30 EDT, 06:30Z = 01:30 EST.
+        row(7, 2, gentime(2013, 11, 3, 5, 30, 0), lat, lon, 10.0, 90.0),
+        row(7, 2, gentime(2013, 11, 3, 6, 30, 0), lat, lon, 10.0, 90.0),
+    ];
+    let path = write_temp("dst.csv", &lines);
+    let out = ingest(&path, 1);
+    assert_eq!(out.counts.accepted, 4);
+    assert_eq!(out.days_observed, 2);
+    let d = &out.distribution;
+    let sunday = |h: usize| 6 * 24 + h;
+    let mean = |bin: &TimeBin| bin.cells.iter().map(|c| c.mean_vehicles).sum::<f64>();
+    assert_eq!(d.hour_of_week[sunday(1)].days_observed, 2);
+    // Sunday 01:xx: March once plus the repeated November hour twice, over 2 Sundays.
+    assert_eq!(mean(&d.hour_of_week[sunday(1)]), 1.5);
+    // 02:xx does not exist on the spring day; 03:xx does.
+    assert_eq!(mean(&d.hour_of_week[sunday(2)]), 0.0);
+    assert_eq!(mean(&d.hour_of_week[sunday(3)]), 0.5);
+    // In UTC the rows would fall in hours 5, 6, 7: nothing may land there.
+    for h in [5, 6, 7] {
+        assert_eq!(mean(&d.hour_of_week[sunday(h)]), 0.0, "hour {h}");
+    }
+    assert_eq!(mean(&d.month_hour[2 * 24 + 1]), 1.0);
+    assert_eq!(mean(&d.month_hour[2 * 24 + 3]), 1.0);
+    assert_eq!(mean(&d.month_hour[10 * 24 + 1]), 2.0);
+    std::fs::remove_file(path).ok();
+}
+
+#[test]
+fn result_does_not_depend_on_thread_count() {
+    // 3000 rows of 40 vehicles over a week, positions on a lattice inside the box; some CRLF.
+    let mut lines = Vec::new();
+    let t0 = gentime(2013, 4, 14, 4, 0, 0);
+    for v in 0..40u32 {
+        for i in 0..75u64 {
+            let t = t0 + (u64::from(v) * 7_919 + i * 4_001) % 600_000 * 1_000_000;
+            let lat = 42.225 + 0.1 * ((u64::from(v) * 13 + i * 7) % 97) as f64 / 97.0;
+            let lon = -83.80 + 0.12 * ((u64::from(v) * 29 + i * 3) % 89) as f64 / 89.0;
+            let heading = ((v as u64 * 37 + i * 11) % 360) as f64;
+            let mut l = row(v, u64::from(v) * 100 + i / 25, t, lat, lon, 8.0, heading);
+            if i % 5 == 0 {
+                l.push('\r');
+            }
+            lines.push(l);
+        }
+    }
+    let path = write_temp("threads.csv", &lines);
+    let one = ingest(&path, 1);
+    assert_eq!(one.counts.accepted, 3000);
+    for threads in [2, 3, 7] {
+        let many = ingest(&path, threads);
+        assert_eq!(many.counts, one.counts, "threads {threads}");
+        for (a, b) in one
+            .distribution
+            .hour_of_week
+            .iter()
+            .zip(&many.distribution.hour_of_week)
+        {
+            assert_eq!(
+                resolved(&one.distribution, a),
+                resolved(&many.distribution, b)
+            );
+        }
+    }
+    std::fs::remove_file(path).ok();
+}
+
+fn shared_data() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("SKIPPED: {} is absent", dir.display());
+        None
+    }
+}
+
+#[test]
+fn real_trip_starts_file() {
+    let Some(dir) = shared_data() else { return };
+    let out = ingest(&dir.join("bsmp1-trip-starts-2013-04.csv"), 0);
+    let c = &out.counts;
+    assert_eq!(c.lines, 164_477);
+    assert_eq!(c.header_lines, 0);
+    assert_eq!(c.accepted + c.skipped(), c.lines);
+    assert!(c.invalid_position > 0, "the file holds sentinel rows");
+    assert!(out.distinct_vehicles <= 962 && out.distinct_vehicles > 900);
+    // April 2013 in local time spans 31 local dates (UTC midnight of 1 April is 31 March).
+    assert!(out.days_observed >= 30 && out.days_observed <= 31);
+    let d = &out.distribution;
+    let present = |bin: usize| {
+        d.hour_of_week[bin]
+            .cells
+            .iter()
+            .map(|c| c.mean_vehicles)
+            .sum::<f64>()
+    };
+    for day in 0..5 {
+        let morning = present(day * 24 + 7);
+        let night = present(day * 24 + 3);
+        assert!(morning > 5.0 * night, "weekday {day}: {morning} vs {night}");
+    }
+    let saturday_peak = (0..24)
+        .max_by(|a, b| present(5 * 24 + a).total_cmp(&present(5 * 24 + b)))
+        .unwrap();
+    assert!((10..=17).contains(&saturday_peak), "{saturday_peak}");
+}
+
+#[test]
+fn real_small_files() {
+    let Some(dir) = shared_data() else { return };
+    let one = ingest(&dir.join("bsmp1-fhwa-one-vehicle-2013-04-01.csv"), 0);
+    assert_eq!(one.counts.header_lines, 1);
+    assert_eq!(one.counts.lines, 8_889);
+    assert_eq!(one.counts.accepted + one.counts.skipped(), 8_888);
+    assert!(one.distinct_vehicles <= 1);
+    let huron = ingest(&dir.join("bsmp1-state-huron-2013-04-1hz.csv"), 0);
+    assert_eq!(huron.counts.lines, 47_758);
+    assert_eq!(huron.counts.header_lines, 0);
+    assert!(huron.counts.accepted > 40_000);
+    assert!(huron.distinct_vehicles <= 32);
+    // Round trip through the file format.
+    let bytes = huron.distribution.to_bytes().unwrap();
+    let back = TrafficDistribution::from_bytes(&bytes).unwrap();
+    assert_eq!(back.hour_of_week, huron.distribution.hour_of_week);
+}
