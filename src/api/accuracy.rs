@@ -194,7 +194,10 @@ pub async fn get_accuracy(
 ) -> Result<Json<AccuracyResult>, ApiError> {
     let service = service(&state)?;
     let query = query_from_params(&params)?;
-    service.validate(&query)?;
+    // Cache hits are answered here, without a hop to the blocking pool.
+    if let Some(hit) = service.cached(&query)? {
+        return Ok(Json((*hit).clone()));
+    }
     let result = state
         .pool
         .run(move || service.predict(&query).map(|r| (*r).clone()))

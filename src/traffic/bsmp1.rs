@@ -43,6 +43,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
+use std::hash::{BuildHasherDefault, Hasher};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -69,6 +70,125 @@ pub const ANN_ARBOR: BoundingBox = BoundingBox {
 };
 
 const FIELDS: usize = 19;
+
+/// FxHash-style multiplicative hasher for the small integer keys of the ingest tables
+/// (SipHash's DoS resistance is not needed for our own keys, and it costs ~4× more).
+#[derive(Default, Clone, Copy)]
+struct FastHasher(u64);
+
+impl Hasher for FastHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_u16(&mut self, n: u16) {
+        self.write_u64(u64::from(n));
+    }
+    fn write_u32(&mut self, n: u32) {
+        self.write_u64(u64::from(n));
+    }
+    fn write_i32(&mut self, n: i32) {
+        self.write_u64(n as u64);
+    }
+    fn write_u64(&mut self, n: u64) {
+        self.0 = (self.0.rotate_left(5) ^ n).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+    fn write_usize(&mut self, n: usize) {
+        self.write_u64(n as u64);
+    }
+}
+
+type FastMap<K, V> = HashMap<K, V, BuildHasherDefault<FastHasher>>;
+type FastSet<K> = HashSet<K, BuildHasherDefault<FastHasher>>;
+
+/// Parses an unsigned decimal integer (ASCII digits only).
+fn parse_u64(field: &[u8]) -> Option<u64> {
+    if field.is_empty() || field.len() > 19 {
+        return None;
+    }
+    let mut value: u64 = 0;
+    for &b in field {
+        let d = b.wrapping_sub(b'0');
+        if d > 9 {
+            return None;
+        }
+        value = value * 10 + u64::from(d);
+    }
+    Some(value)
+}
+
+/// Parses a decimal number such as `-83.726051`, `9.9999998E-3` or `42`. Fast path: up to 18
+/// significant digits and a small exponent, computed as `mantissa × 10^exponent` (error
+/// ≤ 1 ulp, far below the data's precision); anything else goes to `str::parse`.
+fn parse_f64(field: &[u8]) -> Option<f64> {
+    const POW10: [f64; 23] = [
+        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+        1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+    ];
+    let (negative, digits) = match field.first() {
+        Some(b'-') => (true, &field[1..]),
+        Some(b'+') => (false, &field[1..]),
+        _ => (false, field),
+    };
+    let mut mantissa: u64 = 0;
+    let mut count = 0usize;
+    let mut scale: i32 = 0;
+    let mut seen_dot = false;
+    let mut i = 0;
+    while i < digits.len() {
+        let b = digits[i];
+        match b {
+            b'0'..=b'9' => {
+                if count >= 18 {
+                    return slow_f64(field);
+                }
+                mantissa = mantissa * 10 + u64::from(b - b'0');
+                count += 1;
+                if seen_dot {
+                    scale -= 1;
+                }
+            }
+            b'.' if !seen_dot => seen_dot = true,
+            b'e' | b'E' => break,
+            _ => return slow_f64(field),
+        }
+        i += 1;
+    }
+    if count == 0 {
+        return slow_f64(field);
+    }
+    if i < digits.len() {
+        let exp = &digits[i + 1..];
+        let (exp_negative, exp_digits) = match exp.first() {
+            Some(b'-') => (true, &exp[1..]),
+            Some(b'+') => (false, &exp[1..]),
+            _ => (false, exp),
+        };
+        let e = parse_u64(exp_digits)?;
+        if e > 22 {
+            return slow_f64(field);
+        }
+        scale += if exp_negative { -(e as i32) } else { e as i32 };
+    }
+    let magnitude = scale.unsigned_abs() as usize;
+    if magnitude > 22 {
+        return slow_f64(field);
+    }
+    let value = if scale >= 0 {
+        mantissa as f64 * POW10[magnitude]
+    } else {
+        mantissa as f64 / POW10[magnitude]
+    };
+    Some(if negative { -value } else { value })
+}
+
+fn slow_f64(field: &[u8]) -> Option<f64> {
+    std::str::from_utf8(field).ok()?.trim().parse().ok()
+}
 const BLOCK_BYTES: usize = 4 << 20;
 
 /// Ingest parameters.
@@ -191,20 +311,16 @@ fn parse_row(line: &[u8]) -> Result<Row, Parsed> {
     if fields[0].first().is_some_and(|b| b.is_ascii_alphabetic()) {
         return Err(Parsed::Header);
     }
-    fn num<T: std::str::FromStr>(f: &[u8]) -> Result<T, Parsed> {
-        std::str::from_utf8(f)
-            .ok()
-            .and_then(|s| s.trim().parse().ok())
-            .ok_or(Parsed::Truncated)
-    }
+    let int = |f: &[u8]| parse_u64(f).ok_or(Parsed::Truncated);
+    let real = |f: &[u8]| parse_f64(f).ok_or(Parsed::Truncated);
     Ok(Row {
-        rx_device: num(fields[0])?,
-        file_id: num(fields[1])?,
-        gentime_us: num(fields[3])?,
-        lat: num(fields[7])?,
-        lon: num(fields[8])?,
-        speed: num(fields[10])?,
-        heading: num(fields[11])?,
+        rx_device: u32::try_from(int(fields[0])?).map_err(|_| Parsed::Truncated)?,
+        file_id: int(fields[1])?,
+        gentime_us: int(fields[3])?,
+        lat: real(fields[7])?,
+        lon: real(fields[8])?,
+        speed: real(fields[10])?,
+        heading: real(fields[11])?,
     })
 }
 
@@ -231,13 +347,17 @@ fn hour_info(utc_hour: i64, tz: &chrono_tz::Tz) -> Option<HourInfo> {
 #[derive(Default)]
 struct Partial {
     counts: IngestCounts,
-    presence: HashSet<(u32, u32, u32)>,
-    how_headings: HashMap<(u32, u16), [u32; HEADING_BINS]>,
-    mh_headings: HashMap<(u32, u16), [u32; HEADING_BINS]>,
-    hours: HashMap<u32, HourInfo>,
-    devices: HashSet<u32>,
+    presence: FastSet<(u32, u32, u32)>,
+    how_headings: FastMap<(u32, u16), [u32; HEADING_BINS]>,
+    mh_headings: FastMap<(u32, u16), [u32; HEADING_BINS]>,
+    hours: FastMap<u32, HourInfo>,
+    devices: FastSet<u32>,
     current_trip: Option<(u32, u64)>,
-    trip_times: HashSet<u64>,
+    trip_times: FastSet<u64>,
+    /// The last presence key inserted (10 Hz traces repeat it for many rows).
+    last_presence: Option<(u32, u32, u32)>,
+    /// The last UTC hour looked up and its bins.
+    last_hour: Option<(u32, HourInfo)>,
 }
 
 struct Context<'a> {
@@ -488,7 +608,7 @@ fn build_distribution(
     paths: &[PathBuf],
     bytes: u64,
 ) -> Result<IngestOutcome, TrafficError> {
-    let days: HashSet<i32> = merged.hours.values().map(|h| h.local_day).collect();
+    let days: FastSet<i32> = merged.hours.values().map(|h| h.local_day).collect();
     let mut how_days = [0u32; HOURS_PER_WEEK];
     let mut mh_days = [0u32; MONTH_HOUR_BINS];
     for &day in &days {
@@ -501,16 +621,16 @@ fn build_distribution(
             mh_days[month * 24 + hour] += 1;
         }
     }
-    let mut how_presence: HashMap<(u32, u16), u32> = HashMap::new();
-    let mut mh_presence: HashMap<(u32, u16), u32> = HashMap::new();
+    let mut how_presence: FastMap<(u32, u16), u32> = FastMap::default();
+    let mut mh_presence: FastMap<(u32, u16), u32> = FastMap::default();
     for (cell, hour, _) in &merged.presence {
         let info = merged.hours[hour];
         *how_presence.entry((*cell, info.hour_of_week)).or_default() += 1;
         *mh_presence.entry((*cell, info.month_hour)).or_default() += 1;
     }
     let mut profiles: Vec<Vec<f64>> = Vec::new();
-    let mut table = |presence: &HashMap<(u32, u16), u32>,
-                     headings: &HashMap<(u32, u16), [u32; HEADING_BINS]>,
+    let mut table = |presence: &FastMap<(u32, u16), u32>,
+                     headings: &FastMap<(u32, u16), [u32; HEADING_BINS]>,
                      days: &[u32]| {
         let mut bins: Vec<TimeBin> = days
             .iter()
@@ -589,6 +709,45 @@ mod tests {
         );
         assert_eq!(parse_row(b"RxDevice,FileId"), Err(Parsed::Header));
         assert_eq!(parse_row(b"\r"), Err(Parsed::Blank));
+    }
+
+    #[test]
+    fn fast_number_parsing_matches_std() {
+        for text in [
+            "-83.726051",
+            "42.25531",
+            "9.9999998E-3",
+            "-9.0000004E-2",
+            "0.0",
+            "3276.7",
+            "44",
+            "151.425",
+            "-180.0",
+            "-89.999992",
+            "1e5",
+            "-1377.2",
+            "0.56999999",
+            "+7.5",
+            "1.5e+2",
+        ] {
+            let ours = parse_f64(text.as_bytes()).unwrap();
+            let std: f64 = text.parse().unwrap();
+            assert!(
+                (ours - std).abs() <= 2.0 * f64::EPSILON * std.abs(),
+                "{text}: {ours} vs {std}"
+            );
+        }
+        for bad in ["", "-", "1.2.3", "abc", "1e", "NaN"] {
+            let std: Option<f64> = bad.parse().ok();
+            assert_eq!(
+                parse_f64(bad.as_bytes()).map(|v| v.is_nan()),
+                std.map(|v| v.is_nan()),
+                "{bad}"
+            );
+        }
+        assert_eq!(parse_u64(b"293255069548232"), Some(293_255_069_548_232));
+        assert_eq!(parse_u64(b"12a"), None);
+        assert_eq!(parse_u64(b""), None);
     }
 
     #[test]

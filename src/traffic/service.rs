@@ -250,8 +250,7 @@ impl AccuracyService {
         Ok(bin)
     }
 
-    /// Answers a query, from the cache when the quantised inputs were seen before.
-    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<AccuracyResult>, TrafficError> {
+    fn cache_key(&self, query: &AccuracyQuery) -> Result<(CacheKey, TimeBinInfo), TrafficError> {
         let bin = self.validate(query)?;
         let p = &query.params;
         let key = CacheKey {
@@ -267,12 +266,39 @@ impl AccuracyService {
             cap_mm: quantise(p.cap_m, 1e3),
             seed: p.seed,
         };
+        Ok((key, bin))
+    }
+
+    /// The cached answer, if any (validates the query; counts a hit only when found, so a
+    /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
+    pub fn cached(
+        &self,
+        query: &AccuracyQuery,
+    ) -> Result<Option<Arc<AccuracyResult>>, TrafficError> {
+        let (key, _) = self.cache_key(query)?;
+        let hit = self.cache.map.get(&key).map(|v| Arc::clone(v.value()));
+        if hit.is_some() {
+            self.cache.hits.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(hit)
+    }
+
+    /// Answers a query, from the cache when the quantised inputs were seen before.
+    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<AccuracyResult>, TrafficError> {
+        let (key, bin) = self.cache_key(query)?;
         if let Some(hit) = self.cache.get(&key) {
             return Ok(hit);
         }
         let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-        let result =
-            Arc::new(self.compute(table, query.lat, query.lon, query.n, p, bin, self.threads)?);
+        let result = Arc::new(self.compute(
+            table,
+            query.lat,
+            query.lon,
+            query.n,
+            &query.params,
+            bin,
+            self.threads,
+        )?);
         self.cache.insert(key, Arc::clone(&result));
         Ok(result)
     }

@@ -1,0 +1,242 @@
+//! Throughput benches with baselines measured in the same run:
+//!
+//! - `ingest`: BsmP1 ingest (all cores) against `wc -l` on the same file; target ratio ≥ 1/4.
+//!   The file is the shared trip-starts CSV repeated 4× into the temp dir (≈ 92 MB), or a
+//!   generated one when the shared data is absent.
+//! - `accuracy`: cached `GET /accuracy` against the trivial `GET /accuracy/cache` (a
+//!   `/healthz`-like handler: no computation, small JSON) through the same router; uncached
+//!   prediction at K = 500, N = 200; the whole Ann Arbor map (400 m cells, K = 64) for one hour.
+//!
+//! Run: `cargo bench --bench ingest`. Ratios are printed after criterion's own output.
+
+use std::hint::black_box;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::http::Request;
+use cmm_accuracy::api::pool::ComputePool;
+use cmm_accuracy::api::state::{AppState, Limits};
+use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig};
+use cmm_accuracy::traffic::map::compute_map;
+use cmm_accuracy::traffic::predict::PredictParams;
+use cmm_accuracy::traffic::{AccuracyQuery, AccuracyService};
+use criterion::{criterion_group, Criterion};
+use tower::ServiceExt;
+
+fn bench_file() -> PathBuf {
+    let out = std::env::temp_dir().join("cmm-bench-bsmp1.csv");
+    if out.exists() {
+        return out;
+    }
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/spmd/bsmp1-trip-starts-2013-04.csv");
+    let mut f = std::fs::File::create(&out).unwrap();
+    if let Ok(bytes) = std::fs::read(&shared) {
+        for _ in 0..4 {
+            f.write_all(&bytes).unwrap();
+        }
+    } else {
+        eprintln!("shared data absent: generating a synthetic BsmP1 file");
+        for i in 0..600_000u64 {
+            writeln!(
+                f,
+                "{},{},{},{},1,2,3,{:.6},{:.6},250.0,9.5,{:.3},0.1,0.2,0.0,0.3,5.0,3276.7,50",
+                i % 900,
+                i / 50,
+                i % 900,
+                293_255_069_548_232 + i * 1_000_003,
+                42.22 + (i % 997) as f64 * 1e-4,
+                -83.80 + (i % 991) as f64 * 1.3e-4,
+                (i * 7 % 360) as f64
+            )
+            .unwrap();
+        }
+    }
+    out
+}
+
+fn wc_l(path: &Path) {
+    let out = Command::new("wc").arg("-l").arg(path).output().unwrap();
+    black_box(out.stdout);
+}
+
+fn ingest(path: &Path) {
+    let config = IngestConfig::default();
+    let out = ingest_files(&[path.to_path_buf()], &config, |_, _| {}).unwrap();
+    black_box(out.counts.accepted);
+}
+
+fn median_time(mut f: impl FnMut(), runs: usize) -> Duration {
+    let mut times: Vec<Duration> = (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed()
+        })
+        .collect();
+    times.sort();
+    times[runs / 2]
+}
+
+fn bench_ingest(c: &mut Criterion) {
+    let path = bench_file();
+    let mut g = c.benchmark_group("ingest");
+    g.sample_size(10);
+    g.bench_function("wc -l", |b| b.iter(|| wc_l(&path)));
+    g.bench_function("ingest bsmp1", |b| b.iter(|| ingest(&path)));
+    g.finish();
+}
+
+fn state() -> AppState {
+    AppState {
+        limits: Arc::new(Limits::default()),
+        pool: ComputePool::new(64, 1),
+        traffic: Some(Arc::new(AccuracyService::embedded_default().unwrap())),
+    }
+}
+
+async fn call(app: &axum::Router, uri: &str) {
+    let resp = app
+        .clone()
+        .oneshot(Request::get(uri).body(Body::empty()).unwrap())
+        .await
+        .unwrap();
+    assert!(resp.status().is_success(), "{uri}: {}", resp.status());
+    black_box(resp);
+}
+
+const CACHED: &str =
+    "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T08:30:00-04:00&k=50&seed=1";
+
+fn uncached_query() -> AccuracyQuery {
+    AccuracyQuery {
+        lat: 42.2808,
+        lon: -83.7430,
+        time: "2013-04-15T08:30:00-04:00".into(),
+        n: Some(200),
+        params: PredictParams {
+            k: 500,
+            ..PredictParams::default()
+        },
+    }
+}
+
+fn bench_accuracy(c: &mut Criterion) {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let st = state();
+    let app = cmm_accuracy::api::accuracy::routes().with_state(st.clone());
+    rt.block_on(call(&app, CACHED)); // warm the cache
+    let mut g = c.benchmark_group("accuracy");
+    g.bench_function("GET /accuracy/cache (baseline)", |b| {
+        b.iter(|| rt.block_on(call(&app, "/accuracy/cache")))
+    });
+    g.bench_function("GET /accuracy cached", |b| {
+        b.iter(|| rt.block_on(call(&app, CACHED)))
+    });
+    g.sample_size(10);
+    let service = st.traffic.clone().unwrap();
+    // A fresh service per iteration would measure generation; instead vary the seed.
+    let mut seed = 0u64;
+    g.bench_function("predict uncached K=500 N=200", |b| {
+        b.iter(|| {
+            seed += 1;
+            let mut q = uncached_query();
+            q.params.seed = seed;
+            black_box(service.predict(&q).unwrap());
+        })
+    });
+    g.finish();
+}
+
+/// Ratios from medians measured here, one after the other.
+fn ratios() {
+    let path = bench_file();
+    let wc = median_time(|| wc_l(&path), 7);
+    let ing = median_time(|| ingest(&path), 5);
+    let mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
+    println!(
+        "ingest: {mb:.0} MB, wc -l {:.1} ms ({:.0} MB/s), ingest {:.1} ms ({:.0} MB/s); \
+         ingest/wc throughput ratio = {:.2} (target >= 0.25)",
+        wc.as_secs_f64() * 1e3,
+        mb / wc.as_secs_f64(),
+        ing.as_secs_f64() * 1e3,
+        mb / ing.as_secs_f64(),
+        wc.as_secs_f64() / ing.as_secs_f64()
+    );
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let st = state();
+    let app = cmm_accuracy::api::accuracy::routes().with_state(st.clone());
+    rt.block_on(call(&app, CACHED));
+    let per_call = |uri: &str| {
+        let mut times: Vec<Duration> = (0..2000)
+            .map(|_| {
+                let t = Instant::now();
+                rt.block_on(call(&app, uri));
+                t.elapsed()
+            })
+            .collect();
+        times.sort();
+        times[times.len() / 2]
+    };
+    let base = per_call("/accuracy/cache");
+    let cached = per_call(CACHED);
+    println!(
+        "accuracy: p50 cached /accuracy {:.1} µs vs baseline /accuracy/cache {:.1} µs: ratio {:.2} (target <= 2)",
+        cached.as_secs_f64() * 1e6,
+        base.as_secs_f64() * 1e6,
+        cached.as_secs_f64() / base.as_secs_f64()
+    );
+    let service = st.traffic.clone().unwrap();
+    let mut seed = 1000;
+    let uncached = median_time(
+        || {
+            seed += 1;
+            let mut q = uncached_query();
+            q.params.seed = seed;
+            black_box(service.predict(&q).unwrap());
+        },
+        7,
+    );
+    println!(
+        "accuracy: uncached K=500 N=200 p50 {:.1} ms = {:.0}× the cached p50",
+        uncached.as_secs_f64() * 1e3,
+        uncached.as_secs_f64() / cached.as_secs_f64()
+    );
+    let d = service.distribution();
+    let table = &d.hour_of_week[8];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let t = Instant::now();
+    let map = compute_map(
+        &service,
+        table,
+        None,
+        &d.metadata.coverage,
+        400.0,
+        &PredictParams {
+            k: 64,
+            ..PredictParams::default()
+        },
+        threads,
+    )
+    .unwrap();
+    let png = map.to_png().unwrap();
+    println!(
+        "map: Ann Arbor, Monday 08:00, {}×{} cells of 400 m, K = 64: {:.2} s ({} PNG bytes)",
+        map.cols,
+        map.rows,
+        t.elapsed().as_secs_f64(),
+        png.len()
+    );
+}
+
+criterion_group!(benches, bench_ingest, bench_accuracy);
+
+fn main() {
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+    ratios();
+}
