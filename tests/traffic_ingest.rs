@@ -57,7 +57,7 @@ fn resolved(d: &TrafficDistribution, bin: &TimeBin) -> Vec<(u16, u16, f64, Vec<f
             )
         })
         .collect();
-    v.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    v.sort_by_key(|c| (c.0, c.1));
     v
 }
 

@@ -191,18 +191,19 @@ fn query_from_params(p: &AccuracyParams) -> Result<AccuracyQuery, TrafficError> 
 pub async fn get_accuracy(
     State(state): State<AppState>,
     Query(params): Query<AccuracyParams>,
-) -> Result<Json<AccuracyResult>, ApiError> {
+) -> Result<Response, ApiError> {
     let service = service(&state)?;
     let query = query_from_params(&params)?;
     // Cache hits are answered here, without a hop to the blocking pool.
-    if let Some(hit) = service.cached(&query)? {
-        return Ok(Json((*hit).clone()));
-    }
-    let result = state
-        .pool
-        .run(move || service.predict(&query).map(|r| (*r).clone()))
-        .await??;
-    Ok(Json(result))
+    let answer = match service.cached(&query)? {
+        Some(hit) => hit,
+        None => state.pool.run(move || service.predict(&query)).await??,
+    };
+    Ok((
+        [(header::CONTENT_TYPE, "application/json")],
+        answer.json.clone(),
+    )
+        .into_response())
 }
 
 /// One query of a batch (the GET parameters as JSON).
@@ -297,7 +298,7 @@ pub async fn post_accuracy(
                 .queries
                 .iter()
                 .map(|q| match batch_query(q).and_then(|q| service.predict(&q)) {
-                    Ok(r) => BatchItem::Ok((*r).clone()),
+                    Ok(r) => BatchItem::Ok(r.result.clone()),
                     Err(e) => {
                         let api = ApiError::from(e);
                         BatchItem::Err {
@@ -399,14 +400,23 @@ pub async fn get_map(
                 &params,
                 threads,
             )?;
+            let name = axum::http::HeaderValue::from_str(&map.distribution)
+                .unwrap_or(axum::http::HeaderValue::from_static("unnamed"));
+            let headers = [(header::HeaderName::from_static("x-distribution"), name)];
             Ok(if geojson {
                 (
+                    headers,
                     [(header::CONTENT_TYPE, "application/geo+json")],
                     Json(map.to_geojson()),
                 )
                     .into_response()
             } else {
-                ([(header::CONTENT_TYPE, "image/png")], map.to_png()?).into_response()
+                (
+                    headers,
+                    [(header::CONTENT_TYPE, "image/png")],
+                    map.to_png()?,
+                )
+                    .into_response()
             })
         })
         .await??;

@@ -411,20 +411,32 @@ impl Partial {
             return self.counts.bad_heading += 1;
         }
         let utc_hour = (GENTIME_EPOCH_UNIX_S + (row.gentime_us / 1_000_000) as i64) / 3600;
-        let info = match self.hours.get(&(utc_hour as u32)) {
-            Some(info) => *info,
-            None => match hour_info(utc_hour, ctx.tz) {
-                Some(info) => {
-                    self.hours.insert(utc_hour as u32, info);
-                    info
-                }
-                None => return self.counts.bad_time += 1,
-            },
+        let info = match self.last_hour {
+            Some((h, info)) if h == utc_hour as u32 => info,
+            _ => {
+                let info = match self.hours.get(&(utc_hour as u32)) {
+                    Some(info) => *info,
+                    None => match hour_info(utc_hour, ctx.tz) {
+                        Some(info) => {
+                            self.hours.insert(utc_hour as u32, info);
+                            info
+                        }
+                        None => return self.counts.bad_time += 1,
+                    },
+                };
+                self.last_hour = Some((utc_hour as u32, info));
+                info
+            }
         };
         self.counts.accepted += 1;
         let cell = u32::from(cy) * ctx.grid.nx + u32::from(cx);
-        self.presence.insert((cell, utc_hour as u32, row.rx_device));
-        self.devices.insert(row.rx_device);
+        let key = (cell, utc_hour as u32, row.rx_device);
+        if self.last_presence != Some(key) {
+            self.last_presence = Some(key);
+            if self.presence.insert(key) {
+                self.devices.insert(row.rx_device);
+            }
+        }
         if row.speed < STANDSTILL_SPEED_M_S {
             self.counts.heading_at_standstill += 1;
             return;

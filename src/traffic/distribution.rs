@@ -291,7 +291,7 @@ impl TrafficDistribution {
         {
             return Err(malformed(format!("invalid coverage box {c}")));
         }
-        if !(metadata.cell_size_m >= 10.0) {
+        if metadata.cell_size_m < 10.0 {
             return Err(malformed(format!(
                 "cell size must be at least 10 m, got {}",
                 metadata.cell_size_m

@@ -17,4 +17,6 @@ pub mod synthetic;
 
 pub use distribution::{BoundingBox, TrafficDistribution};
 pub use error::TrafficError;
-pub use service::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TimeBinInfo};
+pub use service::{
+    AccuracyQuery, AccuracyResult, AccuracyService, Answer, CacheStats, TimeBinInfo,
+};

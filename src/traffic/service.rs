@@ -60,6 +60,22 @@ pub struct AccuracyResult {
     pub distribution: String,
 }
 
+/// A prediction with its JSON serialisation (cached together, so a cache hit costs no
+/// serialisation).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Answer {
+    pub result: AccuracyResult,
+    /// `serde_json::to_vec(&result)`.
+    pub json: Vec<u8>,
+}
+
+impl Answer {
+    fn new(result: AccuracyResult) -> Self {
+        let json = serde_json::to_vec(&result).unwrap_or_default();
+        Self { result, json }
+    }
+}
+
 /// Hit and miss counters of the result cache.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct CacheStats {
@@ -94,7 +110,7 @@ fn quantise(value: f64, scale: f64) -> i64 {
 /// which is effectively random) is evicted.
 #[derive(Debug)]
 struct ResultCache {
-    map: DashMap<CacheKey, Arc<AccuracyResult>>,
+    map: DashMap<CacheKey, Arc<Answer>>,
     capacity: usize,
     hits: AtomicU64,
     misses: AtomicU64,
@@ -112,7 +128,7 @@ impl ResultCache {
         }
     }
 
-    fn get(&self, key: &CacheKey) -> Option<Arc<AccuracyResult>> {
+    fn get(&self, key: &CacheKey) -> Option<Arc<Answer>> {
         let hit = self.map.get(key).map(|v| Arc::clone(v.value()));
         let counter = if hit.is_some() {
             &self.hits
@@ -123,7 +139,7 @@ impl ResultCache {
         hit
     }
 
-    fn insert(&self, key: CacheKey, value: Arc<AccuracyResult>) {
+    fn insert(&self, key: CacheKey, value: Arc<Answer>) {
         if self.map.len() >= self.capacity {
             let victims: Vec<CacheKey> = self
                 .map
@@ -271,10 +287,7 @@ impl AccuracyService {
 
     /// The cached answer, if any (validates the query; counts a hit only when found, so a
     /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
-    pub fn cached(
-        &self,
-        query: &AccuracyQuery,
-    ) -> Result<Option<Arc<AccuracyResult>>, TrafficError> {
+    pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<Answer>>, TrafficError> {
         let (key, _) = self.cache_key(query)?;
         let hit = self.cache.map.get(&key).map(|v| Arc::clone(v.value()));
         if hit.is_some() {
@@ -284,13 +297,13 @@ impl AccuracyService {
     }
 
     /// Answers a query, from the cache when the quantised inputs were seen before.
-    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<AccuracyResult>, TrafficError> {
+    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<Answer>, TrafficError> {
         let (key, bin) = self.cache_key(query)?;
         if let Some(hit) = self.cache.get(&key) {
             return Ok(hit);
         }
         let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-        let result = Arc::new(self.compute(
+        let result = Arc::new(Answer::new(self.compute(
             table,
             query.lat,
             query.lon,
@@ -298,7 +311,7 @@ impl AccuracyService {
             &query.params,
             bin,
             self.threads,
-        )?);
+        )?));
         self.cache.insert(key, Arc::clone(&result));
         Ok(result)
     }
