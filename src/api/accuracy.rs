@@ -16,7 +16,9 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::error::{ApiError, ErrorBody};
 use super::state::AppState;
-use crate::traffic::map::{compute_map, parse_bbox, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K};
+use crate::traffic::map::{
+    compute_map, parse_bbox, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M,
+};
 use crate::traffic::predict::PredictParams;
 use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
 
@@ -329,6 +331,8 @@ pub struct MapParams {
     pub cell_m: Option<String>,
     /// Draws per cell (default 64).
     pub k: Option<String>,
+    /// RMS drawn red in the PNG, m (default 1).
+    pub scale_m: Option<String>,
     pub radius_m: Option<String>,
     pub sigma2_m2: Option<String>,
     pub half_width_m: Option<String>,
@@ -375,6 +379,7 @@ pub async fn get_map(
         }
     };
     let cell_m = parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M);
+    let scale_m = parse_num("scale_m", &p.scale_m)?.unwrap_or(DEFAULT_SCALE_M);
     let params = params_from(
         parse_num("radius_m", &p.radius_m)?,
         parse_num("sigma2_m2", &p.sigma2_m2)?,
@@ -399,7 +404,8 @@ pub async fn get_map(
                 cell_m,
                 &params,
                 threads,
-            )?;
+            )?
+            .with_scale(scale_m)?;
             let name = axum::http::HeaderValue::from_str(&map.distribution)
                 .unwrap_or(axum::http::HeaderValue::from_static("unnamed"));
             let headers = [(header::HeaderName::from_static("x-distribution"), name)];

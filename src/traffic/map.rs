@@ -4,8 +4,8 @@
 //! Map cells are squares of `cell_m` metres (default [`DEFAULT_MAP_CELL_M`]) on the
 //! distribution's local plane, starting at the box's south-west corner; each is evaluated at
 //! its centre. A cell is drawn black when it has no observable draw or more than half of its
-//! draws are unobservable. Colour: `rms_m / cap_m` from 0 (blue) through green and yellow to
-//! red (1 and above).
+//! draws are unobservable. Colour: `rms_m / scale_m` from 0 (blue) through green and yellow
+//! to red (1 and above); `scale_m` defaults to [`DEFAULT_SCALE_M`].
 
 use serde::Serialize;
 
@@ -20,6 +20,8 @@ pub const DEFAULT_MAP_CELL_M: f64 = 400.0;
 pub const DEFAULT_MAP_K: u32 = 64;
 /// Most map cells in one request.
 pub const MAX_MAP_CELLS: u64 = 20_000;
+/// Default top of the colour scale, metres (red at and above).
+pub const DEFAULT_SCALE_M: f64 = 1.0;
 /// Pixels per map cell side in PNG output.
 pub const PNG_PIXELS_PER_CELL: u32 = 8;
 
@@ -46,6 +48,8 @@ pub struct AccuracyMap {
     pub rows: u32,
     pub cell_m: f64,
     pub cap_m: f64,
+    /// RMS drawn red, metres.
+    pub scale_m: f64,
     pub cells: Vec<MapCell>,
     pub time_bin: Option<TimeBinInfo>,
     pub distribution: String,
@@ -192,6 +196,7 @@ pub fn compute_map(
         rows,
         cell_m,
         cap_m: params.cap_m,
+        scale_m: DEFAULT_SCALE_M,
         cells: cells.into_iter().collect::<Result<_, _>>()?,
         time_bin,
         distribution: distribution.metadata.name.clone(),
@@ -223,6 +228,18 @@ pub fn colour(x: f64) -> [u8; 3] {
 }
 
 impl AccuracyMap {
+    /// Sets the top of the colour scale (metres, > 0).
+    pub fn with_scale(mut self, scale_m: f64) -> Result<Self, TrafficError> {
+        if !(scale_m.is_finite() && scale_m > 0.0) {
+            return Err(TrafficError::InvalidParameter {
+                name: "scale_m",
+                message: format!("must be > 0 m, got {scale_m}"),
+            });
+        }
+        self.scale_m = scale_m;
+        Ok(self)
+    }
+
     /// RGB PNG, north up, [`PNG_PIXELS_PER_CELL`] pixels per cell, black where unobservable.
     pub fn to_png(&self) -> Result<Vec<u8>, TrafficError> {
         let s = PNG_PIXELS_PER_CELL;
@@ -230,7 +247,7 @@ impl AccuracyMap {
         let mut pixels = vec![0u8; (w * h * 3) as usize];
         for cell in &self.cells {
             let rgb = match (cell.observable, cell.rms_m) {
-                (true, Some(r)) => colour(r / self.cap_m),
+                (true, Some(r)) => colour(r / self.scale_m),
                 _ => [0, 0, 0],
             };
             let top = (self.rows - 1 - cell.row) * s;
@@ -289,6 +306,7 @@ impl AccuracyMap {
                 "time_bin": self.time_bin,
                 "cell_m": self.cell_m,
                 "cap_m": self.cap_m,
+                "scale_m": self.scale_m,
                 "cols": self.cols,
                 "rows": self.rows,
             }
