@@ -250,3 +250,32 @@ fn real_small_files() {
     let back = TrafficDistribution::from_bytes(&bytes).unwrap();
     assert_eq!(back.hour_of_week, huron.distribution.hour_of_week);
 }
+
+mod garbage {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Arbitrary bytes never abort the ingest, and every line is accounted for once.
+        #[test]
+        fn arbitrary_lines_are_counted_never_fatal(
+            lines in proptest::collection::vec(
+                prop_oneof![
+                    "[0-9,.\\-eE]{0,120}",
+                    "[ -~]{0,80}",
+                    Just(row(1, 2, 293_255_069_548_232, 42.28, -83.74, 5.0, 90.0)),
+                ],
+                0..40,
+            ),
+            threads in 1usize..4,
+        ) {
+            let path = write_temp(&format!("garbage-{threads}-{}.csv", lines.len()), &lines);
+            let out = ingest(&path, threads);
+            let c = &out.counts;
+            prop_assert_eq!(c.lines, lines.len() as u64);
+            prop_assert_eq!(c.accepted + c.skipped() + c.header_lines + c.blank_lines, c.lines);
+            std::fs::remove_file(path).ok();
+        }
+    }
+}

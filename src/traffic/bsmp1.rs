@@ -762,6 +762,19 @@ mod tests {
         assert_eq!(parse_u64(b""), None);
     }
 
+    proptest::proptest! {
+        /// The fast parser agrees with `str::parse` to 2 ulp on BsmP1-like decimals.
+        #[test]
+        fn fast_parser_agrees_with_std(mantissa in -99_999_999_999i64..99_999_999_999, decimals in 0u32..9, exp in -8i32..8) {
+            let value = mantissa as f64 / 10f64.powi(decimals as i32);
+            for text in [format!("{value}"), format!("{value:.6}"), format!("{value:E}"), format!("{}E{exp}", mantissa)] {
+                let std: f64 = text.parse().unwrap();
+                let ours = parse_f64(text.as_bytes()).unwrap();
+                proptest::prop_assert!((ours - std).abs() <= 2.0 * f64::EPSILON * std.abs(), "{} {} {}", text, ours, std);
+            }
+        }
+    }
+
     #[test]
     fn gentime_epoch_is_2004() {
         let t = Utc.timestamp_opt(GENTIME_EPOCH_UNIX_S, 0).unwrap();

@@ -368,3 +368,66 @@ pub const WEEKDAYS: [&str; 7] = [
     "Saturday",
     "Sunday",
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query(n: Option<u64>, seed: u64, k: u32) -> AccuracyQuery {
+        AccuracyQuery {
+            lat: 42.2808,
+            lon: -83.7430,
+            time: "2013-04-15T03:30:00-04:00".into(),
+            n,
+            params: PredictParams {
+                k,
+                seed,
+                ..PredictParams::default()
+            },
+        }
+    }
+
+    #[test]
+    fn cache_is_bounded_and_evicts() {
+        let service = AccuracyService::embedded_default()
+            .unwrap()
+            .with_cache_capacity(8);
+        for seed in 0..20 {
+            service.predict(&query(Some(5), seed, 4)).unwrap();
+        }
+        let stats = service.cache_stats();
+        assert!(stats.entries <= 8, "{stats:?}");
+        assert!(stats.evictions >= 12, "{stats:?}");
+        assert_eq!(stats.misses, 20);
+        // Quantisation: 1e-6° away is the same key.
+        let mut q = query(Some(5), 19, 4);
+        q.lat += 1e-6;
+        let hit_before = service.cache_stats().hits;
+        service.predict(&q).unwrap();
+        assert_eq!(service.cache_stats().hits, hit_before + 1);
+    }
+
+    #[test]
+    fn heavy_tailed_regime_is_stable_across_seeds() {
+        // Few vehicles: many draws are unbounded or above the cap. Capping keeps rms_m and
+        // the unobservable fraction stable from seed to seed.
+        let service = AccuracyService::embedded_default().unwrap();
+        let runs: Vec<Arc<Answer>> = (1..=4)
+            .map(|seed| service.predict(&query(Some(8), seed, 1500)).unwrap())
+            .collect();
+        let rms: Vec<f64> = runs.iter().map(|a| a.result.rms_m.unwrap()).collect();
+        let unobs: Vec<f64> = runs
+            .iter()
+            .map(|a| a.result.unobservable_fraction)
+            .collect();
+        let mean = rms.iter().sum::<f64>() / 4.0;
+        for (r, u) in rms.iter().zip(&unobs) {
+            assert!((r / mean - 1.0).abs() < 0.06, "{rms:?}");
+            assert!((u - unobs[0]).abs() < 0.06, "{unobs:?}");
+        }
+        assert!(
+            unobs[0] > 0.05,
+            "the regime should be heavy-tailed: {unobs:?}"
+        );
+    }
+}
