@@ -93,6 +93,18 @@ impl From<crate::estimator::EstimatorError> for ApiError {
     }
 }
 
+impl From<crate::geodesy::GeodesyError> for ApiError {
+    fn from(err: crate::geodesy::GeodesyError) -> Self {
+        ApiError::unprocessable(err.code(), err.to_string())
+    }
+}
+
+impl From<crate::theory::TheoryError> for ApiError {
+    fn from(err: crate::theory::TheoryError) -> Self {
+        ApiError::unprocessable(err.code(), err.to_string())
+    }
+}
+
 impl From<crate::traffic::TrafficError> for ApiError {
     fn from(err: crate::traffic::TrafficError) -> Self {
         use crate::traffic::TrafficError as T;
