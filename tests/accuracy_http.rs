@@ -299,3 +299,14 @@ async fn maps_render_as_png_and_geojson() {
     assert_eq!(cols, 5);
     assert_eq!(v["properties"]["distribution"], "synthetic-ann-arbor-v1");
 }
+
+#[test]
+fn openapi_document_lists_the_routes() {
+    use utoipa::OpenApi;
+    let doc = serde_json::to_value(accuracy::AccuracyApi::openapi()).unwrap();
+    for path in ["/accuracy", "/accuracy/map", "/accuracy/cache"] {
+        assert!(doc["paths"][path].is_object(), "{path} missing");
+    }
+    assert!(doc["paths"]["/accuracy"]["post"].is_object());
+    assert!(doc["components"]["schemas"]["AccuracyResult"].is_object());
+}
