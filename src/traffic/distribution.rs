@@ -374,13 +374,12 @@ impl TrafficDistribution {
             return Err(TrafficError::BadMagic);
         }
         let rest = &bytes[magic_end + 1..];
-        let header_end = rest
-            .iter()
-            .position(|&b| b == b'\n')
-            .ok_or(TrafficError::Truncated {
-                expected: 0,
-                found: 0,
-            })?;
+        let header_end =
+            rest.iter()
+                .position(|&b| b == b'\n')
+                .ok_or_else(|| TrafficError::Truncated {
+                    detail: "the file ends inside the header line".into(),
+                })?;
         let header_value: serde_json::Value = serde_json::from_slice(&rest[..header_end])
             .map_err(|e| malformed(format!("header is not JSON: {e}")))?;
         let version = header_value
@@ -404,8 +403,11 @@ impl TrafficDistribution {
         let payload = &rest[header_end + 1..];
         if payload.len() as u64 != header.payload_bytes {
             return Err(TrafficError::Truncated {
-                expected: header.payload_bytes,
-                found: payload.len() as u64,
+                detail: format!(
+                    "payload of {} bytes, the header says {}",
+                    payload.len(),
+                    header.payload_bytes
+                ),
             });
         }
         let found = format!("{:016x}", fnv1a64(payload));
@@ -522,7 +524,7 @@ mod tests {
             TrafficDistribution::from_bytes(&flipped),
             Err(TrafficError::ChecksumMismatch { .. })
         ));
-        let text = String::from_utf8(bytes).unwrap();
+        let text = String::from_utf8(bytes.clone()).unwrap();
         let v2 = text.replacen("\"format_version\":1", "\"format_version\":2", 1);
         assert!(matches!(
             TrafficDistribution::from_bytes(v2.as_bytes()),
@@ -531,6 +533,11 @@ mod tests {
         assert!(matches!(
             TrafficDistribution::from_bytes(b""),
             Err(TrafficError::BadMagic)
+        ));
+        let header_cut = &bytes[..MAGIC.len() + 20];
+        assert!(matches!(
+            TrafficDistribution::from_bytes(header_cut),
+            Err(TrafficError::Truncated { .. })
         ));
     }
 

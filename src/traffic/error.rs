@@ -18,8 +18,8 @@ pub enum TrafficError {
     BadMagic,
     #[error("distribution format version {found} is not supported (this build reads version {supported})")]
     UnsupportedVersion { found: u64, supported: u32 },
-    #[error("distribution file is truncated: payload of {found} bytes, header says {expected}")]
-    Truncated { expected: u64, found: u64 },
+    #[error("distribution file is truncated: {detail}")]
+    Truncated { detail: String },
     #[error(
         "distribution payload checksum mismatch: header says {expected}, payload hashes to {found}"
     )]
