@@ -274,7 +274,7 @@ async fn batch_answers_each_query_or_its_error() {
     let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert_eq!(
         (status, code(&v)),
-        (StatusCode::BAD_REQUEST, "invalid_json")
+        (StatusCode::BAD_REQUEST, "malformed_json")
     );
 }
 

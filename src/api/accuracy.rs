@@ -5,7 +5,6 @@
 
 use std::sync::Arc;
 
-use axum::body::Bytes;
 use axum::extract::{Query, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -15,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::error::{ApiError, ErrorBody};
+use super::json::{parse_json, JsonBytes};
 use super::state::AppState;
 use crate::traffic::map::{
     compute_map, parse_bbox, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M,
@@ -273,30 +273,31 @@ fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
     request_body = BatchRequest,
     responses(
         (status = 200, description = "Results in query order", body = BatchResponse),
-        (status = 400, description = "`invalid_json`", body = ErrorBody),
-        (status = 422, description = "`batch_too_large`", body = ErrorBody),
+        (status = 400, description = "`malformed_json`", body = ErrorBody),
+        (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
+        (status = 422, description = "`batch_too_large`, or a schema error (`unknown_field`, `missing_field`, `invalid_type`)", body = ErrorBody),
         (status = 503, description = "`not_ready` or `overloaded`", body = ErrorBody),
     ),
     tag = "accuracy"
 )]
 pub async fn post_accuracy(
     State(state): State<AppState>,
-    body: Bytes,
+    JsonBytes(body): JsonBytes,
 ) -> Result<Json<BatchResponse>, ApiError> {
     let service = service(&state)?;
-    let request: BatchRequest = serde_json::from_slice(&body)
-        .map_err(|e| ApiError::bad_request("invalid_json", format!("invalid request body: {e}")))?;
-    if request.queries.len() > MAX_BATCH {
-        return Err(TrafficError::BatchTooLarge {
-            count: request.queries.len(),
-            limit: MAX_BATCH,
-        }
-        .into());
-    }
     let results = state
         .pool
-        .run(move || {
-            request
+        .run(move || -> Result<Vec<BatchItem>, ApiError> {
+            // Parsed on the pool: a 10 000-query body is a few megabytes.
+            let request: BatchRequest = parse_json(&body)?;
+            if request.queries.len() > MAX_BATCH {
+                return Err(TrafficError::BatchTooLarge {
+                    count: request.queries.len(),
+                    limit: MAX_BATCH,
+                }
+                .into());
+            }
+            Ok(request
                 .queries
                 .iter()
                 .map(|q| match batch_query(q).and_then(|q| service.predict(&q)) {
@@ -311,9 +312,9 @@ pub async fn post_accuracy(
                         }
                     }
                 })
-                .collect::<Vec<_>>()
+                .collect())
         })
-        .await?;
+        .await??;
     Ok(Json(BatchResponse { results }))
 }
 
