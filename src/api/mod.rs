@@ -7,6 +7,7 @@
 //! and 405, and a last-resort conversion of any non-JSON error response into the JSON error
 //! shape.
 
+pub mod accuracy;
 pub mod error;
 pub mod estimate;
 pub mod health;
@@ -43,6 +44,7 @@ pub fn router(state: AppState) -> Router {
         .merge(estimate::routes())
         .merge(openapi::routes())
         .merge(theory::routes())
+        .merge(accuracy::routes())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limits.max_body_bytes))

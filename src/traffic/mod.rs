@@ -11,9 +11,12 @@ pub mod distribution;
 mod error;
 pub mod map;
 pub mod predict;
+pub mod report;
 pub mod service;
 pub mod synthetic;
 
 pub use distribution::{BoundingBox, TrafficDistribution};
 pub use error::TrafficError;
-pub use service::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TimeBinInfo};
+pub use service::{
+    AccuracyQuery, AccuracyResult, AccuracyService, Answer, CacheStats, TimeBinInfo,
+};

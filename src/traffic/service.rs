@@ -60,6 +60,22 @@ pub struct AccuracyResult {
     pub distribution: String,
 }
 
+/// A prediction with its JSON serialisation (cached together, so a cache hit costs no
+/// serialisation).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Answer {
+    pub result: AccuracyResult,
+    /// `serde_json::to_vec(&result)`.
+    pub json: Vec<u8>,
+}
+
+impl Answer {
+    fn new(result: AccuracyResult) -> Self {
+        let json = serde_json::to_vec(&result).unwrap_or_default();
+        Self { result, json }
+    }
+}
+
 /// Hit and miss counters of the result cache.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct CacheStats {
@@ -94,7 +110,7 @@ fn quantise(value: f64, scale: f64) -> i64 {
 /// which is effectively random) is evicted.
 #[derive(Debug)]
 struct ResultCache {
-    map: DashMap<CacheKey, Arc<AccuracyResult>>,
+    map: DashMap<CacheKey, Arc<Answer>>,
     capacity: usize,
     hits: AtomicU64,
     misses: AtomicU64,
@@ -112,7 +128,7 @@ impl ResultCache {
         }
     }
 
-    fn get(&self, key: &CacheKey) -> Option<Arc<AccuracyResult>> {
+    fn get(&self, key: &CacheKey) -> Option<Arc<Answer>> {
         let hit = self.map.get(key).map(|v| Arc::clone(v.value()));
         let counter = if hit.is_some() {
             &self.hits
@@ -123,7 +139,7 @@ impl ResultCache {
         hit
     }
 
-    fn insert(&self, key: CacheKey, value: Arc<AccuracyResult>) {
+    fn insert(&self, key: CacheKey, value: Arc<Answer>) {
         if self.map.len() >= self.capacity {
             let victims: Vec<CacheKey> = self
                 .map
@@ -250,8 +266,7 @@ impl AccuracyService {
         Ok(bin)
     }
 
-    /// Answers a query, from the cache when the quantised inputs were seen before.
-    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<AccuracyResult>, TrafficError> {
+    fn cache_key(&self, query: &AccuracyQuery) -> Result<(CacheKey, TimeBinInfo), TrafficError> {
         let bin = self.validate(query)?;
         let p = &query.params;
         let key = CacheKey {
@@ -267,12 +282,36 @@ impl AccuracyService {
             cap_mm: quantise(p.cap_m, 1e3),
             seed: p.seed,
         };
+        Ok((key, bin))
+    }
+
+    /// The cached answer, if any (validates the query; counts a hit only when found, so a
+    /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
+    pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<Answer>>, TrafficError> {
+        let (key, _) = self.cache_key(query)?;
+        let hit = self.cache.map.get(&key).map(|v| Arc::clone(v.value()));
+        if hit.is_some() {
+            self.cache.hits.fetch_add(1, Ordering::Relaxed);
+        }
+        Ok(hit)
+    }
+
+    /// Answers a query, from the cache when the quantised inputs were seen before.
+    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<Answer>, TrafficError> {
+        let (key, bin) = self.cache_key(query)?;
         if let Some(hit) = self.cache.get(&key) {
             return Ok(hit);
         }
         let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-        let result =
-            Arc::new(self.compute(table, query.lat, query.lon, query.n, p, bin, self.threads)?);
+        let result = Arc::new(Answer::new(self.compute(
+            table,
+            query.lat,
+            query.lon,
+            query.n,
+            &query.params,
+            bin,
+            self.threads,
+        )?));
         self.cache.insert(key, Arc::clone(&result));
         Ok(result)
     }
@@ -329,3 +368,66 @@ pub const WEEKDAYS: [&str; 7] = [
     "Saturday",
     "Sunday",
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query(n: Option<u64>, seed: u64, k: u32) -> AccuracyQuery {
+        AccuracyQuery {
+            lat: 42.2808,
+            lon: -83.7430,
+            time: "2013-04-15T03:30:00-04:00".into(),
+            n,
+            params: PredictParams {
+                k,
+                seed,
+                ..PredictParams::default()
+            },
+        }
+    }
+
+    #[test]
+    fn cache_is_bounded_and_evicts() {
+        let service = AccuracyService::embedded_default()
+            .unwrap()
+            .with_cache_capacity(8);
+        for seed in 0..20 {
+            service.predict(&query(Some(5), seed, 4)).unwrap();
+        }
+        let stats = service.cache_stats();
+        assert!(stats.entries <= 8, "{stats:?}");
+        assert!(stats.evictions >= 12, "{stats:?}");
+        assert_eq!(stats.misses, 20);
+        // Quantisation: 1e-6° away is the same key.
+        let mut q = query(Some(5), 19, 4);
+        q.lat += 1e-6;
+        let hit_before = service.cache_stats().hits;
+        service.predict(&q).unwrap();
+        assert_eq!(service.cache_stats().hits, hit_before + 1);
+    }
+
+    #[test]
+    fn heavy_tailed_regime_is_stable_across_seeds() {
+        // Few vehicles: many draws are unbounded or above the cap. Capping keeps rms_m and
+        // the unobservable fraction stable from seed to seed.
+        let service = AccuracyService::embedded_default().unwrap();
+        let runs: Vec<Arc<Answer>> = (1..=4)
+            .map(|seed| service.predict(&query(Some(8), seed, 1500)).unwrap())
+            .collect();
+        let rms: Vec<f64> = runs.iter().map(|a| a.result.rms_m.unwrap()).collect();
+        let unobs: Vec<f64> = runs
+            .iter()
+            .map(|a| a.result.unobservable_fraction)
+            .collect();
+        let mean = rms.iter().sum::<f64>() / 4.0;
+        for (r, u) in rms.iter().zip(&unobs) {
+            assert!((r / mean - 1.0).abs() < 0.06, "{rms:?}");
+            assert!((u - unobs[0]).abs() < 0.06, "{unobs:?}");
+        }
+        assert!(
+            unobs[0] > 0.05,
+            "the regime should be heavy-tailed: {unobs:?}"
+        );
+    }
+}
