@@ -37,6 +37,7 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
     #[allow(unused_mut)]
     let mut doc = ApiDoc::openapi();
     doc.merge(super::theory::TheoryApi::openapi());
+    doc.merge(super::accuracy::AccuracyApi::openapi());
     doc
 }
 
