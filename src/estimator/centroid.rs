@@ -92,6 +92,22 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> 
 /// The centroid rule on Ω = ∩ᵢ {τ : (x_i − τ − p_i)·n_i < w_i} (paper eqs. 4 and 7).
 ///
 /// Exact polygon geometry, O(N log N). An empty slice gives `Unbounded` (Ω is the plane).
+///
+/// ```
+/// use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+///
+/// // Two perpendicular two-sided lanes: Ω is a 4 m × 4 m square centred on each fix's
+/// // offset from its lane centre, so the common error is (0.5, −0.25).
+/// let limits = VehicleLimits::default();
+/// let east = Vehicle::new(0, [10.5, 3.0], [10.0, 0.0], [1.0, 0.0], 2.0, 0.3, true, &limits)?;
+/// let north = Vehicle::new(1, [-7.0, 4.75], [0.0, 5.0], [0.0, 1.0], 2.0, 0.3, true, &limits)?;
+/// let estimate = estimate_centroid(&[east, north]);
+/// assert_eq!(estimate.status, Status::Ok);
+/// let c = estimate.common_error.unwrap();
+/// assert!((c.x - 0.5).abs() < 1e-12 && (c.y + 0.25).abs() < 1e-12);
+/// assert!((estimate.area_m2.unwrap() - 16.0).abs() < 1e-9);
+/// # Ok::<(), cmm_accuracy::estimator::EstimatorError>(())
+/// ```
 pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
     let predicted_rms_m = linearized_error_for(vehicles).map(|e| e.mean_square_m2().sqrt());
     let mut result = CentroidEstimate {

@@ -116,6 +116,25 @@ pub fn normals_in_closed_half_circle(normals: impl Iterator<Item = Vector2<f64>>
 /// Returns the polygon with counter-clockwise vertices; each edge carries the tag of its
 /// half-plane. An empty input is the whole plane ([`Intersection::Unbounded`]). Runs in
 /// O(N log N); never panics for finite input (non-finite half-planes give `Empty`).
+///
+/// ```
+/// use cmm_accuracy::geometry::{intersect_half_planes, HalfPlane, Intersection};
+/// use nalgebra::Vector2;
+///
+/// // |x| < 1 and 0 < y < 3: a 2 m × 3 m rectangle centred at (0, 1.5).
+/// let plane = |x: f64, y: f64, offset: f64, tag: usize| HalfPlane {
+///     normal: Vector2::new(x, y),
+///     offset,
+///     tag,
+/// };
+/// let planes = [plane(1.0, 0.0, 1.0, 0), plane(-1.0, 0.0, 1.0, 1),
+///               plane(0.0, 1.0, 3.0, 2), plane(0.0, -1.0, 0.0, 3)];
+/// let Intersection::Bounded(rectangle) = intersect_half_planes(&planes) else { panic!() };
+/// assert!((rectangle.area() - 6.0).abs() < 1e-12);
+/// assert!((rectangle.centroid() - Vector2::new(0.0, 1.5)).norm() < 1e-12);
+/// // Dropping the bottom side leaves the normals in a closed half-circle: unbounded.
+/// assert_eq!(intersect_half_planes(&planes[..3]), Intersection::Unbounded);
+/// ```
 pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
     if planes.is_empty() {
         return Intersection::Unbounded;
