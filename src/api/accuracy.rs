@@ -22,9 +22,6 @@ use crate::traffic::map::{
 use crate::traffic::predict::PredictParams;
 use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
 
-/// Most queries in one `POST /accuracy`.
-pub const MAX_BATCH: usize = 10_000;
-
 /// The `/accuracy` routes.
 pub fn routes() -> Router<AppState> {
     Router::new()
@@ -290,10 +287,11 @@ pub async fn post_accuracy(
         .run(move || -> Result<Vec<BatchItem>, ApiError> {
             // Parsed on the pool: a 10 000-query body is a few megabytes.
             let request: BatchRequest = parse_json(&body)?;
-            if request.queries.len() > MAX_BATCH {
+            let max_batch = service.limits().max_batch;
+            if request.queries.len() > max_batch {
                 return Err(TrafficError::BatchTooLarge {
                     count: request.queries.len(),
-                    limit: MAX_BATCH,
+                    limit: max_batch,
                 }
                 .into());
             }

@@ -8,6 +8,8 @@ use std::time::Duration;
 use super::CliError;
 use crate::api::pool::ComputePool;
 use crate::api::state::{AppState, Limits, DEFAULT_RETRY_AFTER_S};
+use crate::traffic::predict::PredictLimits;
+use crate::traffic::service::DEFAULT_CACHE_CAPACITY;
 use crate::traffic::AccuracyService;
 
 /// Format of the log lines written to stdout.
@@ -51,6 +53,21 @@ pub struct ServeArgs {
     /// On SIGINT/SIGTERM, time allowed for requests in flight to finish, milliseconds.
     #[arg(long, env = "CMM_SHUTDOWN_GRACE_MS", default_value_t = 10_000)]
     pub shutdown_grace_ms: u64,
+    /// Largest N of an `/accuracy` query (given as `n`, or derived and then capped).
+    #[arg(long, env = "CMM_ACCURACY_MAX_N", default_value_t = PredictLimits::default().max_n)]
+    pub accuracy_max_n: u64,
+    /// Largest number of draws K of an `/accuracy` query.
+    #[arg(long, env = "CMM_ACCURACY_MAX_K", default_value_t = PredictLimits::default().max_k)]
+    pub accuracy_max_k: u64,
+    /// Most queries in one `POST /accuracy` batch.
+    #[arg(long, env = "CMM_ACCURACY_MAX_BATCH", default_value_t = PredictLimits::default().max_batch)]
+    pub accuracy_max_batch: usize,
+    /// Most cells in one `/accuracy/map`.
+    #[arg(long, env = "CMM_ACCURACY_MAX_MAP_CELLS", default_value_t = PredictLimits::default().max_map_cells)]
+    pub accuracy_max_map_cells: u64,
+    /// Entries of the `/accuracy` result cache (an eighth is evicted when full).
+    #[arg(long, env = "CMM_ACCURACY_CACHE_ENTRIES", default_value_t = DEFAULT_CACHE_CAPACITY)]
+    pub accuracy_cache_entries: usize,
     /// Traffic distribution written by `cmm-accuracy ingest` [default: the embedded
     /// synthetic distribution]. A file that fails to load stops the server at start-up.
     #[arg(long, env = "CMM_TRAFFIC")]
@@ -94,7 +111,14 @@ pub fn build_state(args: &ServeArgs) -> Result<AppState, CliError> {
     let traffic = match &args.traffic {
         Some(path) => AccuracyService::load(path)?,
         None => AccuracyService::embedded_default()?,
-    };
+    }
+    .with_limits(PredictLimits {
+        max_n: args.accuracy_max_n,
+        max_k: args.accuracy_max_k,
+        max_batch: args.accuracy_max_batch,
+        max_map_cells: args.accuracy_max_map_cells,
+    })
+    .with_cache_capacity(args.accuracy_cache_entries.max(1));
     Ok(AppState {
         limits: Arc::new(Limits {
             max_vehicles: args.max_vehicles,

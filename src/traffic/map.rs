@@ -18,8 +18,6 @@ use super::TrafficError;
 pub const DEFAULT_MAP_CELL_M: f64 = 400.0;
 /// Default draws per map cell (a map has hundreds of cells).
 pub const DEFAULT_MAP_K: u32 = 64;
-/// Most map cells in one request.
-pub const MAX_MAP_CELLS: u64 = 20_000;
 /// Default top of the colour scale, metres (red at and above).
 pub const DEFAULT_SCALE_M: f64 = 1.0;
 /// Pixels per map cell side in PNG output.
@@ -128,10 +126,11 @@ pub fn compute_map(
     let (x1, y1) = grid.to_local(clipped.max_lat, clipped.max_lon);
     let cols = ((x1 - x0) / cell_m).ceil().max(1.0) as u64;
     let rows = ((y1 - y0) / cell_m).ceil().max(1.0) as u64;
-    if cols * rows > MAX_MAP_CELLS {
+    let max_cells = service.limits().max_map_cells;
+    if cols * rows > max_cells {
         return Err(TrafficError::BboxTooLarge {
             cells: cols * rows,
-            limit: MAX_MAP_CELLS,
+            limit: max_cells,
         });
     }
     let info = time_bin.clone().unwrap_or(TimeBinInfo {

@@ -96,11 +96,17 @@ impl Default for PredictParams {
     }
 }
 
-/// Limits on request sizes.
+/// Limits on request sizes. Each is configurable through `serve` (see `serve --help`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PredictLimits {
+    /// Largest N (given or derived from the distribution, which is capped to it).
     pub max_n: u64,
+    /// Largest number of draws K per prediction.
     pub max_k: u64,
+    /// Most queries in one `POST /accuracy` batch.
+    pub max_batch: usize,
+    /// Most cells in one `/accuracy/map`.
+    pub max_map_cells: u64,
 }
 
 impl Default for PredictLimits {
@@ -108,6 +114,8 @@ impl Default for PredictLimits {
         Self {
             max_n: 20_000,
             max_k: 5_000,
+            max_batch: 10_000,
+            max_map_cells: 20_000,
         }
     }
 }

@@ -196,6 +196,12 @@ impl AccuracyService {
         self
     }
 
+    /// Replaces the request limits.
+    pub fn with_limits(mut self, limits: PredictLimits) -> Self {
+        self.limits = limits;
+        self
+    }
+
     /// Threads used per prediction (results do not depend on it).
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads.max(1);
