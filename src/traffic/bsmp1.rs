@@ -390,12 +390,19 @@ fn hour_info(utc_hour: i64, tz: &chrono_tz::Tz) -> Option<HourInfo> {
 
 /// Heading counts per (cell, time bin) key, in 10° bins. Rows of one trace hit the same key
 /// for many rows in a row, so the last key's slot is remembered and the hash lookup skipped.
+/// The increments themselves are queued and applied [`PENDING`] at a time: on sparse data
+/// (trip starts) each one is a cache miss, and a tight loop of independent increments lets
+/// the CPU overlap those misses (addition commutes, so the counts are the same).
 #[derive(Default)]
 struct HeadingTable {
     slots: FastMap<(u32, u16), u32>,
     counts: Vec<[u32; HEADING_BINS]>,
     last: Option<((u32, u16), u32)>,
+    pending: Vec<(u32, u8)>,
 }
+
+/// Queue length of [`HeadingTable`] increments.
+const PENDING: usize = 64;
 
 impl HeadingTable {
     fn slot(&mut self, key: (u32, u16)) -> usize {
@@ -414,17 +421,32 @@ impl HeadingTable {
     }
 
     fn add(&mut self, key: (u32, u16), bin: usize) {
-        let slot = self.slot(key);
-        self.counts[slot][bin] += 1;
+        let slot = self.slot(key) as u32;
+        self.pending.push((slot, bin as u8));
+        if self.pending.len() >= PENDING {
+            self.flush();
+        }
     }
 
+    /// Applies the queued increments.
+    fn flush(&mut self) {
+        for &(slot, bin) in &self.pending {
+            self.counts[slot as usize][usize::from(bin)] += 1;
+        }
+        self.pending.clear();
+    }
+
+    /// Counts of `key`; call [`Self::flush`] first.
     fn get(&self, key: (u32, u16)) -> Option<&[u32; HEADING_BINS]> {
+        debug_assert!(self.pending.is_empty());
         self.slots
             .get(&key)
             .map(|&slot| &self.counts[slot as usize])
     }
 
-    fn merge(&mut self, other: HeadingTable) {
+    fn merge(&mut self, mut other: HeadingTable) {
+        self.flush();
+        other.flush();
         for (key, slot) in other.slots {
             let target = self.slot(key);
             let h = other.counts[slot as usize];
@@ -571,6 +593,12 @@ impl Partial {
         self.mh_headings.add((cell, info.month_hour), bin);
     }
 
+    /// Applies queued work; due before the partial is merged or read.
+    fn flush(&mut self) {
+        self.how_headings.flush();
+        self.mh_headings.flush();
+    }
+
     fn merge(&mut self, other: Partial) {
         self.counts.add(&other.counts);
         self.presence.extend(other.presence);
@@ -665,6 +693,7 @@ fn scan_range(
             partial.line(&carry, ctx);
         }
     }
+    partial.flush();
     Ok(partial)
 }
 
@@ -725,6 +754,7 @@ pub fn ingest_files(
         }
     }
     progress(total, total);
+    merged.flush();
     build_distribution(merged, &grid, config, paths, total)
 }
 
