@@ -3,8 +3,9 @@
 //! - `ingest`: BsmP1 ingest (all cores) against `wc -l` on the same file; target ratio ≥ 1/4.
 //!   The file is the shared trip-starts CSV repeated 4× into the temp dir (≈ 92 MB), or a
 //!   generated one when the shared data is absent.
-//! - `accuracy`: cached `GET /accuracy` against the trivial `GET /accuracy/cache` (a
-//!   `/healthz`-like handler: no computation, small JSON) through the same router; uncached
+//! - `accuracy`: cached `GET /accuracy` against `GET /healthz`, both through the full service
+//!   router (`cmm_accuracy::api::router`, with its middleware); target p50 ratio ≤ 2.
+//!   `GET /accuracy/cache` (cache statistics, no computation) is reported too. Uncached
 //!   prediction at K = 500, N = 200; the whole Ann Arbor map (400 m cells, K = 64) for one hour.
 //!
 //! Run: `cargo bench --bench ingest`. Ratios are printed after criterion's own output.
@@ -128,10 +129,13 @@ fn uncached_query() -> AccuracyQuery {
 fn bench_accuracy(c: &mut Criterion) {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let st = state();
-    let app = cmm_accuracy::api::accuracy::routes().with_state(st.clone());
+    let app = cmm_accuracy::api::router(st.clone());
     rt.block_on(call(&app, CACHED)); // warm the cache
     let mut g = c.benchmark_group("accuracy");
-    g.bench_function("GET /accuracy/cache (baseline)", |b| {
+    g.bench_function("GET /healthz (baseline)", |b| {
+        b.iter(|| rt.block_on(call(&app, "/healthz")))
+    });
+    g.bench_function("GET /accuracy/cache", |b| {
         b.iter(|| rt.block_on(call(&app, "/accuracy/cache")))
     });
     g.bench_function("GET /accuracy cached", |b| {
@@ -169,7 +173,7 @@ fn ratios() {
     );
     let rt = tokio::runtime::Runtime::new().unwrap();
     let st = state();
-    let app = cmm_accuracy::api::accuracy::routes().with_state(st.clone());
+    let app = cmm_accuracy::api::router(st.clone());
     rt.block_on(call(&app, CACHED));
     let per_call = |uri: &str| {
         let mut times: Vec<Duration> = (0..2000)
@@ -182,13 +186,17 @@ fn ratios() {
         times.sort();
         times[times.len() / 2]
     };
-    let base = per_call("/accuracy/cache");
+    let base = per_call("/healthz");
+    let stats = per_call("/accuracy/cache");
     let cached = per_call(CACHED);
     println!(
-        "accuracy: p50 cached /accuracy {:.1} µs vs baseline /accuracy/cache {:.1} µs: ratio {:.2} (target <= 2)",
+        "accuracy (full router): p50 cached /accuracy {:.1} µs vs baseline /healthz {:.1} µs: \
+         ratio {:.2} (target <= 2); /accuracy/cache {:.1} µs (ratio {:.2})",
         cached.as_secs_f64() * 1e6,
         base.as_secs_f64() * 1e6,
-        cached.as_secs_f64() / base.as_secs_f64()
+        cached.as_secs_f64() / base.as_secs_f64(),
+        stats.as_secs_f64() * 1e6,
+        stats.as_secs_f64() / base.as_secs_f64()
     );
     let service = st.traffic.clone().unwrap();
     let mut seed = 1000;
