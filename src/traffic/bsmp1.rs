@@ -34,7 +34,7 @@
 //! # Parallelism and memory
 //!
 //! Each input file is split into byte ranges, one per thread (`std::thread::scope`); a
-//! thread owns every line that starts inside its range. Threads read 4 MiB blocks, keep
+//! thread owns every line that starts inside its range. Threads read 256 KiB blocks, keep
 //! private aggregates and are merged at the end. Memory: the presence set (≈ 16 bytes per
 //! distinct cell-hour-vehicle, e.g. ≈ 3 MB for the trip-starts month), heading tables
 //! bounded by cells × 456 bins, one trip's generation times per thread, one block per thread.
@@ -189,7 +189,9 @@ fn parse_f64(field: &[u8]) -> Option<f64> {
 fn slow_f64(field: &[u8]) -> Option<f64> {
     std::str::from_utf8(field).ok()?.trim().parse().ok()
 }
-const BLOCK_BYTES: usize = 4 << 20;
+/// Read size: small enough that the block stays in L2 cache between the kernel's copy and
+/// the parse (4 MiB blocks made the copy itself ~15% of the profile).
+const BLOCK_BYTES: usize = 256 << 10;
 
 /// Ingest parameters.
 #[derive(Debug, Clone)]
@@ -398,7 +400,7 @@ struct HeadingTable {
     slots: FastMap<(u32, u16), u32>,
     counts: Vec<[u32; HEADING_BINS]>,
     last: Option<((u32, u16), u32)>,
-    pending: Vec<(u32, u8)>,
+    pending: Vec<((u32, u16), u8)>,
 }
 
 /// Queue length of [`HeadingTable`] increments.
@@ -421,19 +423,26 @@ impl HeadingTable {
     }
 
     fn add(&mut self, key: (u32, u16), bin: usize) {
-        let slot = self.slot(key) as u32;
-        self.pending.push((slot, bin as u8));
+        self.pending.push((key, bin as u8));
         if self.pending.len() >= PENDING {
             self.flush();
         }
     }
 
-    /// Applies the queued increments.
+    /// Applies the queued increments: slot lookups first, then the increments, each as a
+    /// tight loop (the order in which slots are created does not reach the output).
     fn flush(&mut self) {
-        for &(slot, bin) in &self.pending {
+        let mut pending = std::mem::take(&mut self.pending);
+        debug_assert!(pending.len() <= PENDING);
+        let mut slots = [0u32; PENDING];
+        for (slot, &(key, _)) in slots.iter_mut().zip(&pending) {
+            *slot = self.slot(key) as u32;
+        }
+        for (&slot, &(_, bin)) in slots.iter().zip(&pending) {
             self.counts[slot as usize][usize::from(bin)] += 1;
         }
-        self.pending.clear();
+        pending.clear();
+        self.pending = pending;
     }
 
     /// Counts of `key`; call [`Self::flush`] first.
@@ -503,6 +512,8 @@ struct Partial {
     trip_times: TripTimes,
     /// The last presence key inserted (10 Hz traces repeat it for many rows).
     last_presence: Option<(u32, u32, u32)>,
+    /// Presence keys not yet inserted (see [`Partial::flush_presence`]).
+    pending_presence: Vec<(u32, u32, u32)>,
     /// The last UTC hour looked up and its bins.
     last_hour: Option<(u32, HourInfo)>,
 }
@@ -580,8 +591,9 @@ impl Partial {
         let key = (cell, utc_hour as u32, row.rx_device);
         if self.last_presence != Some(key) {
             self.last_presence = Some(key);
-            if self.presence.insert(key) {
-                self.devices.insert(row.rx_device);
+            self.pending_presence.push(key);
+            if self.pending_presence.len() >= PENDING {
+                self.flush_presence();
             }
         }
         if row.speed < STANDSTILL_SPEED_M_S {
@@ -593,8 +605,20 @@ impl Partial {
         self.mh_headings.add((cell, info.month_hour), bin);
     }
 
+    /// Inserts the queued presence keys, in arrival order (the set's iteration order, and
+    /// so the output, depends on it); queued for the same reason as heading increments.
+    fn flush_presence(&mut self) {
+        for &key in &self.pending_presence {
+            if self.presence.insert(key) {
+                self.devices.insert(key.2);
+            }
+        }
+        self.pending_presence.clear();
+    }
+
     /// Applies queued work; due before the partial is merged or read.
     fn flush(&mut self) {
+        self.flush_presence();
         self.how_headings.flush();
         self.mh_headings.flush();
     }
@@ -915,6 +939,51 @@ mod tests {
                 let ours = parse_f64(text.as_bytes()).unwrap();
                 proptest::prop_assert!((ours - std).abs() <= 2.0 * f64::EPSILON * std.abs(), "{} {} {}", text, ours, std);
             }
+        }
+    }
+
+    proptest::proptest! {
+        /// The SWAR comma scan finds the same commas as a byte loop (capped at 19).
+        #[test]
+        fn comma_scan_agrees_with_a_byte_loop(line in "[0-9a-z,.\\-]{0,200}") {
+            let bytes = line.as_bytes();
+            let naive: Vec<usize> = (0..bytes.len()).filter(|&i| bytes[i] == b',').collect();
+            let mut commas = [0usize; FIELDS - 1];
+            let count = comma_positions(bytes, &mut commas);
+            proptest::prop_assert_eq!(count, naive.len().min(FIELDS));
+            let kept = count.min(FIELDS - 1);
+            proptest::prop_assert_eq!(&commas[..kept], &naive[..kept]);
+        }
+
+        /// Duplicate detection of a trip is exact set membership, ordered input or not.
+        #[test]
+        fn trip_times_is_a_set(times in proptest::collection::vec(0u64..40, 0..60), sorted_prefix in 0usize..60) {
+            let mut times = times;
+            let prefix = sorted_prefix.min(times.len());
+            times[..prefix].sort_unstable();
+            let mut ours = TripTimes::default();
+            let mut reference = std::collections::HashSet::new();
+            for &t in &times {
+                proptest::prop_assert_eq!(ours.insert(t), reference.insert(t));
+            }
+            ours.clear();
+            proptest::prop_assert!(ours.insert(times.first().copied().unwrap_or(0)));
+        }
+
+        /// Queued heading increments give the same counts as direct ones.
+        #[test]
+        fn heading_table_counts_every_increment(adds in proptest::collection::vec((0u32..5, 0u16..4, 0usize..HEADING_BINS), 0..300)) {
+            let mut table = HeadingTable::default();
+            let mut reference: HashMap<(u32, u16), [u32; HEADING_BINS]> = HashMap::new();
+            for &(cell, bin, heading) in &adds {
+                table.add((cell, bin), heading);
+                reference.entry((cell, bin)).or_insert([0; HEADING_BINS])[heading] += 1;
+            }
+            table.flush();
+            for (key, counts) in &reference {
+                proptest::prop_assert_eq!(table.get(*key), Some(counts));
+            }
+            proptest::prop_assert_eq!(table.slots.len(), reference.len());
         }
     }
 
