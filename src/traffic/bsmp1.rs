@@ -818,7 +818,11 @@ fn build_distribution(
                 cells: Vec::new(),
             })
             .collect();
-        for (&(cell, bin), &count) in presence {
+        // Key order, not hash order: the file must not depend on how rows were split
+        // between threads.
+        let mut entries: Vec<(&(u32, u16), &u32)> = presence.iter().collect();
+        entries.sort_unstable_by_key(|(key, _)| **key);
+        for (&(cell, bin), &count) in entries {
             let b = usize::from(bin);
             let h = headings
                 .get((cell, bin))
