@@ -173,9 +173,15 @@ fn result_does_not_depend_on_thread_count() {
     let path = write_temp("threads.csv", &lines);
     let one = ingest(&path, 1);
     assert_eq!(one.counts.accepted, 3000);
+    let one_bytes = one.distribution.to_bytes().expect("serialises");
     for threads in [2, 3, 7] {
         let many = ingest(&path, threads);
         assert_eq!(many.counts, one.counts, "threads {threads}");
+        // The written file itself is the same, byte for byte.
+        assert!(
+            many.distribution.to_bytes().expect("serialises") == one_bytes,
+            "file bytes differ at {threads} threads"
+        );
         for (a, b) in one
             .distribution
             .hour_of_week
