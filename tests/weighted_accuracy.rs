@@ -1,5 +1,5 @@
 //! The weighted posterior against brute-force fine-grid integration of the same model, written
-//! independently here (Φ from statrs' erfc, midpoint rule on a 1 200 × 1 200 grid over a box
+//! independently here (Φ from libm's erfc, not the estimator's log Φ, midpoint rule on a 1 200 × 1 200 grid over a box
 //! found by a coarse scan). Requirement (issue 4): mean within 1 mm, covariance within 1 %.
 
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
