@@ -145,10 +145,12 @@ impl Grid {
     /// The cell holding a point, if it lies on the grid.
     pub fn cell_of(&self, lat: f64, lon: f64) -> Option<(u16, u16)> {
         let (east, north) = self.to_local(lat, lon);
-        let cx = (east / self.cell_size_m).floor();
-        let cy = (north / self.cell_size_m).floor();
-        if cx >= 0.0 && cy >= 0.0 && cx < f64::from(self.nx) && cy < f64::from(self.ny) {
-            Some((cx as u16, cy as u16))
+        let x = east / self.cell_size_m;
+        let y = north / self.cell_size_m;
+        // For x ≥ 0, truncation is floor, and floor(x) < nx ⇔ x < nx; NaN fails both tests.
+        // (No `floor` call: it is a libm call on baseline x86-64, ~2% of an ingest.)
+        if x >= 0.0 && y >= 0.0 && x < f64::from(self.nx) && y < f64::from(self.ny) {
+            Some((x as u16, y as u16))
         } else {
             None
         }
