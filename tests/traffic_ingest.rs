@@ -36,8 +36,17 @@ fn write_temp(name: &str, lines: &[String]) -> PathBuf {
 }
 
 fn ingest(path: &Path, threads: usize) -> cmm_accuracy::traffic::bsmp1::IngestOutcome {
+    ingest_with(path, threads, true)
+}
+
+fn ingest_with(
+    path: &Path,
+    threads: usize,
+    memory_map: bool,
+) -> cmm_accuracy::traffic::bsmp1::IngestOutcome {
     let config = IngestConfig {
         threads,
+        memory_map,
         ..IngestConfig::default()
     };
     ingest_files(&[path.to_path_buf()], &config, |_, _| {}).unwrap()
@@ -174,13 +183,13 @@ fn result_does_not_depend_on_thread_count() {
     let one = ingest(&path, 1);
     assert_eq!(one.counts.accepted, 3000);
     let one_bytes = one.distribution.to_bytes().expect("serialises");
-    for threads in [2, 3, 7] {
-        let many = ingest(&path, threads);
+    for (threads, memory_map) in [(2, true), (3, true), (7, true), (1, false), (3, false)] {
+        let many = ingest_with(&path, threads, memory_map);
         assert_eq!(many.counts, one.counts, "threads {threads}");
-        // The written file itself is the same, byte for byte.
+        // The written file itself is the same, byte for byte, mapped or read.
         assert!(
             many.distribution.to_bytes().expect("serialises") == one_bytes,
-            "file bytes differ at {threads} threads"
+            "file bytes differ at {threads} threads (memory map: {memory_map})"
         );
         for (a, b) in one
             .distribution

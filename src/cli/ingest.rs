@@ -41,6 +41,10 @@ pub struct IngestArgs {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Read the inputs instead of memory-mapping them (same output, ~10% slower). Mapping
+    /// requires that no other process truncates an input during the ingest.
+    #[arg(long, env = "CMM_INGEST_NO_MMAP")]
+    pub no_mmap: bool,
     /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
@@ -54,7 +58,7 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
     let c = &outcome.counts;
     let mb = outcome.bytes as f64 / 1e6;
     format!(
-        "ingested {mb:.1} MB in {seconds:.2} s ({:.0} MB/s)\n\
+        "ingested {mb:.1} MB in {seconds:.2} s ({:.0} MB/s; scan {:.2} s, merge {:.2} s, build {:.2} s)\n\
          lines              {}\n\
          accepted rows      {}\n\
          \x20 heading dropped (speed < 0.5 m/s) {}\n\
@@ -70,6 +74,9 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
          distinct vehicles  {}\n\
          local days         {}\n",
         mb / seconds.max(1e-9),
+        outcome.phases.scan_s,
+        outcome.phases.merge_s,
+        outcome.phases.build_s,
         c.lines,
         c.accepted,
         c.heading_at_standstill,
@@ -109,6 +116,7 @@ pub fn run(args: IngestArgs) -> Result<(), CliError> {
         time_zone,
         cell_size_m: args.cell_m,
         threads: args.threads,
+        memory_map: !args.no_mmap,
     };
     let started = Instant::now();
     let quiet = args.quiet;

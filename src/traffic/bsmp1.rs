@@ -34,12 +34,23 @@
 //! # Parallelism and memory
 //!
 //! Each input file is split into byte ranges, one per thread (`std::thread::scope`); a
-//! thread owns every line that starts inside its range. Threads read 256 KiB blocks, keep
-//! private aggregates and are merged at the end. Memory: the presence set (≈ 16 bytes per
-//! distinct cell-hour-vehicle, e.g. ≈ 3 MB for the trip-starts month), heading tables
-//! bounded by cells × 456 bins, one trip's generation times per thread, one block per thread.
-//! A multi-year, 300 GB ingest should be run per month (one output per month): the presence
-//! set is the only part that grows with the span.
+//! thread owns every line that starts inside its range. Threads memory-map their part of the
+//! file in 64 MiB windows (or read 256 KiB blocks when a file cannot be mapped), keep private
+//! aggregates, and are merged at the end (the first partial is the base; the presence set
+//! and the heading tables of the others are merged on two threads). The hour-of-week and
+//! month-hour tables are then built on two threads, and identical heading histograms are
+//! stored once.
+//!
+//! Memory: the presence set (≈ 16 bytes per distinct cell-hour-vehicle, e.g. ≈ 3 MB for the
+//! trip-starts month), heading tables of 144 bytes per (cell, bin) seen plus a direct index
+//! of 4 bytes per possible (cell, bin) (6 MB per thread for Ann Arbor at 200 m; grids over
+//! 4 M keys fall back to a hash index), one trip's generation times and one mapped window
+//! per thread. A multi-year, 300 GB ingest should be run per month (one output per month):
+//! the presence set is the only part that grows with the span.
+//!
+//! The input files must not be truncated or rewritten while they are ingested (a mapped
+//! page past a new end of file would fault); `IngestConfig::memory_map = false` (`ingest
+//! --no-mmap`) reads them instead.
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
@@ -47,10 +58,12 @@ use std::hash::{BuildHasherDefault, Hasher};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 use chrono::{DateTime, Datelike, TimeZone, Utc};
 use serde::Serialize;
 
+use super::csv_fields::{comma_positions, parse_f64, parse_u64};
 use super::distribution::{
     hour_of_week_bin, month_hour_bin, BoundingBox, CellStats, Grid, Metadata, TimeBin,
     TrafficDistribution, DEFAULT_CELL_SIZE_M, HEADING_BINS, HOURS_PER_WEEK, MONTH_HOUR_BINS,
@@ -70,6 +83,8 @@ pub const ANN_ARBOR: BoundingBox = BoundingBox {
 };
 
 const FIELDS: usize = 19;
+/// Fields up to and including Heading (index 11), the last one the ingest reads.
+const USED_FIELDS: usize = 12;
 
 /// FxHash-style multiplicative hasher for the small integer keys of the ingest tables
 /// (SipHash's DoS resistance is not needed for our own keys, and it costs ~4× more).
@@ -81,7 +96,12 @@ impl Hasher for FastHasher {
         self.0
     }
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
+        // 8 bytes per step: heading histograms ([u32; 36]) are hashed as 144 raw bytes.
+        let mut words = bytes.chunks_exact(8);
+        for word in &mut words {
+            self.write_u64(u64::from_le_bytes(word.try_into().unwrap_or([0; 8])));
+        }
+        for &b in words.remainder() {
             self.write_u64(u64::from(b));
         }
     }
@@ -105,93 +125,101 @@ impl Hasher for FastHasher {
 type FastMap<K, V> = HashMap<K, V, BuildHasherDefault<FastHasher>>;
 type FastSet<K> = HashSet<K, BuildHasherDefault<FastHasher>>;
 
-/// Parses an unsigned decimal integer (ASCII digits only).
-fn parse_u64(field: &[u8]) -> Option<u64> {
-    if field.is_empty() || field.len() > 19 {
-        return None;
-    }
-    let mut value: u64 = 0;
-    for &b in field {
-        let d = b.wrapping_sub(b'0');
-        if d > 9 {
-            return None;
-        }
-        value = value * 10 + u64::from(d);
-    }
-    Some(value)
+/// Read size when the file is read rather than mapped: small enough that the block stays in
+/// L2 cache between the kernel's copy and the parse (4 MiB blocks made the copy itself ~15%
+/// of the profile).
+/// (Unit tests use small, unaligned sizes so that small files cross every kind of boundary.)
+const BLOCK_BYTES: usize = if cfg!(test) { 7_001 } else { 256 << 10 };
+/// Mapped window: the address space and resident pages a thread holds at once.
+const WINDOW_BYTES: u64 = if cfg!(test) { 40_009 } else { 64 << 20 };
+/// Bytes handed out per chunk from a mapped window (the progress granularity).
+const MAPPED_CHUNK_BYTES: usize = if cfg!(test) { 10_007 } else { 1 << 20 };
+
+/// Where a scanning thread's bytes come from, from a start offset to the end of the file.
+///
+/// Regular files are memory-mapped, one [`WINDOW_BYTES`] window at a time, and parsed in
+/// place: that saves the kernel's copy into a user buffer, about 15% of the ingest's time.
+/// Anything that cannot be mapped is read in [`BLOCK_BYTES`] blocks. The input must not be
+/// truncated while it is ingested (a mapped page past the new end would fault).
+enum ChunkSource {
+    Mapped {
+        file: File,
+        len: u64,
+        next_window: u64,
+        window: Option<memmap2::Mmap>,
+        used: usize,
+    },
+    Read {
+        file: File,
+        block: Vec<u8>,
+    },
 }
 
-/// Parses a decimal number such as `-83.726051`, `9.9999998E-3` or `42`. Fast path: up to 18
-/// significant digits and a small exponent, computed as `mantissa × 10^exponent` (error
-/// ≤ 1 ulp, far below the data's precision); anything else goes to `str::parse`.
-fn parse_f64(field: &[u8]) -> Option<f64> {
-    const POW10: [f64; 23] = [
-        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-        1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-    ];
-    let (negative, digits) = match field.first() {
-        Some(b'-') => (true, &field[1..]),
-        Some(b'+') => (false, &field[1..]),
-        _ => (false, field),
-    };
-    let mut mantissa: u64 = 0;
-    let mut count = 0usize;
-    let mut scale: i32 = 0;
-    let mut seen_dot = false;
-    let mut i = 0;
-    while i < digits.len() {
-        let b = digits[i];
-        match b {
-            b'0'..=b'9' => {
-                if count >= 18 {
-                    return slow_f64(field);
-                }
-                mantissa = mantissa * 10 + u64::from(b - b'0');
-                count += 1;
-                if seen_dot {
-                    scale -= 1;
-                }
+impl ChunkSource {
+    fn open(path: &Path, start: u64, memory_map: bool) -> std::io::Result<Self> {
+        let mut file = File::open(path)?;
+        let meta = file.metadata()?;
+        if memory_map && meta.is_file() {
+            return Ok(Self::Mapped {
+                file,
+                len: meta.len(),
+                next_window: start,
+                window: None,
+                used: 0,
+            });
+        }
+        file.seek(SeekFrom::Start(start))?;
+        Ok(Self::Read {
+            file,
+            block: vec![0u8; BLOCK_BYTES],
+        })
+    }
+
+    /// The next bytes of the file; empty at its end.
+    fn next_chunk(&mut self) -> std::io::Result<&[u8]> {
+        match self {
+            Self::Read { file, block } => {
+                let read = file.read(block)?;
+                Ok(&block[..read])
             }
-            b'.' if !seen_dot => seen_dot = true,
-            b'e' | b'E' => break,
-            _ => return slow_f64(field),
+            Self::Mapped {
+                file,
+                len,
+                next_window,
+                window,
+                used,
+            } => {
+                if window.as_ref().is_none_or(|w| *used >= w.len()) {
+                    *window = None;
+                    if *next_window >= *len {
+                        return Ok(&[]);
+                    }
+                    let size = (*len - *next_window).min(WINDOW_BYTES) as usize;
+                    // SAFETY: the map is read-only and private to this thread; it is only
+                    // unsound if another process truncates or rewrites the file meanwhile,
+                    // which the ingest documents as unsupported.
+                    let map = unsafe {
+                        memmap2::MmapOptions::new()
+                            .offset(*next_window)
+                            .len(size)
+                            .map(&*file)?
+                    };
+                    // Read-ahead hint only; failure changes nothing but speed.
+                    let _ = map.advise(memmap2::Advice::Sequential);
+                    *next_window += size as u64;
+                    *used = 0;
+                    *window = Some(map);
+                }
+                let Some(map) = window.as_ref() else {
+                    return Ok(&[]);
+                };
+                let begin = *used;
+                *used = (begin + MAPPED_CHUNK_BYTES).min(map.len());
+                Ok(&map[begin..*used])
+            }
         }
-        i += 1;
     }
-    if count == 0 {
-        return slow_f64(field);
-    }
-    if i < digits.len() {
-        let exp = &digits[i + 1..];
-        let (exp_negative, exp_digits) = match exp.first() {
-            Some(b'-') => (true, &exp[1..]),
-            Some(b'+') => (false, &exp[1..]),
-            _ => (false, exp),
-        };
-        let e = parse_u64(exp_digits)?;
-        if e > 22 {
-            return slow_f64(field);
-        }
-        scale += if exp_negative { -(e as i32) } else { e as i32 };
-    }
-    let magnitude = scale.unsigned_abs() as usize;
-    if magnitude > 22 {
-        return slow_f64(field);
-    }
-    let value = if scale >= 0 {
-        mantissa as f64 * POW10[magnitude]
-    } else {
-        mantissa as f64 / POW10[magnitude]
-    };
-    Some(if negative { -value } else { value })
 }
-
-fn slow_f64(field: &[u8]) -> Option<f64> {
-    std::str::from_utf8(field).ok()?.trim().parse().ok()
-}
-/// Read size: small enough that the block stays in L2 cache between the kernel's copy and
-/// the parse (4 MiB blocks made the copy itself ~15% of the profile).
-const BLOCK_BYTES: usize = 256 << 10;
 
 /// Ingest parameters.
 #[derive(Debug, Clone)]
@@ -202,6 +230,9 @@ pub struct IngestConfig {
     pub cell_size_m: f64,
     /// Worker threads; `0` means all available cores.
     pub threads: usize,
+    /// Memory-map regular files (default) rather than `read` them into buffers; the output
+    /// is the same either way.
+    pub memory_map: bool,
 }
 
 impl Default for IngestConfig {
@@ -212,6 +243,7 @@ impl Default for IngestConfig {
             time_zone: chrono_tz::America::Detroit,
             cell_size_m: DEFAULT_CELL_SIZE_M,
             threads: 0,
+            memory_map: true,
         }
     }
 }
@@ -266,6 +298,17 @@ pub struct IngestOutcome {
     pub distinct_vehicles: usize,
     pub days_observed: usize,
     pub bytes: u64,
+    pub phases: PhaseTimes,
+}
+
+/// Wall-clock seconds of the ingest's phases: the parallel scan of the files, the serial
+/// merge of the per-thread aggregates, and the build of the distribution. Scan time grows
+/// with the input; merge and build grow with the output (cells × bins × vehicles seen).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PhaseTimes {
+    pub scan_s: f64,
+    pub merge_s: f64,
+    pub build_s: f64,
 }
 
 /// A parsed row that passed validation.
@@ -287,45 +330,6 @@ enum Parsed {
     Truncated,
 }
 
-/// Byte positions of the first `out.len()` commas of `line`; returns how many commas the
-/// line has, capped at `out.len() + 1` (so "too many" is visible). SWAR over 8-byte words:
-/// a byte of `word ^ ",,,,,,,,"` is zero exactly where `line` has a comma (exact zero-byte
-/// test, no false positives), which is ~5× faster than a byte loop on BsmP1's short fields.
-fn comma_positions(line: &[u8], out: &mut [usize; FIELDS - 1]) -> usize {
-    const COMMAS: u64 = 0x2c2c_2c2c_2c2c_2c2c;
-    const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
-    let mut count = 0usize;
-    let mut push = |pos: usize, count: &mut usize| -> bool {
-        if *count == FIELDS - 1 {
-            *count += 1;
-            return false;
-        }
-        out[*count] = pos;
-        *count += 1;
-        true
-    };
-    let mut chunks = line.chunks_exact(8);
-    let mut base = 0usize;
-    for chunk in &mut chunks {
-        let word = u64::from_le_bytes(chunk.try_into().unwrap_or([0; 8])) ^ COMMAS;
-        let mut zeros = !(((word & LOW7) + LOW7) | word | LOW7);
-        while zeros != 0 {
-            let byte = (zeros.trailing_zeros() / 8) as usize;
-            if !push(base + byte, &mut count) {
-                return count;
-            }
-            zeros &= zeros - 1;
-        }
-        base += 8;
-    }
-    for (i, &b) in chunks.remainder().iter().enumerate() {
-        if b == b',' && !push(base + i, &mut count) {
-            return count;
-        }
-    }
-    count
-}
-
 fn parse_row(line: &[u8]) -> Result<Row, Parsed> {
     let line = match line.last() {
         Some(b'\r') => &line[..line.len() - 1],
@@ -334,40 +338,35 @@ fn parse_row(line: &[u8]) -> Result<Row, Parsed> {
     if line.iter().all(|b| b.is_ascii_whitespace()) {
         return Err(Parsed::Blank);
     }
-    // Only the 7 columns used are sliced out; the others are only counted.
-    let mut commas = [0usize; FIELDS - 1];
+    // Only the 7 columns used (the last is Heading, field 11) are located; the other
+    // commas are only counted.
+    let mut commas = [0usize; USED_FIELDS];
     let count = comma_positions(line, &mut commas);
     if count >= FIELDS {
         return Err(Parsed::Truncated);
     }
-    if count != FIELDS - 1 || commas[FIELDS - 2] + 1 == line.len() {
+    if count != FIELDS - 1 || line.last() == Some(&b',') {
         if line.first().is_some_and(|b| b.is_ascii_alphabetic()) {
             return Err(Parsed::Header);
         }
         return Err(Parsed::Truncated);
     }
-    let field = |i: usize| -> &[u8] {
-        let start = if i == 0 { 0 } else { commas[i - 1] + 1 };
-        let end = if i == FIELDS - 1 {
-            line.len()
-        } else {
-            commas[i]
-        };
-        &line[start..end]
-    };
     if line.first().is_some_and(|b| b.is_ascii_alphabetic()) {
         return Err(Parsed::Header);
     }
-    let int = |f: &[u8]| parse_u64(f).ok_or(Parsed::Truncated);
-    let real = |f: &[u8]| parse_f64(f).ok_or(Parsed::Truncated);
+    // Field `i` is `line[start(i)..end(i)]`.
+    let start = |i: usize| if i == 0 { 0 } else { commas[i - 1] + 1 };
+    let end = |i: usize| commas[i];
+    let int = |i: usize| parse_u64(&line[start(i)..end(i)]).ok_or(Parsed::Truncated);
+    let real = |i: usize| parse_f64(&line[start(i)..end(i)]).ok_or(Parsed::Truncated);
     Ok(Row {
-        rx_device: u32::try_from(int(field(0))?).map_err(|_| Parsed::Truncated)?,
-        file_id: int(field(1))?,
-        gentime_us: int(field(3))?,
-        lat: real(field(7))?,
-        lon: real(field(8))?,
-        speed: real(field(10))?,
-        heading: real(field(11))?,
+        rx_device: u32::try_from(int(0)?).map_err(|_| Parsed::Truncated)?,
+        file_id: int(1)?,
+        gentime_us: int(3)?,
+        lat: real(7)?,
+        lon: real(8)?,
+        speed: real(10)?,
+        heading: real(11)?,
     })
 }
 
@@ -391,35 +390,89 @@ fn hour_info(utc_hour: i64, tz: &chrono_tz::Tz) -> Option<HourInfo> {
 }
 
 /// Heading counts per (cell, time bin) key, in 10° bins. Rows of one trace hit the same key
-/// for many rows in a row, so the last key's slot is remembered and the hash lookup skipped.
+/// for many rows in a row, so the last key's slot is remembered and the lookup skipped.
 /// The increments themselves are queued and applied [`PENDING`] at a time: on sparse data
 /// (trip starts) each one is a cache miss, and a tight loop of independent increments lets
 /// the CPU overlap those misses (addition commutes, so the counts are the same).
 #[derive(Default)]
 struct HeadingTable {
-    slots: FastMap<(u32, u16), u32>,
+    index: SlotIndex,
+    /// The key of each slot.
+    keys: Vec<(u32, u16)>,
     counts: Vec<[u32; HEADING_BINS]>,
     last: Option<((u32, u16), u32)>,
     pending: Vec<((u32, u16), u8)>,
 }
 
+/// Where a key's slot is found. A grid of up to [`DENSE_INDEX_LIMIT`] (cell, bin) keys gets
+/// a direct array (one memory access per lookup, 4 bytes per key: 2.3 MB for Ann Arbor's
+/// hour-of-week table); larger grids fall back to a hash map.
+enum SlotIndex {
+    /// `slot + 1` at `cell × bins + bin`; 0 for none yet.
+    Dense {
+        slot_plus_one: Vec<u32>,
+        bins: u32,
+    },
+    Sparse(FastMap<(u32, u16), u32>),
+}
+
+impl Default for SlotIndex {
+    fn default() -> Self {
+        Self::Sparse(FastMap::default())
+    }
+}
+
+/// Largest `cells × bins` given a dense [`SlotIndex`] (16 MB per table and thread).
+const DENSE_INDEX_LIMIT: u64 = 4 << 20;
+
 /// Queue length of [`HeadingTable`] increments.
 const PENDING: usize = 64;
 
 impl HeadingTable {
+    /// A table for keys `(cell < cells, bin < bins)`.
+    fn new(cells: u32, bins: u32) -> Self {
+        let size = u64::from(cells) * u64::from(bins);
+        let index = if size <= DENSE_INDEX_LIMIT {
+            SlotIndex::Dense {
+                slot_plus_one: vec![0; size as usize],
+                bins,
+            }
+        } else {
+            SlotIndex::default()
+        };
+        Self {
+            index,
+            ..Self::default()
+        }
+    }
+
     fn slot(&mut self, key: (u32, u16)) -> usize {
-        match self.last {
-            Some((k, slot)) if k == key => slot as usize,
-            _ => {
-                let next = self.counts.len() as u32;
-                let slot = *self.slots.entry(key).or_insert(next);
-                if slot == next {
-                    self.counts.push([0; HEADING_BINS]);
-                }
-                self.last = Some((key, slot));
-                slot as usize
+        if let Some((k, slot)) = self.last {
+            if k == key {
+                return slot as usize;
             }
         }
+        let next = self.counts.len() as u32;
+        let slot = match &mut self.index {
+            SlotIndex::Dense {
+                slot_plus_one,
+                bins,
+            } => {
+                // In range by construction: cells come from the grid, bins from the clock.
+                let entry = &mut slot_plus_one[(key.0 * *bins + u32::from(key.1)) as usize];
+                if *entry == 0 {
+                    *entry = next + 1;
+                }
+                *entry - 1
+            }
+            SlotIndex::Sparse(map) => *map.entry(key).or_insert(next),
+        };
+        if slot == next {
+            self.counts.push([0; HEADING_BINS]);
+            self.keys.push(key);
+        }
+        self.last = Some((key, slot));
+        slot as usize
     }
 
     fn add(&mut self, key: (u32, u16), bin: usize) {
@@ -445,20 +498,31 @@ impl HeadingTable {
         self.pending = pending;
     }
 
-    /// Counts of `key`; call [`Self::flush`] first.
-    fn get(&self, key: (u32, u16)) -> Option<&[u32; HEADING_BINS]> {
+    /// Slot of `key` in [`Self::counts`]; call [`Self::flush`] first.
+    fn slot_of(&self, key: (u32, u16)) -> Option<usize> {
         debug_assert!(self.pending.is_empty());
-        self.slots
-            .get(&key)
-            .map(|&slot| &self.counts[slot as usize])
+        match &self.index {
+            SlotIndex::Dense {
+                slot_plus_one,
+                bins,
+            } => slot_plus_one
+                .get((key.0 * *bins + u32::from(key.1)) as usize)
+                .and_then(|&s| (s > 0).then(|| (s - 1) as usize)),
+            SlotIndex::Sparse(map) => map.get(&key).map(|&slot| slot as usize),
+        }
+    }
+
+    /// Counts of `key`; call [`Self::flush`] first.
+    #[cfg(test)]
+    fn get(&self, key: (u32, u16)) -> Option<&[u32; HEADING_BINS]> {
+        self.slot_of(key).map(|slot| &self.counts[slot])
     }
 
     fn merge(&mut self, mut other: HeadingTable) {
         self.flush();
         other.flush();
-        for (key, slot) in other.slots {
+        for (&key, h) in other.keys.iter().zip(&other.counts) {
             let target = self.slot(key);
-            let h = other.counts[slot as usize];
             self.counts[target]
                 .iter_mut()
                 .zip(h)
@@ -522,9 +586,19 @@ struct Context<'a> {
     grid: &'a Grid,
     coverage: &'a BoundingBox,
     tz: &'a chrono_tz::Tz,
+    memory_map: bool,
 }
 
 impl Partial {
+    fn new(ctx: &Context<'_>) -> Self {
+        let cells = ctx.grid.nx * ctx.grid.ny;
+        Self {
+            how_headings: HeadingTable::new(cells, HOURS_PER_WEEK as u32),
+            mh_headings: HeadingTable::new(cells, MONTH_HOUR_BINS as u32),
+            ..Self::default()
+        }
+    }
+
     fn line(&mut self, line: &[u8], ctx: &Context<'_>) {
         self.counts.lines += 1;
         let row = match parse_row(line) {
@@ -623,13 +697,37 @@ impl Partial {
         self.mh_headings.flush();
     }
 
+    /// Whether nothing has been recorded yet (a fresh partial).
+    fn is_empty(&self) -> bool {
+        self.counts == IngestCounts::default() && self.presence.is_empty()
+    }
+
+    /// Adds `other` into `self`: the presence set on a second thread, the heading tables
+    /// on this one (the parts are independent; on the trip-starts file the merge is ~5% of
+    /// the ingest).
     fn merge(&mut self, other: Partial) {
-        self.counts.add(&other.counts);
-        self.presence.extend(other.presence);
-        self.how_headings.merge(other.how_headings);
-        self.mh_headings.merge(other.mh_headings);
-        self.hours.extend(other.hours);
-        self.devices.extend(other.devices);
+        let Partial {
+            counts,
+            presence,
+            how_headings,
+            mh_headings,
+            hours,
+            devices,
+            ..
+        } = other;
+        self.counts.add(&counts);
+        let (own_presence, own_devices) = (&mut self.presence, &mut self.devices);
+        std::thread::scope(|scope| {
+            let sets = scope.spawn(move || {
+                own_presence.extend(presence);
+                own_devices.extend(devices);
+            });
+            self.how_headings.merge(how_headings);
+            self.mh_headings.merge(mh_headings);
+            self.hours.extend(hours);
+            sets.join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        });
     }
 }
 
@@ -645,21 +743,19 @@ fn scan_range(
         path: path.display().to_string(),
         source,
     };
-    let mut file = File::open(path).map_err(io)?;
-    let mut partial = Partial::default();
+    let mut partial = Partial::new(ctx);
     // Begin one byte early so that a line starting exactly at `start` is seen as owned.
     let mut pos = start.saturating_sub(1);
-    file.seek(SeekFrom::Start(pos)).map_err(io)?;
+    let mut source = ChunkSource::open(path, pos, ctx.memory_map).map_err(io)?;
     let mut skip_first = start > 0;
     let mut carry: Vec<u8> = Vec::new();
-    let mut block = vec![0u8; BLOCK_BYTES];
     loop {
-        let read = file.read(&mut block).map_err(io)?;
+        let mut data = source.next_chunk().map_err(io)?;
+        let read = data.len();
         if read == 0 {
             break;
         }
         progress.fetch_add(read as u64, Ordering::Relaxed);
-        let mut data = &block[..read];
         let block_start = pos;
         pos += read as u64;
         let mut line_start = block_start;
@@ -674,7 +770,11 @@ fn scan_range(
             }
         }
         let mut done = false;
-        while let Some(i) = memchr::memchr(b'\n', data) {
+        // memchr per line measured faster here than one fused newline-and-comma bitmask
+        // pass over the chunk (which was ~10% slower end to end).
+        let mut begin = 0usize;
+        while let Some(i) = memchr::memchr(b'\n', &data[begin..]) {
+            let newline = begin + i;
             let owner_start = if carry.is_empty() {
                 line_start
             } else {
@@ -685,20 +785,20 @@ fn scan_range(
                 break;
             }
             if carry.is_empty() {
-                partial.line(&data[..i], ctx);
+                partial.line(&data[begin..newline], ctx);
             } else {
-                carry.extend_from_slice(&data[..i]);
+                carry.extend_from_slice(&data[begin..newline]);
                 let line = std::mem::take(&mut carry);
                 partial.line(&line, ctx);
             }
-            data = &data[i + 1..];
-            line_start += i as u64 + 1;
+            line_start += (newline + 1 - begin) as u64;
+            begin = newline + 1;
         }
         if done {
             carry.clear();
             break;
         }
-        carry.extend_from_slice(data);
+        carry.extend_from_slice(&data[begin..]);
         if carry.len() > 1 << 20 {
             // A "line" over 1 MiB is garbage: count it once and resynchronise.
             partial.counts.lines += 1;
@@ -732,6 +832,7 @@ pub fn ingest_files(
         grid: &grid,
         coverage: &config.coverage,
         tz: &config.time_zone,
+        memory_map: config.memory_map,
     };
     let threads = if config.threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -749,37 +850,137 @@ pub fn ingest_files(
     let total: u64 = sizes.iter().sum();
     let done = AtomicU64::new(0);
     let mut merged = Partial::default();
+    let mut phases = PhaseTimes::default();
     for (path, &size) in paths.iter().zip(&sizes) {
+        let file_start = Instant::now();
         let ranges: Vec<(u64, u64)> = (0..threads as u64)
             .map(|t| (size * t / threads as u64, size * (t + 1) / threads as u64))
             .filter(|(a, b)| b > a)
             .collect();
         let partials = std::thread::scope(|scope| {
+            let (finished_tx, finished) = std::sync::mpsc::channel::<()>();
             let handles: Vec<_> = ranges
                 .iter()
                 .map(|&(a, b)| {
                     let ctx = &ctx;
                     let done = &done;
-                    scope.spawn(move || scan_range(path, a, b, ctx, done))
+                    let finished_tx = finished_tx.clone();
+                    scope.spawn(move || {
+                        let partial = scan_range(path, a, b, ctx, done);
+                        let _ = finished_tx.send(());
+                        partial
+                    })
                 })
                 .collect();
-            // Report progress while the workers run.
-            while !handles.iter().all(|h| h.is_finished()) {
+            drop(finished_tx);
+            // Report progress while the workers run; wake as soon as the last one ends
+            // (a polling sleep would add up to its period to every file).
+            let mut running = handles.len();
+            while running > 0 {
                 progress(done.load(Ordering::Relaxed).min(total), total);
-                std::thread::sleep(std::time::Duration::from_millis(10));
+                match finished.recv_timeout(std::time::Duration::from_millis(100)) {
+                    Ok(()) => running -= 1,
+                    Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                    // A worker panicked before reporting: join() below re-raises it.
+                    Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                }
             }
             handles
                 .into_iter()
-                .map(|h| h.join().unwrap_or_else(|_| Ok(Partial::default())))
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+                })
                 .collect::<Vec<_>>()
         });
+        let merge_start = Instant::now();
+        phases.scan_s += merge_start.duration_since(file_start).as_secs_f64();
         for partial in partials {
-            merged.merge(partial?);
+            let partial = partial?;
+            if merged.is_empty() {
+                // The first partial becomes the base: moved, not re-inserted.
+                merged = partial;
+            } else {
+                merged.merge(partial);
+            }
         }
+        phases.merge_s += merge_start.elapsed().as_secs_f64();
     }
     progress(total, total);
     merged.flush();
-    build_distribution(merged, &grid, config, paths, total)
+    let build_start = Instant::now();
+    let mut outcome = build_distribution(merged, &grid, config, paths, total)?;
+    phases.build_s = build_start.elapsed().as_secs_f64();
+    outcome.phases = phases;
+    Ok(outcome)
+}
+
+/// A table built by [`bin_table`]: its bins, whose `heading_profile`s index `profiles`, the
+/// distinct heading histograms, and the index of those.
+struct BinTable {
+    bins: Vec<TimeBin>,
+    profiles: Vec<[u32; HEADING_BINS]>,
+    profile_index: FastMap<[u32; HEADING_BINS], u32>,
+}
+
+/// One table of the distribution (hour of week or month hour), from the merged partial:
+/// the distinct vehicles per (cell, bin), divided by the days observed in the bin, and the
+/// heading histogram of each (cell, bin).
+///
+/// Identical histograms are stored once: sparse cells repeat the same few counts, a single
+/// record giving one of 36 unit histograms.
+fn bin_table(
+    merged: &Partial,
+    bin_of: impl Fn(&HourInfo) -> u16,
+    headings: &HeadingTable,
+    days: &[u32],
+    grid: &Grid,
+) -> BinTable {
+    let mut presence: FastMap<(u32, u16), u32> = FastMap::default();
+    for (cell, hour, _) in &merged.presence {
+        *presence
+            .entry((*cell, bin_of(&merged.hours[hour])))
+            .or_default() += 1;
+    }
+    // Interned in slot order, which reads the count arrays sequentially.
+    let mut unique: Vec<[u32; HEADING_BINS]> = Vec::new();
+    let mut unique_index: FastMap<[u32; HEADING_BINS], u32> = FastMap::default();
+    let mut intern = |h: &[u32; HEADING_BINS]| -> u32 {
+        *unique_index.entry(*h).or_insert_with(|| {
+            unique.push(*h);
+            (unique.len() - 1) as u32
+        })
+    };
+    let slot_profile: Vec<u32> = headings.counts.iter().map(&mut intern).collect();
+    let mut bins: Vec<TimeBin> = days
+        .iter()
+        .map(|&d| TimeBin {
+            days_observed: d,
+            cells: Vec::new(),
+        })
+        .collect();
+    // Key order (cell = row-major (cy, cx)), not hash order: the file must not depend on
+    // how rows were split between threads.
+    let mut entries: Vec<((u32, u16), u32)> = presence.into_iter().collect();
+    entries.sort_unstable_by_key(|&(key, _)| key);
+    for ((cell, bin), count) in entries {
+        let b = usize::from(bin);
+        // Presence without a heading: every record of the cell was at standstill.
+        let heading_profile = headings
+            .slot_of((cell, bin))
+            .map_or_else(|| intern(&[0; HEADING_BINS]), |slot| slot_profile[slot]);
+        bins[b].cells.push(CellStats {
+            cx: (cell % grid.nx) as u16,
+            cy: (cell / grid.nx) as u16,
+            mean_vehicles: f64::from(count) / f64::from(days[b].max(1)),
+            heading_profile,
+        });
+    }
+    BinTable {
+        bins,
+        profiles: unique,
+        profile_index: unique_index,
+    }
 }
 
 fn build_distribution(
@@ -802,47 +1003,72 @@ fn build_distribution(
             mh_days[month * 24 + hour] += 1;
         }
     }
-    let mut how_presence: FastMap<(u32, u16), u32> = FastMap::default();
-    let mut mh_presence: FastMap<(u32, u16), u32> = FastMap::default();
-    for (cell, hour, _) in &merged.presence {
-        let info = merged.hours[hour];
-        *how_presence.entry((*cell, info.hour_of_week)).or_default() += 1;
-        *mh_presence.entry((*cell, info.month_hour)).or_default() += 1;
-    }
-    let mut profiles: Vec<Vec<f64>> = Vec::new();
-    let mut table = |presence: &FastMap<(u32, u16), u32>, headings: &HeadingTable, days: &[u32]| {
-        let mut bins: Vec<TimeBin> = days
-            .iter()
-            .map(|&d| TimeBin {
-                days_observed: d,
-                cells: Vec::new(),
-            })
-            .collect();
-        // Key order, not hash order: the file must not depend on how rows were split
-        // between threads.
-        let mut entries: Vec<(&(u32, u16), &u32)> = presence.iter().collect();
-        entries.sort_unstable_by_key(|(key, _)| **key);
-        for (&(cell, bin), &count) in entries {
-            let b = usize::from(bin);
-            let h = headings
-                .get((cell, bin))
-                .copied()
-                .unwrap_or([0; HEADING_BINS]);
-            profiles.push(h.iter().map(|&c| f64::from(c)).collect());
-            bins[b].cells.push(CellStats {
-                cx: (cell % grid.nx) as u16,
-                cy: (cell / grid.nx) as u16,
-                mean_vehicles: f64::from(count) / f64::from(days[b].max(1)),
-                heading_profile: (profiles.len() - 1) as u32,
-            });
-        }
-        for bin in &mut bins {
-            bin.cells.sort_by_key(|c| (c.cy, c.cx));
-        }
-        bins
+    // The two tables are independent: one thread each.
+    let (how, mh) = std::thread::scope(|scope| {
+        let mh = scope.spawn(|| {
+            bin_table(
+                &merged,
+                |h| h.month_hour,
+                &merged.mh_headings,
+                &mh_days,
+                grid,
+            )
+        });
+        let how = bin_table(
+            &merged,
+            |h| h.hour_of_week,
+            &merged.how_headings,
+            &how_days,
+            grid,
+        );
+        (
+            how,
+            mh.join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+        )
+    });
+    let BinTable {
+        bins: mut hour_of_week,
+        profiles: how_unique,
+        profile_index: how_index,
+    } = how;
+    let BinTable {
+        bins: mut month_hour,
+        profiles: mh_unique,
+        ..
+    } = mh;
+    // Number the distinct histograms of both tables in order of first use (hour-of-week
+    // bins, then month-hour bins, each in cell order), which does not depend on how rows
+    // were split between threads.
+    let mut profiles_u32: Vec<[u32; HEADING_BINS]> = Vec::new();
+    let mut how_canonical = vec![u32::MAX; how_unique.len()];
+    let mut new_id = |h: &[u32; HEADING_BINS]| {
+        profiles_u32.push(*h);
+        (profiles_u32.len() - 1) as u32
     };
-    let hour_of_week = table(&how_presence, &merged.how_headings, &how_days);
-    let month_hour = table(&mh_presence, &merged.mh_headings, &mh_days);
+    for cell in hour_of_week.iter_mut().flat_map(|bin| bin.cells.iter_mut()) {
+        let local = cell.heading_profile as usize;
+        if how_canonical[local] == u32::MAX {
+            how_canonical[local] = new_id(&how_unique[local]);
+        }
+        cell.heading_profile = how_canonical[local];
+    }
+    let mut mh_canonical = vec![u32::MAX; mh_unique.len()];
+    for cell in month_hour.iter_mut().flat_map(|bin| bin.cells.iter_mut()) {
+        let local = cell.heading_profile as usize;
+        if mh_canonical[local] == u32::MAX {
+            let h = &mh_unique[local];
+            mh_canonical[local] = match how_index.get(h).map(|&l| how_canonical[l as usize]) {
+                Some(id) if id != u32::MAX => id,
+                _ => new_id(h),
+            };
+        }
+        cell.heading_profile = mh_canonical[local];
+    }
+    let profiles: Vec<Vec<f64>> = profiles_u32
+        .iter()
+        .map(|h| h.iter().map(|&c| f64::from(c)).collect())
+        .collect();
     let sources: Vec<String> = paths
         .iter()
         .map(|p| {
@@ -871,6 +1097,7 @@ fn build_distribution(
         distinct_vehicles: merged.devices.len(),
         days_observed: days.len(),
         bytes,
+        phases: PhaseTimes::default(),
     })
 }
 
@@ -894,71 +1121,7 @@ mod tests {
         assert_eq!(parse_row(b"\r"), Err(Parsed::Blank));
     }
 
-    #[test]
-    fn fast_number_parsing_matches_std() {
-        for text in [
-            "-83.726051",
-            "42.25531",
-            "9.9999998E-3",
-            "-9.0000004E-2",
-            "0.0",
-            "3276.7",
-            "44",
-            "151.425",
-            "-180.0",
-            "-89.999992",
-            "1e5",
-            "-1377.2",
-            "0.56999999",
-            "+7.5",
-            "1.5e+2",
-        ] {
-            let ours = parse_f64(text.as_bytes()).unwrap();
-            let std: f64 = text.parse().unwrap();
-            assert!(
-                (ours - std).abs() <= 2.0 * f64::EPSILON * std.abs(),
-                "{text}: {ours} vs {std}"
-            );
-        }
-        for bad in ["", "-", "1.2.3", "abc", "1e", "NaN"] {
-            let std: Option<f64> = bad.parse().ok();
-            assert_eq!(
-                parse_f64(bad.as_bytes()).map(|v| v.is_nan()),
-                std.map(|v| v.is_nan()),
-                "{bad}"
-            );
-        }
-        assert_eq!(parse_u64(b"293255069548232"), Some(293_255_069_548_232));
-        assert_eq!(parse_u64(b"12a"), None);
-        assert_eq!(parse_u64(b""), None);
-    }
-
     proptest::proptest! {
-        /// The fast parser agrees with `str::parse` to 2 ulp on BsmP1-like decimals.
-        #[test]
-        fn fast_parser_agrees_with_std(mantissa in -99_999_999_999i64..99_999_999_999, decimals in 0u32..9, exp in -8i32..8) {
-            let value = mantissa as f64 / 10f64.powi(decimals as i32);
-            for text in [format!("{value}"), format!("{value:.6}"), format!("{value:E}"), format!("{}E{exp}", mantissa)] {
-                let std: f64 = text.parse().unwrap();
-                let ours = parse_f64(text.as_bytes()).unwrap();
-                proptest::prop_assert!((ours - std).abs() <= 2.0 * f64::EPSILON * std.abs(), "{} {} {}", text, ours, std);
-            }
-        }
-    }
-
-    proptest::proptest! {
-        /// The SWAR comma scan finds the same commas as a byte loop (capped at 19).
-        #[test]
-        fn comma_scan_agrees_with_a_byte_loop(line in "[0-9a-z,.\\-]{0,200}") {
-            let bytes = line.as_bytes();
-            let naive: Vec<usize> = (0..bytes.len()).filter(|&i| bytes[i] == b',').collect();
-            let mut commas = [0usize; FIELDS - 1];
-            let count = comma_positions(bytes, &mut commas);
-            proptest::prop_assert_eq!(count, naive.len().min(FIELDS));
-            let kept = count.min(FIELDS - 1);
-            proptest::prop_assert_eq!(&commas[..kept], &naive[..kept]);
-        }
-
         /// Duplicate detection of a trip is exact set membership, ordered input or not.
         #[test]
         fn trip_times_is_a_set(times in proptest::collection::vec(0u64..40, 0..60), sorted_prefix in 0usize..60) {
@@ -974,21 +1137,72 @@ mod tests {
             proptest::prop_assert!(ours.insert(times.first().copied().unwrap_or(0)));
         }
 
-        /// Queued heading increments give the same counts as direct ones.
+        /// Queued heading increments give the same counts as direct ones, with a dense or a
+        /// hashed index, and merging two tables adds their counts.
         #[test]
-        fn heading_table_counts_every_increment(adds in proptest::collection::vec((0u32..5, 0u16..4, 0usize..HEADING_BINS), 0..300)) {
-            let mut table = HeadingTable::default();
+        fn heading_table_counts_every_increment(adds in proptest::collection::vec((0u32..5, 0u16..4, 0usize..HEADING_BINS), 0..300), split in 0usize..300) {
             let mut reference: HashMap<(u32, u16), [u32; HEADING_BINS]> = HashMap::new();
             for &(cell, bin, heading) in &adds {
-                table.add((cell, bin), heading);
                 reference.entry((cell, bin)).or_insert([0; HEADING_BINS])[heading] += 1;
             }
-            table.flush();
-            for (key, counts) in &reference {
-                proptest::prop_assert_eq!(table.get(*key), Some(counts));
+            let split = split.min(adds.len());
+            for dense in [true, false] {
+                let table = || if dense { HeadingTable::new(5, 4) } else { HeadingTable::default() };
+                let (mut first, mut second) = (table(), table());
+                for (i, &(cell, bin, heading)) in adds.iter().enumerate() {
+                    if i < split { first.add((cell, bin), heading) } else { second.add((cell, bin), heading) }
+                }
+                first.merge(second);
+                first.flush();
+                proptest::prop_assert_eq!(matches!(first.index, SlotIndex::Dense { .. }), dense);
+                for (key, counts) in &reference {
+                    proptest::prop_assert_eq!(first.get(*key), Some(counts));
+                }
+                proptest::prop_assert_eq!(first.keys.len(), reference.len());
+                proptest::prop_assert_eq!(first.get((4, 3)).is_some(), reference.contains_key(&(4, 3)));
             }
-            proptest::prop_assert_eq!(table.slots.len(), reference.len());
         }
+    }
+
+    /// Mapped and read input give the same file at any thread count, with windows, chunks
+    /// and blocks (small in unit tests) cut through lines everywhere.
+    #[test]
+    fn mapped_and_read_ingests_agree_across_boundaries() {
+        use std::io::Write;
+        let path =
+            std::env::temp_dir().join(format!("cmm-bsmp1-boundaries-{}.csv", std::process::id()));
+        let mut f = File::create(&path).unwrap();
+        writeln!(f, "RxDevice,FileId,TxDevice,Gentime,TxRandom,MsgCount,DSecond,Latitude,Longitude,Elevation,Speed,Heading,Ax,Ay,Az,Yawrate,PathCount,RadiusOfCurve,Confidence").unwrap();
+        for i in 0..2_500u64 {
+            let lat = 42.23 + (i * 37 % 1000) as f64 * 9e-5;
+            let lon = -83.80 + (i * 53 % 1000) as f64 * 1.2e-4;
+            let t = 293_255_069_548_232 + (i / 7) * 3_600_000_000 + i * 100_000;
+            let speed = if i % 11 == 0 { 0.1 } else { 9.5 };
+            writeln!(f, "{},{},{},{t},1,2,3,{lat:.6},{lon:.6},250.0,{speed},{}.5,0.1,0.2,0.0,0.3,5.0,3276.7,50", i % 60, i / 25, i % 60, i * 7 % 360).unwrap();
+        }
+        drop(f);
+        assert!(std::fs::metadata(&path).unwrap().len() > 4 * WINDOW_BYTES);
+        let run = |threads: usize, memory_map: bool| {
+            let config = IngestConfig {
+                threads,
+                memory_map,
+                ..IngestConfig::default()
+            };
+            let out = ingest_files(std::slice::from_ref(&path), &config, |_, _| {}).unwrap();
+            (out.counts.clone(), out.distribution.to_bytes().unwrap())
+        };
+        let (counts, bytes) = run(1, false);
+        assert_eq!(counts.lines, 2_501);
+        assert_eq!(counts.header_lines, 1);
+        assert_eq!(counts.accepted, 2_500);
+        for threads in [1, 2, 3, 5] {
+            for memory_map in [true, false] {
+                let (c, b) = run(threads, memory_map);
+                assert_eq!(c, counts, "{threads} threads, memory map {memory_map}");
+                assert!(b == bytes, "{threads} threads, memory map {memory_map}");
+            }
+        }
+        std::fs::remove_file(&path).ok();
     }
 
     #[test]

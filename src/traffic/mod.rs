@@ -7,6 +7,7 @@
 //! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps.
 
 pub mod bsmp1;
+mod csv_fields;
 pub mod distribution;
 mod error;
 pub mod map;
