@@ -1,8 +1,14 @@
 //! Throughput benches with baselines measured in the same run:
 //!
 //! - `ingest`: BsmP1 ingest (all cores) against `wc -l` on the same file; target ratio ≥ 1/4.
-//!   The file is the shared trip-starts CSV repeated 4× into the temp dir (≈ 92 MB), or a
-//!   generated one when the shared data is absent.
+//!   Two files, written once into the temp dir:
+//!   - *sparse*: the shared trip-starts CSV repeated 4× (≈ 92 MB). Every row is a new
+//!     vehicle-hour, so the output is large for the input and the merge and build phases
+//!     weigh most: the worst case.
+//!   - *dense*: the shared 1 Hz State/Huron traces repeated 16× (≈ 103 MB), continuous
+//!     traces as the full SPMD table holds.
+//!
+//!   Without the shared data, a generated file stands in for both.
 //! - `accuracy`: cached `GET /accuracy` against `GET /healthz`, both through the full service
 //!   router (`cmm_accuracy::api::router`, with its middleware); target p50 ratio ≤ 2.
 //!   `GET /accuracy/cache` (cache statistics, no computation) is reported too. Uncached
@@ -21,23 +27,26 @@ use axum::body::Body;
 use axum::http::Request;
 use cmm_accuracy::api::pool::ComputePool;
 use cmm_accuracy::api::state::{AppState, Limits};
-use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig};
+use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig, PhaseTimes};
 use cmm_accuracy::traffic::map::compute_map;
 use cmm_accuracy::traffic::predict::PredictParams;
 use cmm_accuracy::traffic::{AccuracyQuery, AccuracyService};
 use criterion::{criterion_group, Criterion};
 use tower::ServiceExt;
 
-fn bench_file() -> PathBuf {
-    let out = std::env::temp_dir().join("cmm-bench-bsmp1.csv");
+/// A shared BsmP1 file repeated `copies` times into the temp dir, or a generated stand-in.
+fn bench_file(shared_name: &str, copies: usize) -> PathBuf {
+    let out = std::env::temp_dir().join(format!("cmm-bench-{copies}x-{shared_name}"));
     if out.exists() {
         return out;
     }
     let shared = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/spmd/bsmp1-trip-starts-2013-04.csv");
-    let mut f = std::fs::File::create(&out).unwrap();
+        .join("../shared/data/spmd")
+        .join(shared_name);
+    let partial = out.with_extension("partial");
+    let mut f = std::fs::File::create(&partial).unwrap();
     if let Ok(bytes) = std::fs::read(&shared) {
-        for _ in 0..4 {
+        for _ in 0..copies {
             f.write_all(&bytes).unwrap();
         }
     } else {
@@ -57,18 +66,24 @@ fn bench_file() -> PathBuf {
             .unwrap();
         }
     }
+    drop(f);
+    std::fs::rename(&partial, &out).unwrap();
     out
 }
+
+const SPARSE: (&str, usize) = ("bsmp1-trip-starts-2013-04.csv", 4);
+const DENSE: (&str, usize) = ("bsmp1-state-huron-2013-04-1hz.csv", 16);
 
 fn wc_l(path: &Path) {
     let out = Command::new("wc").arg("-l").arg(path).output().unwrap();
     black_box(out.stdout);
 }
 
-fn ingest(path: &Path) {
+fn ingest(path: &Path) -> PhaseTimes {
     let config = IngestConfig::default();
     let out = ingest_files(&[path.to_path_buf()], &config, |_, _| {}).unwrap();
     black_box(out.counts.accepted);
+    out.phases
 }
 
 fn median_time(mut f: impl FnMut(), runs: usize) -> Duration {
@@ -84,7 +99,7 @@ fn median_time(mut f: impl FnMut(), runs: usize) -> Duration {
 }
 
 fn bench_ingest(c: &mut Criterion) {
-    let path = bench_file();
+    let path = bench_file(SPARSE.0, SPARSE.1);
     let mut g = c.benchmark_group("ingest");
     g.sample_size(10);
     g.bench_function("wc -l", |b| b.iter(|| wc_l(&path)));
@@ -158,19 +173,37 @@ fn bench_accuracy(c: &mut Criterion) {
 
 /// Ratios from medians measured here, one after the other.
 fn ratios() {
-    let path = bench_file();
-    let wc = median_time(|| wc_l(&path), 7);
-    let ing = median_time(|| ingest(&path), 5);
-    let mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
-    println!(
-        "ingest: {mb:.0} MB, wc -l {:.1} ms ({:.0} MB/s), ingest {:.1} ms ({:.0} MB/s); \
-         ingest/wc throughput ratio = {:.2} (target >= 0.25)",
-        wc.as_secs_f64() * 1e3,
-        mb / wc.as_secs_f64(),
-        ing.as_secs_f64() * 1e3,
-        mb / ing.as_secs_f64(),
-        wc.as_secs_f64() / ing.as_secs_f64()
-    );
+    for (label, (name, copies)) in [("sparse", SPARSE), ("dense", DENSE)] {
+        let path = bench_file(name, copies);
+        // Interleaved, so that both see the same machine; medians of 9.
+        let mut wc_times = Vec::new();
+        let mut ingest_times = Vec::new();
+        let mut phases = Vec::new();
+        for _ in 0..9 {
+            wc_times.push(median_time(|| wc_l(&path), 1));
+            let t = Instant::now();
+            phases.push(ingest(&path));
+            ingest_times.push(t.elapsed());
+        }
+        wc_times.sort();
+        ingest_times.sort();
+        phases.sort_by(|a, b| a.scan_s.total_cmp(&b.scan_s));
+        let (wc, ing, phase) = (wc_times[4], ingest_times[4], phases[4]);
+        let mb = std::fs::metadata(&path).unwrap().len() as f64 / 1e6;
+        println!(
+            "ingest ({label}: {name} x{copies}, {mb:.0} MB): wc -l {:.1} ms ({:.0} MB/s), \
+             ingest {:.1} ms ({:.0} MB/s; scan {:.1}, merge {:.1}, build {:.1} ms); \
+             ingest/wc throughput ratio = {:.2} (target >= 0.25)",
+            wc.as_secs_f64() * 1e3,
+            mb / wc.as_secs_f64(),
+            ing.as_secs_f64() * 1e3,
+            mb / ing.as_secs_f64(),
+            phase.scan_s * 1e3,
+            phase.merge_s * 1e3,
+            phase.build_s * 1e3,
+            wc.as_secs_f64() / ing.as_secs_f64()
+        );
+    }
     let rt = tokio::runtime::Runtime::new().unwrap();
     let st = state();
     let app = cmm_accuracy::api::router(st.clone());
