@@ -109,6 +109,22 @@ pub(crate) fn parse_u64(field: &[u8]) -> Option<u64> {
     Some(value)
 }
 
+/// Appends the run of ASCII digits of `text` from `start` to `mantissa` (wrapping; callers
+/// bound the digit count); returns where the run ends and the new mantissa.
+#[inline(always)]
+fn digit_run(text: &[u8], start: usize, mut mantissa: u64) -> (usize, u64) {
+    let mut i = start;
+    while let Some(d) = text
+        .get(i)
+        .map(|b| b.wrapping_sub(b'0'))
+        .filter(|&d| d <= 9)
+    {
+        mantissa = mantissa.wrapping_mul(10) + u64::from(d);
+        i += 1;
+    }
+    (i, mantissa)
+}
+
 /// Parses the decimal number `field`, such as `-83.726051`, `9.9999998E-3` or `42`. Fast
 /// path: up to 18 significant digits and an exponent of at most 22, computed as
 /// `mantissa × 10^scale` (error ≤ 1 ulp, far below the data's precision); anything else
@@ -126,29 +142,14 @@ pub(crate) fn parse_f64(field: &[u8]) -> Option<f64> {
     };
     // Integer digits, then (after a '.') fraction digits: two tight loops, no per-digit
     // test of "seen the dot yet".
-    let mut mantissa: u64 = 0;
-    let mut i = 0;
-    while let Some(d) = body
-        .get(i)
-        .map(|b| b.wrapping_sub(b'0'))
-        .filter(|&d| d <= 9)
-    {
-        mantissa = mantissa.wrapping_mul(10) + u64::from(d);
-        i += 1;
-    }
+    let (mut i, mut mantissa) = digit_run(body, 0, 0);
     let int_digits = i;
     let mut frac_digits = 0;
     if body.get(i) == Some(&b'.') {
-        i += 1;
-        while let Some(d) = body
-            .get(i)
-            .map(|b| b.wrapping_sub(b'0'))
-            .filter(|&d| d <= 9)
-        {
-            mantissa = mantissa.wrapping_mul(10) + u64::from(d);
-            i += 1;
-            frac_digits += 1;
-        }
+        let end;
+        (end, mantissa) = digit_run(body, i + 1, mantissa);
+        frac_digits = end - (i + 1);
+        i = end;
     }
     if int_digits + frac_digits == 0 || int_digits + frac_digits > 18 {
         return slow_f64(field);
