@@ -346,7 +346,7 @@ pub struct MapParams {
     path = "/accuracy/map",
     params(MapParams),
     responses(
-        (status = 200, description = "PNG image (`image/png`) or GeoJSON FeatureCollection"),
+        (status = 200, description = "PNG image (`image/png`: the map, north up, and a legend strip under it) or GeoJSON FeatureCollection"),
         (status = 400, description = "`invalid_time`, `invalid_bbox`, `invalid_parameter`", body = ErrorBody),
         (status = 422, description = "`bbox_too_large`, `outside_coverage`, `k_too_large`", body = ErrorBody),
         (status = 503, description = "`not_ready` or `overloaded`", body = ErrorBody),
