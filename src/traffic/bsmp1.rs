@@ -408,9 +408,9 @@ struct HeadingTable {
 /// a direct array (one memory access per lookup, 4 bytes per key: 2.3 MB for Ann Arbor's
 /// hour-of-week table); larger grids fall back to a hash map.
 enum SlotIndex {
-    /// `slot + 1` at `cell × bins + bin`; 0 for none yet.
+    /// The slot at `cell × bins + bin`; [`NO_SLOT`] for none yet.
     Dense {
-        slot_plus_one: Vec<u32>,
+        slots: Vec<u32>,
         bins: u32,
     },
     Sparse(FastMap<(u32, u16), u32>),
@@ -421,6 +421,13 @@ impl Default for SlotIndex {
         Self::Sparse(FastMap::default())
     }
 }
+
+/// "No slot yet" in a dense [`SlotIndex`]. Deliberately not 0: a zeroed allocation comes from
+/// `calloc` as the kernel's shared zero page, and the first write after a lookup's read then
+/// takes a copy-on-write fault with a TLB shoot-down on every other core. In a fresh
+/// 2-thread process those faults were a third of the ingest's time (and made it slower than
+/// 1 thread); an array filled with a non-zero value is written, and so faulted in, up front.
+const NO_SLOT: u32 = u32::MAX;
 
 /// Largest `cells × bins` given a dense [`SlotIndex`] (16 MB per table and thread).
 const DENSE_INDEX_LIMIT: u64 = 4 << 20;
@@ -434,7 +441,7 @@ impl HeadingTable {
         let size = u64::from(cells) * u64::from(bins);
         let index = if size <= DENSE_INDEX_LIMIT {
             SlotIndex::Dense {
-                slot_plus_one: vec![0; size as usize],
+                slots: vec![NO_SLOT; size as usize],
                 bins,
             }
         } else {
@@ -454,16 +461,13 @@ impl HeadingTable {
         }
         let next = self.counts.len() as u32;
         let slot = match &mut self.index {
-            SlotIndex::Dense {
-                slot_plus_one,
-                bins,
-            } => {
+            SlotIndex::Dense { slots, bins } => {
                 // In range by construction: cells come from the grid, bins from the clock.
-                let entry = &mut slot_plus_one[(key.0 * *bins + u32::from(key.1)) as usize];
-                if *entry == 0 {
-                    *entry = next + 1;
+                let entry = &mut slots[(key.0 * *bins + u32::from(key.1)) as usize];
+                if *entry == NO_SLOT {
+                    *entry = next;
                 }
-                *entry - 1
+                *entry
             }
             SlotIndex::Sparse(map) => *map.entry(key).or_insert(next),
         };
@@ -502,12 +506,9 @@ impl HeadingTable {
     fn slot_of(&self, key: (u32, u16)) -> Option<usize> {
         debug_assert!(self.pending.is_empty());
         match &self.index {
-            SlotIndex::Dense {
-                slot_plus_one,
-                bins,
-            } => slot_plus_one
+            SlotIndex::Dense { slots, bins } => slots
                 .get((key.0 * *bins + u32::from(key.1)) as usize)
-                .and_then(|&s| (s > 0).then(|| (s - 1) as usize)),
+                .and_then(|&s| (s != NO_SLOT).then_some(s as usize)),
             SlotIndex::Sparse(map) => map.get(&key).map(|&slot| slot as usize),
         }
     }
