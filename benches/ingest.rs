@@ -14,7 +14,9 @@
 //!   `GET /accuracy/cache` (cache statistics, no computation) is reported too. Uncached
 //!   prediction at K = 500, N = 200; the whole Ann Arbor map (400 m cells, K = 64) for one hour.
 //!
-//! Run: `cargo bench --bench ingest`. Ratios are printed after criterion's own output.
+//! Run: `cargo bench --bench ingest`. Ratios are printed after criterion's own output;
+//! `cargo bench --bench ingest -- ratios-only` (a filter matching no criterion bench) prints
+//! only the ratios.
 
 use std::hint::black_box;
 use std::io::Write;
