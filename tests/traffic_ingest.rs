@@ -206,6 +206,65 @@ fn result_does_not_depend_on_thread_count() {
     std::fs::remove_file(path).ok();
 }
 
+/// A FIFO (as `/dev/stdin` or `<(zcat …)` would be) is streamed by one thread and gives the
+/// same distribution as the regular file.
+#[cfg(unix)]
+#[test]
+fn a_fifo_is_streamed_like_a_file() {
+    let mut lines = vec!["RxDevice,FileId,TxDevice,Gentime,TxRandom,MsgCount,DSecond,Latitude,Longitude,Elevation,Speed,Heading,Ax,Ay,Az,Yawrate,PathCount,RadiusOfCurve,Confidence".to_string()];
+    let t0 = gentime(2013, 4, 15, 12, 0, 0);
+    for i in 0..4_000u64 {
+        let lat = 42.23 + (i * 37 % 1000) as f64 * 9e-5;
+        let lon = -83.80 + (i * 53 % 1000) as f64 * 1.2e-4;
+        let t = t0 + i * 7_000_000;
+        lines.push(row(
+            (i % 30) as u32,
+            i / 40,
+            t,
+            lat,
+            lon,
+            7.5,
+            (i * 7 % 360) as f64,
+        ));
+    }
+    let file = write_temp("fifo-source.csv", &lines);
+    let fifo = std::env::temp_dir().join(format!("cmm-ingest-fifo-{}", std::process::id()));
+    std::fs::remove_file(&fifo).ok();
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    if !made.is_ok_and(|s| s.success()) {
+        eprintln!("skipping: mkfifo is not available");
+        return;
+    }
+    let writer = {
+        let (file, fifo) = (file.clone(), fifo.clone());
+        std::thread::spawn(move || {
+            let bytes = std::fs::read(&file).unwrap();
+            std::fs::write(&fifo, bytes).unwrap();
+        })
+    };
+    let streamed = ingest(&fifo, 2);
+    writer.join().unwrap();
+    let regular = ingest(&file, 2);
+    assert_eq!(streamed.counts, regular.counts);
+    assert_eq!(streamed.counts.accepted, 4_000);
+    assert_eq!(streamed.bytes, regular.bytes);
+    // The same payload; only the source name in the header differs.
+    let payload = |o: &cmm_accuracy::traffic::bsmp1::IngestOutcome| {
+        let bytes = o.distribution.to_bytes().unwrap();
+        let second_newline = bytes
+            .iter()
+            .enumerate()
+            .filter(|(_, &b)| b == b'\n')
+            .nth(1)
+            .map(|(i, _)| i)
+            .unwrap();
+        bytes[second_newline..].to_vec()
+    };
+    assert!(payload(&streamed) == payload(&regular));
+    std::fs::remove_file(&fifo).ok();
+    std::fs::remove_file(&file).ok();
+}
+
 fn shared_data() -> Option<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd");
     if dir.is_dir() {

@@ -48,7 +48,8 @@ pub struct IngestArgs {
     /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
-    /// BsmP1 CSV files.
+    /// BsmP1 CSV files; a pipe, FIFO or `/dev/stdin` (e.g. `<(zcat part.csv.gz)`) is streamed
+    /// by one thread.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
 }
@@ -124,16 +125,17 @@ pub fn run(args: IngestArgs) -> Result<(), CliError> {
     let outcome = ingest_files(&args.inputs, &config, |done, total| {
         if !quiet && (last.elapsed().as_millis() >= 1000 || done == total) {
             last = Instant::now();
-            let pct = if total == 0 {
-                100.0
+            if total == 0 || done > total {
+                // Streamed input (a pipe): no total to compare with.
+                eprint!("\ringest: {} MB read", done / 1_000_000);
             } else {
-                100.0 * done as f64 / total as f64
-            };
-            eprint!(
-                "\ringest: {pct:5.1}% ({} of {} MB)",
-                done / 1_000_000,
-                total / 1_000_000
-            );
+                let pct = 100.0 * done as f64 / total as f64;
+                eprint!(
+                    "\ringest: {pct:5.1}% ({} of {} MB)",
+                    done / 1_000_000,
+                    total / 1_000_000
+                );
+            }
         }
     })?;
     if !quiet {

@@ -168,7 +168,9 @@ impl ChunkSource {
                 used: 0,
             });
         }
-        file.seek(SeekFrom::Start(start))?;
+        if start > 0 {
+            file.seek(SeekFrom::Start(start))?;
+        }
         Ok(Self::Read {
             file,
             block: vec![0u8; BLOCK_BYTES],
@@ -807,7 +809,7 @@ fn scan_range(
             carry.clear();
             skip_first = true;
         }
-        if pos > end + (1 << 20) && carry.is_empty() {
+        if pos > end.saturating_add(1 << 20) && carry.is_empty() {
             break;
         }
     }
@@ -822,7 +824,10 @@ fn scan_range(
     Ok(partial)
 }
 
-/// Ingests BsmP1 files. `progress` is called about once a second with (bytes done, total).
+/// Ingests BsmP1 files. Regular files are split between the threads; anything else (a pipe,
+/// `/dev/stdin`, a process substitution such as `<(zcat part.csv.gz)`) is streamed by one
+/// thread. `progress` is called about ten times a second with (bytes read, total bytes of
+/// the regular files); streamed bytes count in the first only, so it can exceed the second.
 pub fn ingest_files(
     paths: &[PathBuf],
     config: &IngestConfig,
@@ -846,18 +851,28 @@ pub fn ingest_files(
             path: path.display().to_string(),
             source,
         })?;
-        sizes.push(meta.len());
+        // A pipe, FIFO or character device (e.g. `/dev/stdin`, or `<(zcat part.csv.gz)`) has
+        // no size to split: it is streamed whole by one thread.
+        sizes.push(meta.is_file().then_some(meta.len()));
     }
-    let total: u64 = sizes.iter().sum();
+    let total: u64 = sizes.iter().flatten().sum();
+    // Workers read a little past their ranges; without streams, never report over 100%.
+    let any_stream = sizes.iter().any(Option::is_none);
+    let report = |read: u64| if any_stream { read } else { read.min(total) };
     let done = AtomicU64::new(0);
     let mut merged = Partial::default();
     let mut phases = PhaseTimes::default();
+    let mut streamed = 0u64;
     for (path, &size) in paths.iter().zip(&sizes) {
         let file_start = Instant::now();
-        let ranges: Vec<(u64, u64)> = (0..threads as u64)
-            .map(|t| (size * t / threads as u64, size * (t + 1) / threads as u64))
-            .filter(|(a, b)| b > a)
-            .collect();
+        let ranges: Vec<(u64, u64)> = match size {
+            Some(size) => (0..threads as u64)
+                .map(|t| (size * t / threads as u64, size * (t + 1) / threads as u64))
+                .filter(|(a, b)| b > a)
+                .collect(),
+            None => vec![(0, u64::MAX)],
+        };
+        let done_before = done.load(Ordering::Relaxed);
         let partials = std::thread::scope(|scope| {
             let (finished_tx, finished) = std::sync::mpsc::channel::<()>();
             let handles: Vec<_> = ranges
@@ -878,7 +893,7 @@ pub fn ingest_files(
             // (a polling sleep would add up to its period to every file).
             let mut running = handles.len();
             while running > 0 {
-                progress(done.load(Ordering::Relaxed).min(total), total);
+                progress(report(done.load(Ordering::Relaxed)), total);
                 match finished.recv_timeout(std::time::Duration::from_millis(100)) {
                     Ok(()) => running -= 1,
                     Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
@@ -894,6 +909,10 @@ pub fn ingest_files(
                 })
                 .collect::<Vec<_>>()
         });
+        if size.is_none() {
+            // A stream is read by its worker alone, so the counter's rise is its length.
+            streamed += done.load(Ordering::Relaxed) - done_before;
+        }
         let merge_start = Instant::now();
         phases.scan_s += merge_start.duration_since(file_start).as_secs_f64();
         for partial in partials {
@@ -907,10 +926,11 @@ pub fn ingest_files(
         }
         phases.merge_s += merge_start.elapsed().as_secs_f64();
     }
-    progress(total, total);
+    let bytes = total + streamed;
+    progress(bytes, bytes);
     merged.flush();
     let build_start = Instant::now();
-    let mut outcome = build_distribution(merged, &grid, config, paths, total)?;
+    let mut outcome = build_distribution(merged, &grid, config, paths, bytes)?;
     phases.build_s = build_start.elapsed().as_secs_f64();
     outcome.phases = phases;
     Ok(outcome)
@@ -1073,8 +1093,11 @@ fn build_distribution(
     let sources: Vec<String> = paths
         .iter()
         .map(|p| {
-            p.file_name()
-                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into())
+            // File names, but the whole path of a device such as /dev/stdin or /dev/fd/63.
+            match p.file_name() {
+                Some(name) if !p.starts_with("/dev") => name.to_string_lossy().into(),
+                _ => p.display().to_string(),
+            }
         })
         .collect();
     let metadata = Metadata {
