@@ -1,7 +1,7 @@
 //! [`AccuracyService`]: a loaded distribution, query validation and a bounded result cache.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use chrono::{DateTime, FixedOffset, Timelike};
@@ -106,15 +106,24 @@ fn quantise(value: f64, scale: f64) -> i64 {
     (value * scale).round() as i64
 }
 
-/// A bounded cache; when full, an eighth of the entries (in the map's iteration order,
-/// which is effectively random) is evicted.
+/// A bounded cache with second-chance (CLOCK-style) eviction: a hit marks its entry as used;
+/// when the cache is full, a sweep clears the marks of used entries and evicts unmarked ones
+/// until an eighth of the capacity is free (if every entry was used since the last sweep,
+/// the second pass takes the first ones). Entries not used since the previous sweep go
+/// first, so a hot working set survives a stream of one-off queries.
 #[derive(Debug)]
 struct ResultCache {
-    map: DashMap<CacheKey, Arc<Answer>>,
+    map: DashMap<CacheKey, CacheEntry>,
     capacity: usize,
     hits: AtomicU64,
     misses: AtomicU64,
     evictions: AtomicU64,
+}
+
+#[derive(Debug)]
+struct CacheEntry {
+    answer: Arc<Answer>,
+    used: AtomicBool,
 }
 
 impl ResultCache {
@@ -128,32 +137,63 @@ impl ResultCache {
         }
     }
 
+    /// The entry, marked used; counts a hit when found.
+    fn lookup(&self, key: &CacheKey) -> Option<Arc<Answer>> {
+        let hit = self.map.get(key).map(|entry| {
+            entry.used.store(true, Ordering::Relaxed);
+            Arc::clone(&entry.answer)
+        });
+        if hit.is_some() {
+            self.hits.fetch_add(1, Ordering::Relaxed);
+        }
+        hit
+    }
+
+    /// [`Self::lookup`], counting a miss when not found.
     fn get(&self, key: &CacheKey) -> Option<Arc<Answer>> {
-        let hit = self.map.get(key).map(|v| Arc::clone(v.value()));
-        let counter = if hit.is_some() {
-            &self.hits
-        } else {
-            &self.misses
-        };
-        counter.fetch_add(1, Ordering::Relaxed);
+        let hit = self.lookup(key);
+        if hit.is_none() {
+            self.misses.fetch_add(1, Ordering::Relaxed);
+        }
         hit
     }
 
     fn insert(&self, key: CacheKey, value: Arc<Answer>) {
         if self.map.len() >= self.capacity {
-            let victims: Vec<CacheKey> = self
-                .map
-                .iter()
-                .take((self.capacity / 8).max(1))
-                .map(|e| *e.key())
-                .collect();
+            let wanted = (self.capacity / 8).max(1);
+            let mut victims: Vec<CacheKey> = Vec::with_capacity(wanted);
+            for entry in self.map.iter() {
+                if victims.len() == wanted {
+                    break;
+                }
+                // Second chance: a used entry is only unmarked.
+                if !entry.used.swap(false, Ordering::Relaxed) {
+                    victims.push(*entry.key());
+                }
+            }
+            if victims.len() < wanted {
+                victims.extend(
+                    self.map
+                        .iter()
+                        .map(|e| *e.key())
+                        .filter(|k| !victims.contains(k))
+                        .take(wanted - victims.len())
+                        .collect::<Vec<_>>(),
+                );
+            }
             for victim in victims {
                 if self.map.remove(&victim).is_some() {
                     self.evictions.fetch_add(1, Ordering::Relaxed);
                 }
             }
         }
-        self.map.insert(key, value);
+        self.map.insert(
+            key,
+            CacheEntry {
+                answer: value,
+                used: AtomicBool::new(false),
+            },
+        );
     }
 }
 
@@ -295,11 +335,7 @@ impl AccuracyService {
     /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
     pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<Answer>>, TrafficError> {
         let (key, _) = self.cache_key(query)?;
-        let hit = self.cache.map.get(&key).map(|v| Arc::clone(v.value()));
-        if hit.is_some() {
-            self.cache.hits.fetch_add(1, Ordering::Relaxed);
-        }
-        Ok(hit)
+        Ok(self.cache.lookup(&key))
     }
 
     /// Answers a query, from the cache when the quantised inputs were seen before.
@@ -411,6 +447,32 @@ mod tests {
         let hit_before = service.cache_stats().hits;
         service.predict(&q).unwrap();
         assert_eq!(service.cache_stats().hits, hit_before + 1);
+    }
+
+    #[test]
+    fn eviction_keeps_the_entries_in_use() {
+        let service = AccuracyService::embedded_default()
+            .unwrap()
+            .with_cache_capacity(8);
+        let hot: Vec<AccuracyQuery> = (0..4).map(|seed| query(Some(5), seed, 4)).collect();
+        for seed in 0..8 {
+            service.predict(&query(Some(5), seed, 4)).unwrap();
+        }
+        // Twelve one-off queries, the hot four used between each: only cold entries go.
+        for seed in 100..112 {
+            for q in &hot {
+                assert!(service.cached(q).unwrap().is_some(), "hot entry evicted");
+            }
+            service.predict(&query(Some(5), seed, 4)).unwrap();
+        }
+        let stats = service.cache_stats();
+        assert!(stats.entries <= 8, "{stats:?}");
+        assert_eq!(stats.evictions, 12, "{stats:?}");
+        // Without use, the old hot set is no longer protected: a new stream evicts it.
+        for seed in 200..216 {
+            service.predict(&query(Some(5), seed, 4)).unwrap();
+        }
+        assert!(hot.iter().all(|q| service.cached(q).unwrap().is_none()));
     }
 
     #[test]
