@@ -65,8 +65,8 @@ pub struct ServeArgs {
     /// Most cells in one `/accuracy/map`.
     #[arg(long, env = "CMM_ACCURACY_MAX_MAP_CELLS", default_value_t = PredictLimits::default().max_map_cells)]
     pub accuracy_max_map_cells: u64,
-    /// Entries of the `/accuracy` result cache (when full, an eighth is evicted, entries in
-    /// use last).
+    /// Entries of the `/accuracy` result cache (when full, the least recently used eighth is
+    /// evicted).
     #[arg(long, env = "CMM_ACCURACY_CACHE_ENTRIES", default_value_t = DEFAULT_CACHE_CAPACITY)]
     pub accuracy_cache_entries: usize,
     /// Traffic distribution written by `cmm-accuracy ingest` [default: the embedded

@@ -682,8 +682,8 @@ impl Partial {
         self.mh_headings.add((cell, info.month_hour), bin);
     }
 
-    /// Inserts the queued presence keys, in arrival order (the set's iteration order, and
-    /// so the output, depends on it); queued for the same reason as heading increments.
+    /// Inserts the queued presence keys; queued for the same reason as heading increments
+    /// (the build sorts what it reads from the set, so insertion order does not matter).
     fn flush_presence(&mut self) {
         for &key in &self.pending_presence {
             if self.presence.insert(key) {

@@ -1,7 +1,7 @@
 //! [`AccuracyService`]: a loaded distribution, query validation and a bounded result cache.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use chrono::{DateTime, FixedOffset, Timelike};
@@ -106,15 +106,15 @@ fn quantise(value: f64, scale: f64) -> i64 {
     (value * scale).round() as i64
 }
 
-/// A bounded cache with second-chance (CLOCK-style) eviction: a hit marks its entry as used;
-/// when the cache is full, a sweep clears the marks of used entries and evicts unmarked ones
-/// until an eighth of the capacity is free (if every entry was used since the last sweep,
-/// the second pass takes the first ones). Entries not used since the previous sweep go
-/// first, so a hot working set survives a stream of one-off queries.
+/// A bounded cache with least-recently-used eviction: every hit and insert takes a tick of a
+/// shared counter; when the cache is full, the eighth of the entries with the oldest ticks
+/// is evicted (one pass over the entries per eighth of the capacity inserted, so about 8
+/// entry reads per insert). A hot working set survives a stream of one-off queries.
 #[derive(Debug)]
 struct ResultCache {
     map: DashMap<CacheKey, CacheEntry>,
     capacity: usize,
+    clock: AtomicU64,
     hits: AtomicU64,
     misses: AtomicU64,
     evictions: AtomicU64,
@@ -123,7 +123,7 @@ struct ResultCache {
 #[derive(Debug)]
 struct CacheEntry {
     answer: Arc<Answer>,
-    used: AtomicBool,
+    last_used: AtomicU64,
 }
 
 impl ResultCache {
@@ -131,16 +131,21 @@ impl ResultCache {
         Self {
             map: DashMap::new(),
             capacity: capacity.max(1),
+            clock: AtomicU64::new(0),
             hits: AtomicU64::new(0),
             misses: AtomicU64::new(0),
             evictions: AtomicU64::new(0),
         }
     }
 
-    /// The entry, marked used; counts a hit when found.
+    fn tick(&self) -> u64 {
+        self.clock.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// The entry, marked as just used; counts a hit when found.
     fn lookup(&self, key: &CacheKey) -> Option<Arc<Answer>> {
         let hit = self.map.get(key).map(|entry| {
-            entry.used.store(true, Ordering::Relaxed);
+            entry.last_used.store(self.tick(), Ordering::Relaxed);
             Arc::clone(&entry.answer)
         });
         if hit.is_some() {
@@ -160,38 +165,28 @@ impl ResultCache {
 
     fn insert(&self, key: CacheKey, value: Arc<Answer>) {
         if self.map.len() >= self.capacity {
-            let wanted = (self.capacity / 8).max(1);
-            let mut victims: Vec<CacheKey> = Vec::with_capacity(wanted);
-            for entry in self.map.iter() {
-                if victims.len() == wanted {
-                    break;
-                }
-                // Second chance: a used entry is only unmarked.
-                if !entry.used.swap(false, Ordering::Relaxed) {
-                    victims.push(*entry.key());
-                }
+            // Collected first: removing while iterating would deadlock on a shard lock.
+            let mut ages: Vec<(u64, CacheKey)> = self
+                .map
+                .iter()
+                .map(|e| (e.last_used.load(Ordering::Relaxed), *e.key()))
+                .collect();
+            let wanted = (self.capacity / 8).clamp(1, ages.len().max(1));
+            if ages.len() > wanted {
+                ages.select_nth_unstable_by_key(wanted - 1, |&(tick, _)| tick);
             }
-            if victims.len() < wanted {
-                victims.extend(
-                    self.map
-                        .iter()
-                        .map(|e| *e.key())
-                        .filter(|k| !victims.contains(k))
-                        .take(wanted - victims.len())
-                        .collect::<Vec<_>>(),
-                );
-            }
-            for victim in victims {
-                if self.map.remove(&victim).is_some() {
+            for (_, victim) in ages.iter().take(wanted) {
+                if self.map.remove(victim).is_some() {
                     self.evictions.fetch_add(1, Ordering::Relaxed);
                 }
             }
         }
+        let last_used = AtomicU64::new(self.tick());
         self.map.insert(
             key,
             CacheEntry {
                 answer: value,
-                used: AtomicBool::new(false),
+                last_used,
             },
         );
     }
@@ -458,7 +453,7 @@ mod tests {
         for seed in 0..8 {
             service.predict(&query(Some(5), seed, 4)).unwrap();
         }
-        // Twelve one-off queries, the hot four used between each: only cold entries go.
+        // Twelve one-off queries, the hot four used between each: only older entries go.
         for seed in 100..112 {
             for q in &hot {
                 assert!(service.cached(q).unwrap().is_some(), "hot entry evicted");
@@ -468,7 +463,7 @@ mod tests {
         let stats = service.cache_stats();
         assert!(stats.entries <= 8, "{stats:?}");
         assert_eq!(stats.evictions, 12, "{stats:?}");
-        // Without use, the old hot set is no longer protected: a new stream evicts it.
+        // Unused, the old hot set ages like the rest: a new stream evicts it.
         for seed in 200..216 {
             service.predict(&query(Some(5), seed, 4)).unwrap();
         }
