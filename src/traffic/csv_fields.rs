@@ -194,7 +194,7 @@ mod tests {
         parse_f64(text.as_bytes())
     }
 
-    /// The reference: `mantissa × 10^scale` digit by digit, as the fast path defines it.
+    /// The reference: the standard library's correctly rounded parser.
     fn reference_f64(text: &str) -> f64 {
         text.parse().unwrap()
     }
