@@ -182,7 +182,9 @@ fn ratios() {
         let mut ingest_times = Vec::new();
         let mut phases = Vec::new();
         for _ in 0..9 {
-            wc_times.push(median_time(|| wc_l(&path), 1));
+            let t = Instant::now();
+            wc_l(&path);
+            wc_times.push(t.elapsed());
             let t = Instant::now();
             phases.push(ingest(&path));
             ingest_times.push(t.elapsed());

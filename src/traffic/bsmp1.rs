@@ -700,11 +700,6 @@ impl Partial {
         self.mh_headings.flush();
     }
 
-    /// Whether nothing has been recorded yet (a fresh partial).
-    fn is_empty(&self) -> bool {
-        self.counts == IngestCounts::default() && self.presence.is_empty()
-    }
-
     /// Adds `other` into `self`: the presence set on a second thread, the heading tables
     /// on this one (the parts are independent; on the trip-starts file the merge is ~5% of
     /// the ingest).
@@ -860,7 +855,8 @@ pub fn ingest_files(
     let any_stream = sizes.iter().any(Option::is_none);
     let report = |read: u64| if any_stream { read } else { read.min(total) };
     let done = AtomicU64::new(0);
-    let mut merged = Partial::default();
+    // The first partial becomes the base (moved, not re-inserted); the others merge into it.
+    let mut merged: Option<Partial> = None;
     let mut phases = PhaseTimes::default();
     let mut streamed = 0u64;
     for (path, &size) in paths.iter().zip(&sizes) {
@@ -917,17 +913,17 @@ pub fn ingest_files(
         phases.scan_s += merge_start.duration_since(file_start).as_secs_f64();
         for partial in partials {
             let partial = partial?;
-            if merged.is_empty() {
-                // The first partial becomes the base: moved, not re-inserted.
-                merged = partial;
-            } else {
-                merged.merge(partial);
+            match merged.as_mut() {
+                Some(base) => base.merge(partial),
+                None => merged = Some(partial),
             }
         }
         phases.merge_s += merge_start.elapsed().as_secs_f64();
     }
     let bytes = total + streamed;
     progress(bytes, bytes);
+    // No input bytes at all (empty files): an empty distribution.
+    let mut merged = merged.unwrap_or_else(|| Partial::new(&ctx));
     merged.flush();
     let build_start = Instant::now();
     let mut outcome = build_distribution(merged, &grid, config, paths, bytes)?;
