@@ -11,12 +11,14 @@
 //! - [`theory`]: the paper's closed forms (eqs. 12-38) next to exact counterparts.
 //! - [`traffic`]: BSM ingest, traffic distributions and accuracy prediction.
 //!
-//! The HTTP service lives in [`api`] only; [`cli`] holds the command-line front end.
+//! [`cancel`] holds the cancellation token that long domain computations check between units
+//! of work. The HTTP service lives in [`api`] only; [`cli`] holds the command-line front end.
 
 // `!(x > 0.0)` is the deliberate NaN-rejecting form throughout the numeric code.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod api;
+pub mod cancel;
 pub mod cli;
 pub mod estimator;
 pub mod geodesy;
