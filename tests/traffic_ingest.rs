@@ -89,11 +89,13 @@ fn generated_file_counts_every_kind() {
         row(6, 60, t0, lat, lon, 10.0, 400.0),             // bad heading
         full[..full.len() / 2].to_string(),                // truncated
         String::new(),                                     // blank
+        "Zq\u{7f}#x,,\u{1}9".to_string(),                   // random bytes: malformed
+        full.replace("42.2808", "42.28O8"),                // a letter in Latitude: malformed
     ];
     let path = write_temp("kinds.csv", &lines);
     let out = ingest(&path, 1);
     let c = &out.counts;
-    assert_eq!(c.lines, 12);
+    assert_eq!(c.lines, 14);
     assert_eq!(c.header_lines, 1);
     assert_eq!(c.blank_lines, 1);
     assert_eq!(c.accepted, 5);
@@ -103,7 +105,8 @@ fn generated_file_counts_every_kind() {
     assert_eq!(c.outside_coverage, 1);
     assert_eq!(c.bad_heading, 1);
     assert_eq!(c.truncated, 1);
-    assert_eq!(c.skipped(), 5);
+    assert_eq!(c.malformed, 2);
+    assert_eq!(c.skipped(), 7);
     assert_eq!(out.distinct_vehicles, 3);
     assert_eq!(out.days_observed, 1);
 
@@ -248,7 +251,8 @@ fn a_fifo_is_streamed_like_a_file() {
     assert_eq!(streamed.counts, regular.counts);
     assert_eq!(streamed.counts.accepted, 4_000);
     assert_eq!(streamed.bytes, regular.bytes);
-    // The same payload; only the source name in the header differs.
+    // The same payload; only the source name in the header (and so the checksum line at the
+    // end, 25 bytes) differs.
     let payload = |o: &cmm_accuracy::traffic::bsmp1::IngestOutcome| {
         let bytes = o.distribution.to_bytes().unwrap();
         let second_newline = bytes
@@ -258,30 +262,40 @@ fn a_fifo_is_streamed_like_a_file() {
             .nth(1)
             .map(|(i, _)| i)
             .unwrap();
-        bytes[second_newline..].to_vec()
+        bytes[second_newline..bytes.len() - 25].to_vec()
     };
     assert!(payload(&streamed) == payload(&regular));
     std::fs::remove_file(&fifo).ok();
     std::fs::remove_file(&file).ok();
 }
 
-fn shared_data() -> Option<PathBuf> {
+/// The shared BsmP1 folder, or `None` after a SKIP line written straight to the process's
+/// stderr (not through `eprintln!`, which the test harness captures and shows only on
+/// failure), so that `cargo test` shows the skip.
+fn shared_data(test: &str) -> Option<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd");
     if dir.is_dir() {
         Some(dir)
     } else {
-        eprintln!("SKIPPED: {} is absent", dir.display());
+        let _ = writeln!(
+            std::io::stderr(),
+            "SKIP {test}: {} is absent (see /work/shared/data/README.md)",
+            dir.display()
+        );
         None
     }
 }
 
 #[test]
 fn real_trip_starts_file() {
-    let Some(dir) = shared_data() else { return };
+    let Some(dir) = shared_data("real_trip_starts_file") else {
+        return;
+    };
     let out = ingest(&dir.join("bsmp1-trip-starts-2013-04.csv"), 0);
     let c = &out.counts;
     assert_eq!(c.lines, 164_477);
     assert_eq!(c.header_lines, 0);
+    assert_eq!((c.truncated, c.malformed), (0, 0));
     assert_eq!(c.accepted + c.skipped(), c.lines);
     assert!(c.invalid_position > 0, "the file holds sentinel rows");
     assert!(out.distinct_vehicles <= 962 && out.distinct_vehicles > 900);
@@ -308,7 +322,9 @@ fn real_trip_starts_file() {
 
 #[test]
 fn real_small_files() {
-    let Some(dir) = shared_data() else { return };
+    let Some(dir) = shared_data("real_small_files") else {
+        return;
+    };
     let one = ingest(&dir.join("bsmp1-fhwa-one-vehicle-2013-04-01.csv"), 0);
     assert_eq!(one.counts.header_lines, 1);
     assert_eq!(one.counts.lines, 8_889);
@@ -330,7 +346,8 @@ mod garbage {
     use proptest::prelude::*;
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(24))]
+        // Fixed seed, no regression file: the same cases on every run.
+        #![proptest_config(ProptestConfig { cases: 24, rng_seed: proptest::test_runner::RngSeed::Fixed(14), failure_persistence: None, ..ProptestConfig::default() })]
         /// Arbitrary bytes never abort the ingest, and every line is accounted for once.
         #[test]
         fn arbitrary_lines_are_counted_never_fatal(
@@ -349,6 +366,8 @@ mod garbage {
             let c = &out.counts;
             prop_assert_eq!(c.lines, lines.len() as u64);
             prop_assert_eq!(c.accepted + c.skipped() + c.header_lines + c.blank_lines, c.lines);
+            // None of these is the header; random text goes under malformed.
+            prop_assert_eq!(c.header_lines, 0);
             std::fs::remove_file(path).ok();
         }
     }

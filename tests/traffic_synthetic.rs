@@ -1,7 +1,7 @@
 //! The embedded default: coverage, naming, speed of generation, and its hour-of-week shape
 //! against the real trip-start counts of April 2013 (skipped when the data is absent).
 
-use std::io::BufRead;
+use std::io::{BufRead, Write};
 use std::path::Path;
 
 use chrono::{Datelike, TimeZone, Timelike, Utc};
@@ -46,7 +46,12 @@ fn hour_of_week_shape_matches_real_trip_starts() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/spmd/bsmp1-trip-starts-2013-04.csv");
     if !path.exists() {
-        eprintln!("SKIPPED: {} is absent", path.display());
+        // Straight to stderr: `eprintln!` is captured by the harness and shown only on failure.
+        let _ = writeln!(
+            std::io::stderr(),
+            "SKIP hour_of_week_shape_matches_real_trip_starts: {} is absent",
+            path.display()
+        );
         return;
     }
     // Independent count: rows per local hour of week, divided by the number of those

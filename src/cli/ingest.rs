@@ -1,5 +1,8 @@
 //! `cmm-accuracy ingest --format bsmp1 --out FILE INPUT...`: builds a traffic distribution
 //! file from Safety Pilot BsmP1 CSV (see [`crate::traffic::bsmp1`]).
+//!
+//! An ingest that accepts no row writes nothing and fails (exit status 1) after printing its
+//! summary, unless `--allow-empty` asks for the empty distribution.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -48,6 +51,10 @@ pub struct IngestArgs {
     /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
+    /// Write the distribution even if no row was accepted (by default such an ingest fails
+    /// and writes nothing: an empty distribution would load and answer with 0 vehicles).
+    #[arg(long)]
+    pub allow_empty: bool,
     /// BsmP1 CSV files; a pipe, FIFO or `/dev/stdin` (e.g. `<(zcat part.csv.gz)`) is streamed
     /// by one thread.
     #[arg(required = true)]
@@ -64,7 +71,8 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
          accepted rows      {}\n\
          \x20 heading dropped (speed < 0.5 m/s) {}\n\
          skipped rows       {}\n\
-         \x20 truncated/malformed {}\n\
+         \x20 truncated           {}\n\
+         \x20 malformed           {}\n\
          \x20 invalid position    {}\n\
          \x20 bad time            {}\n\
          \x20 outside coverage    {}\n\
@@ -83,6 +91,7 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
         c.heading_at_standstill,
         c.skipped(),
         c.truncated,
+        c.malformed,
         c.invalid_position,
         c.bad_time,
         c.outside_coverage,
@@ -97,7 +106,30 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
 
 /// Runs `cmm-accuracy ingest`.
 pub fn run(args: IngestArgs) -> Result<(), CliError> {
-    let InputFormat::Bsmp1 = args.format;
+    let started = Instant::now();
+    let (distribution, summary_text, accepted) = match args.format {
+        InputFormat::Bsmp1 => {
+            let outcome = ingest_bsmp1(&args)?;
+            let text = summary(&outcome, started.elapsed().as_secs_f64());
+            (outcome.distribution, text, outcome.counts.accepted)
+        }
+    };
+    let mut stdout = std::io::stdout().lock();
+    write!(stdout, "{summary_text}")?;
+    if accepted == 0 && !args.allow_empty {
+        return Err(CliError::Failed(format!(
+            "no row was accepted (see the counts above), so {} was not written; \
+             pass --allow-empty to write an empty distribution anyway",
+            args.out.display()
+        )));
+    }
+    distribution.write(&args.out)?;
+    writeln!(stdout, "wrote {}", args.out.display())?;
+    Ok(())
+}
+
+/// The BsmP1 ingest of `args`, with progress on stderr.
+fn ingest_bsmp1(args: &IngestArgs) -> Result<IngestOutcome, CliError> {
     let time_zone: chrono_tz::Tz = args
         .time_zone
         .parse()
@@ -119,7 +151,6 @@ pub fn run(args: IngestArgs) -> Result<(), CliError> {
         threads: args.threads,
         memory_map: !args.no_mmap,
     };
-    let started = Instant::now();
     let quiet = args.quiet;
     let mut last = Instant::now();
     let outcome = ingest_files(&args.inputs, &config, |done, total| {
@@ -141,13 +172,5 @@ pub fn run(args: IngestArgs) -> Result<(), CliError> {
     if !quiet {
         eprintln!();
     }
-    outcome.distribution.write(&args.out)?;
-    let mut stdout = std::io::stdout().lock();
-    write!(
-        stdout,
-        "{}",
-        summary(&outcome, started.elapsed().as_secs_f64())
-    )?;
-    writeln!(stdout, "wrote {}", args.out.display())?;
-    Ok(())
+    Ok(outcome)
 }

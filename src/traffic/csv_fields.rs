@@ -264,6 +264,8 @@ mod tests {
     }
 
     proptest::proptest! {
+        // Fixed seed, no regression file: the same cases on every run.
+        #![proptest_config(proptest::test_runner::Config { rng_seed: proptest::test_runner::RngSeed::Fixed(13), failure_persistence: None, ..proptest::test_runner::Config::default() })]
         /// Integers of every length agree with `str::parse`, wherever they sit in a line.
         #[test]
         fn integers_agree_with_std(value in 0u64..10_000_000_000_000_000_000) {

@@ -28,28 +28,33 @@
 //! [`HEADING_BINS`] × 10° bins (degrees clockwise from true north, bin `b` covers
 //! `[10b, 10b + 10)`), holding relative weights (record counts for ingested data).
 //!
-//! # File format (version 1)
+//! # Observed distributions
 //!
-//! ```text
-//! CMM-TRAFFIC-DISTRIBUTION\n           magic line
-//! {"format_version":1, ...}\n          header: one line of JSON (see `FileHeader`)
-//! {"hour_of_week":[...], ...}          payload: JSON, exactly `payload_bytes` bytes
-//! ```
+//! A distribution built from records (ingest, merge) also carries its [`Observation`]: the
+//! UTC hours with at least one accepted record. The local dates of those hours give every
+//! bin's `days_observed` ([`DaysObserved::of_hours`]), and each `mean_vehicles` is then a
+//! whole vehicle count divided by its bin's days, and each heading histogram a whole record
+//! count. [`TrafficDistribution::with_observation`] checks all three. The synthetic default
+//! has no observation: its means and weights are real numbers.
 //!
-//! The header carries the name, source, time zone, coverage box, cell size, build parameters,
-//! payload length and the payload's FNV-1a 64-bit checksum (hex). FNV-1a detects accidental
-//! corruption and truncation; it is not a cryptographic signature.
-
-use std::path::Path;
+//! # File format
+//!
+//! See [`file`]: a magic line, a JSON header, a JSON payload and a checksum line that covers
+//! all of them (format version 2).
 
 use serde::{Deserialize, Serialize};
 
 use super::TrafficError;
 
-/// Magic first line of a distribution file.
-pub const MAGIC: &str = "CMM-TRAFFIC-DISTRIBUTION";
-/// The on-disk format version written and understood by this build.
-pub const FORMAT_VERSION: u32 = 1;
+pub mod file;
+mod observed;
+
+pub use file::{fnv1a64, FORMAT_VERSION, MAGIC};
+pub use observed::{
+    hour_text, local_hour, DaysObserved, HourRanges, LocalHour, END_OBSERVABLE_HOUR,
+    FIRST_OBSERVABLE_HOUR, UNIX_EPOCH_DAYS_FROM_CE,
+};
+
 /// Heading histogram bins (10° each).
 pub const HEADING_BINS: usize = 36;
 /// Hour-of-week bins.
@@ -185,6 +190,10 @@ pub struct TimeBin {
     pub cells: Vec<CellStats>,
 }
 
+/// Longest distribution name accepted, in characters (it is echoed in every response and in
+/// the `x-distribution` header).
+pub const MAX_NAME_CHARS: usize = 200;
+
 /// Descriptive metadata, stored in the file header.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Metadata {
@@ -200,22 +209,31 @@ pub struct Metadata {
     pub build: serde_json::Value,
 }
 
-/// The header line of a distribution file.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct FileHeader {
-    format_version: u32,
-    #[serde(flatten)]
-    metadata: Metadata,
-    heading_bins: usize,
-    payload_bytes: u64,
-    payload_fnv1a64: String,
+/// Where an observed distribution's records came from: one record per ingest run that went
+/// into it (a merged file lists every ingest of every shard, flattened).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    pub name: String,
+    pub source: String,
+    /// The ingest's build parameters and counts.
+    pub build: serde_json::Value,
+    /// FNV-1a 64 (hex) of the file it was merged from, as its checksum line gives it.
+    pub file_fnv1a64: Option<String>,
+    /// First and last observed UTC hour (RFC 3339 of the hour's start).
+    pub first_hour: Option<String>,
+    pub last_hour: Option<String>,
+    pub hours_observed: u64,
+    pub days_observed: u32,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct Payload {
-    heading_profiles: Vec<Vec<f64>>,
-    hour_of_week: Vec<TimeBin>,
-    month_hour: Vec<TimeBin>,
+/// The observation behind a distribution built from records.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// UTC hours with at least one accepted record.
+    pub utc_hours: HourRanges,
+    /// The local dates of those hours, per bin.
+    pub days: DaysObserved,
 }
 
 /// A traffic distribution in memory.
@@ -232,30 +250,46 @@ pub struct TrafficDistribution {
     pub hour_of_week: Vec<TimeBin>,
     /// [`MONTH_HOUR_BINS`] bins, January 00:00 first.
     pub month_hour: Vec<TimeBin>,
-}
-
-/// FNV-1a, 64 bit.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        hash ^= u64::from(b);
-        hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    hash
+    /// The observed hours (ingested or merged data); `None` for a generated distribution.
+    pub observation: Option<Observation>,
+    /// The ingests merged into this distribution; empty when it is one ingest's own output
+    /// (its metadata is then its provenance) or generated.
+    pub provenance: Vec<Provenance>,
 }
 
 fn malformed(message: impl Into<String>) -> TrafficError {
     TrafficError::Malformed(message.into())
 }
 
+/// Whether `x` is a whole number (to the rounding of a quotient of integers below 2⁵⁰).
+fn is_whole(x: f64) -> bool {
+    (x - x.round()).abs() <= 1e-9 * x.abs().max(1.0)
+}
+
 impl TrafficDistribution {
-    /// Validates and assembles a distribution.
+    /// Validates and assembles a distribution (without an observation; see
+    /// [`Self::with_observation`]).
+    ///
+    /// Checks: a name of 1 to [`MAX_NAME_CHARS`] characters without control characters; a
+    /// known time zone; a finite coverage box within ±89° latitude and a cell of at least
+    /// 10 m, with at most 65 535 cells a side; 168 and 288 bins; in every bin, cells on the
+    /// grid in strictly increasing row-major order (so none twice), finite non-negative
+    /// means, and no cell in a bin of 0 days; the same `days_observed` for the 24 hours of
+    /// a weekday (of a month); heading profiles of 36 finite non-negative weights, each
+    /// used by some cell.
     pub fn new(
         metadata: Metadata,
         heading_profiles: Vec<Vec<f64>>,
         hour_of_week: Vec<TimeBin>,
         month_hour: Vec<TimeBin>,
     ) -> Result<Self, TrafficError> {
+        let chars = metadata.name.chars().count();
+        if chars == 0 || chars > MAX_NAME_CHARS || metadata.name.chars().any(char::is_control) {
+            return Err(malformed(format!(
+                "the name must be 1 to {MAX_NAME_CHARS} characters without control characters, got {:?}",
+                metadata.name
+            )));
+        }
         for (i, profile) in heading_profiles.iter().enumerate() {
             if profile.len() != HEADING_BINS {
                 return Err(malformed(format!(
@@ -303,6 +337,7 @@ impl TrafficDistribution {
         if grid.nx > u32::from(u16::MAX) || grid.ny > u32::from(u16::MAX) {
             return Err(malformed("coverage too large for 16-bit cell indices"));
         }
+        let mut used = vec![false; heading_profiles.len()];
         for (name, bins, expected) in [
             ("hour_of_week", &hour_of_week, HOURS_PER_WEEK),
             ("month_hour", &month_hour, MONTH_HOUR_BINS),
@@ -314,23 +349,56 @@ impl TrafficDistribution {
                 )));
             }
             for (b, bin) in bins.iter().enumerate() {
+                // A weekday's (a month's) 24 hours were observed on the same dates.
+                let first_of_day = &bins[b - b % 24];
+                if bin.days_observed != first_of_day.days_observed {
+                    return Err(malformed(format!(
+                        "{name}[{b}] has {} days observed but {name}[{}] of the same day has {}",
+                        bin.days_observed,
+                        b - b % 24,
+                        first_of_day.days_observed
+                    )));
+                }
+                if bin.days_observed == 0 && !bin.cells.is_empty() {
+                    return Err(malformed(format!(
+                        "{name}[{b}] has cells but no day observed"
+                    )));
+                }
+                let mut previous: Option<(u16, u16)> = None;
                 for cell in &bin.cells {
                     if u32::from(cell.cx) >= grid.nx || u32::from(cell.cy) >= grid.ny {
-                        return Err(malformed(format!("{name}[{b}]: cell off the grid")));
+                        return Err(malformed(format!(
+                            "{name}[{b}]: cell ({}, {}) is off the {} × {} grid",
+                            cell.cx, cell.cy, grid.nx, grid.ny
+                        )));
                     }
-                    if cell.heading_profile as usize >= heading_profiles.len() {
+                    if previous.is_some_and(|p| p >= (cell.cy, cell.cx)) {
+                        return Err(malformed(format!(
+                            "{name}[{b}]: cell ({}, {}) is repeated or out of row-major order",
+                            cell.cx, cell.cy
+                        )));
+                    }
+                    previous = Some((cell.cy, cell.cx));
+                    let Some(slot) = used.get_mut(cell.heading_profile as usize) else {
                         return Err(malformed(format!(
                             "{name}[{b}]: heading profile {} does not exist",
                             cell.heading_profile
                         )));
-                    }
+                    };
+                    *slot = true;
                     if !(cell.mean_vehicles.is_finite() && cell.mean_vehicles >= 0.0) {
                         return Err(malformed(format!(
-                            "{name}[{b}]: negative or non-finite value"
+                            "{name}[{b}]: cell ({}, {}) has a negative or non-finite mean",
+                            cell.cx, cell.cy
                         )));
                     }
                 }
             }
+        }
+        if let Some(unused) = used.iter().position(|u| !u) {
+            return Err(malformed(format!(
+                "heading profile {unused} is not used by any cell"
+            )));
         }
         Ok(Self {
             metadata,
@@ -339,111 +407,61 @@ impl TrafficDistribution {
             heading_profiles,
             hour_of_week,
             month_hour,
+            observation: None,
+            provenance: Vec::new(),
         })
     }
 
-    /// Serialises to the version-1 file format.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, TrafficError> {
-        let payload = serde_json::to_vec(&Payload {
-            heading_profiles: self.heading_profiles.clone(),
-            hour_of_week: self.hour_of_week.clone(),
-            month_hour: self.month_hour.clone(),
-        })
-        .map_err(|e| malformed(e.to_string()))?;
-        let header = FileHeader {
-            format_version: FORMAT_VERSION,
-            metadata: self.metadata.clone(),
-            heading_bins: HEADING_BINS,
-            payload_bytes: payload.len() as u64,
-            payload_fnv1a64: format!("{:016x}", fnv1a64(&payload)),
-        };
-        let mut out = Vec::with_capacity(payload.len() + 1024);
-        out.extend_from_slice(MAGIC.as_bytes());
-        out.push(b'\n');
-        out.extend_from_slice(&serde_json::to_vec(&header).map_err(|e| malformed(e.to_string()))?);
-        out.push(b'\n');
-        out.extend_from_slice(&payload);
-        Ok(out)
-    }
-
-    /// Parses the version-1 file format, checking magic, version, length and checksum.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self, TrafficError> {
-        let magic_end = bytes
+    /// Attaches the observed UTC hours and the provenance, checking that they agree with the
+    /// tables: every bin's `days_observed` equals the observed local dates of its weekday
+    /// (month), every `mean_vehicles × days_observed` is a whole count of at least 1 vehicle,
+    /// and every heading weight is a whole record count.
+    pub fn with_observation(
+        mut self,
+        utc_hours: HourRanges,
+        provenance: Vec<Provenance>,
+    ) -> Result<Self, TrafficError> {
+        let days = DaysObserved::of_hours(&utc_hours, &self.time_zone)
+            .ok_or_else(|| malformed("an observed hour is outside the calendar"))?;
+        for (name, bins, expected) in [
+            ("hour_of_week", &self.hour_of_week, &days.hour_of_week[..]),
+            ("month_hour", &self.month_hour, &days.month_hour[..]),
+        ] {
+            for (b, (bin, &want)) in bins.iter().zip(expected).enumerate() {
+                if bin.days_observed != want {
+                    return Err(malformed(format!(
+                        "{name}[{b}] says {} days observed, but the observed hours fall on {want} such local dates",
+                        bin.days_observed
+                    )));
+                }
+                for cell in &bin.cells {
+                    let count = cell.mean_vehicles * f64::from(bin.days_observed);
+                    if !is_whole(count) || count < 0.5 {
+                        return Err(malformed(format!(
+                            "{name}[{b}]: cell ({}, {}) has mean {} over {} days, which is not a whole number of vehicles (at least 1)",
+                            cell.cx, cell.cy, cell.mean_vehicles, bin.days_observed
+                        )));
+                    }
+                }
+            }
+        }
+        if let Some(i) = self
+            .heading_profiles
             .iter()
-            .position(|&b| b == b'\n')
-            .ok_or(TrafficError::BadMagic)?;
-        if &bytes[..magic_end] != MAGIC.as_bytes() {
-            return Err(TrafficError::BadMagic);
-        }
-        let rest = &bytes[magic_end + 1..];
-        let header_end =
-            rest.iter()
-                .position(|&b| b == b'\n')
-                .ok_or_else(|| TrafficError::Truncated {
-                    detail: "the file ends inside the header line".into(),
-                })?;
-        let header_value: serde_json::Value = serde_json::from_slice(&rest[..header_end])
-            .map_err(|e| malformed(format!("header is not JSON: {e}")))?;
-        let version = header_value
-            .get("format_version")
-            .and_then(|v| v.as_u64())
-            .ok_or_else(|| malformed("header has no format_version"))?;
-        if version != u64::from(FORMAT_VERSION) {
-            return Err(TrafficError::UnsupportedVersion {
-                found: version,
-                supported: FORMAT_VERSION,
-            });
-        }
-        let header: FileHeader = serde_json::from_value(header_value)
-            .map_err(|e| malformed(format!("bad header: {e}")))?;
-        if header.heading_bins != HEADING_BINS {
+            .position(|p| !p.iter().all(|&w| is_whole(w)))
+        {
             return Err(malformed(format!(
-                "{} heading bins, this build understands {HEADING_BINS}",
-                header.heading_bins
+                "heading profile {i} of an observed distribution holds a weight that is not a whole record count"
             )));
         }
-        let payload = &rest[header_end + 1..];
-        if payload.len() as u64 != header.payload_bytes {
-            return Err(TrafficError::Truncated {
-                detail: format!(
-                    "payload of {} bytes, the header says {}",
-                    payload.len(),
-                    header.payload_bytes
-                ),
-            });
-        }
-        let found = format!("{:016x}", fnv1a64(payload));
-        if found != header.payload_fnv1a64 {
-            return Err(TrafficError::ChecksumMismatch {
-                expected: header.payload_fnv1a64,
-                found,
-            });
-        }
-        let payload: Payload =
-            serde_json::from_slice(payload).map_err(|e| malformed(format!("bad payload: {e}")))?;
-        Self::new(
-            header.metadata,
-            payload.heading_profiles,
-            payload.hour_of_week,
-            payload.month_hour,
-        )
+        self.observation = Some(Observation { utc_hours, days });
+        self.provenance = provenance;
+        Ok(self)
     }
 
-    /// Writes the file.
-    pub fn write(&self, path: &Path) -> Result<(), TrafficError> {
-        std::fs::write(path, self.to_bytes()?).map_err(|source| TrafficError::Io {
-            path: path.display().to_string(),
-            source,
-        })
-    }
-
-    /// Reads a file written by [`TrafficDistribution::write`].
-    pub fn read(path: &Path) -> Result<Self, TrafficError> {
-        let bytes = std::fs::read(path).map_err(|source| TrafficError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_bytes(&bytes)
+    /// Local dates observed, if the distribution was built from records.
+    pub fn days_observed(&self) -> Option<u32> {
+        self.observation.as_ref().map(|o| o.days.days)
     }
 }
 
@@ -471,7 +489,8 @@ mod tests {
             max_lon: -83.6701,
         };
         let mut how = vec![TimeBin::default(); HOURS_PER_WEEK];
-        how[3].days_observed = 4;
+        // Monday observed on 4 dates (all 24 of its hours).
+        how[..24].iter_mut().for_each(|bin| bin.days_observed = 4);
         how[3].cells.push(CellStats {
             cx: 2,
             cy: 5,
@@ -513,34 +532,36 @@ mod tests {
             TrafficDistribution::from_bytes(&bad_magic),
             Err(TrafficError::BadMagic)
         ));
-        let truncated = &bytes[..bytes.len() - 7];
-        assert!(matches!(
-            TrafficDistribution::from_bytes(truncated),
-            Err(TrafficError::Truncated { .. })
-        ));
-        // Flip one payload digit without changing the length.
-        let mut flipped = bytes.clone();
-        let pos = flipped.iter().rposition(|&b| b == b'5').unwrap();
-        flipped[pos] = b'6';
-        assert!(matches!(
-            TrafficDistribution::from_bytes(&flipped),
-            Err(TrafficError::ChecksumMismatch { .. })
-        ));
-        let text = String::from_utf8(bytes.clone()).unwrap();
-        let v2 = text.replacen("\"format_version\":1", "\"format_version\":2", 1);
-        assert!(matches!(
-            TrafficDistribution::from_bytes(v2.as_bytes()),
-            Err(TrafficError::UnsupportedVersion { found: 2, .. })
-        ));
         assert!(matches!(
             TrafficDistribution::from_bytes(b""),
             Err(TrafficError::BadMagic)
         ));
-        let header_cut = &bytes[..MAGIC.len() + 20];
-        assert!(matches!(
-            TrafficDistribution::from_bytes(header_cut),
-            Err(TrafficError::Truncated { .. })
-        ));
+        // Cut anywhere after the magic line: truncated (or, cut inside the header, not JSON).
+        for cut in [
+            MAGIC.len() + 20,
+            bytes.len() / 2,
+            bytes.len() - 7,
+            bytes.len() - 1,
+        ] {
+            let result = TrafficDistribution::from_bytes(&bytes[..cut]);
+            assert!(
+                matches!(
+                    result,
+                    Err(TrafficError::Truncated { .. }) | Err(TrafficError::Malformed(_))
+                ),
+                "cut at {cut}: {result:?}"
+            );
+        }
+        // Flip one payload digit, and one header digit, without changing the length.
+        for target in [b'5', b'3'] {
+            let mut flipped = bytes.clone();
+            let pos = flipped.iter().rposition(|&b| b == target).unwrap();
+            flipped[pos] ^= 1;
+            assert!(matches!(
+                TrafficDistribution::from_bytes(&flipped),
+                Err(TrafficError::ChecksumMismatch { .. })
+            ));
+        }
     }
 
     /// Earth-centred Cartesian coordinates on the WGS84 ellipsoid, metres.

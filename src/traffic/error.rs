@@ -16,7 +16,10 @@ pub enum TrafficError {
         super::distribution::MAGIC
     )]
     BadMagic,
-    #[error("distribution format version {found} is not supported (this build reads version {supported})")]
+    #[error(
+        "distribution format version {found} is not supported (this build reads version {supported}): {}",
+        version_hint(*found, *supported)
+    )]
     UnsupportedVersion { found: u64, supported: u32 },
     #[error("distribution file is truncated: {detail}")]
     Truncated { detail: String },
@@ -50,6 +53,16 @@ pub enum TrafficError {
     InvalidParameter { name: &'static str, message: String },
     #[error("a batch may hold at most {limit} queries, got {count}")]
     BatchTooLarge { count: usize, limit: usize },
+}
+
+/// What to do about a file of another format version.
+fn version_hint(found: u64, supported: u32) -> &'static str {
+    if found < u64::from(supported) {
+        "its header is not covered by a checksum. Rebuild it from its sources with \
+         `cmm-accuracy ingest` (and `cmm-accuracy merge` for files built in pieces)"
+    } else {
+        "the file was written by a newer cmm-accuracy; upgrade to read it"
+    }
 }
 
 impl TrafficError {
