@@ -1,43 +1,13 @@
 //! BsmP1 ingest: generated files with known counts (every invalid kind), DST boundaries in
 //! America/Detroit, thread-count independence, and the real shared files (skipped if absent).
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use chrono::{TimeZone, Utc};
-use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig, GENTIME_EPOCH_UNIX_S};
+use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig};
 use cmm_accuracy::traffic::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
 
-const DOWNTOWN: (f64, f64) = (42.2808, -83.7430);
-
-fn gentime(y: i32, mo: u32, d: u32, h: u32, mi: u32, s: u32) -> u64 {
-    let unix = Utc
-        .with_ymd_and_hms(y, mo, d, h, mi, s)
-        .unwrap()
-        .timestamp();
-    ((unix - GENTIME_EPOCH_UNIX_S) * 1_000_000) as u64
-}
-
-#[allow(clippy::too_many_arguments)]
-fn row(rx: u32, file: u64, t: u64, lat: f64, lon: f64, speed: f64, heading: f64) -> String {
-    format!(
-        "{rx},{file},{rx},{t},123,7,3500,{lat},{lon},250.1,{speed},{heading},0.1,0.2,0.0,0.3,5.0,3276.7,50"
-    )
-}
-
-fn write_temp(name: &str, lines: &[String]) -> PathBuf {
-    let path = std::env::temp_dir().join(format!("cmm-traffic-{}-{name}", std::process::id()));
-    let mut f = std::fs::File::create(&path).unwrap();
-    for l in lines {
-        f.write_all(l.as_bytes()).unwrap();
-        f.write_all(b"\n").unwrap();
-    }
-    path
-}
-
-fn ingest(path: &Path, threads: usize) -> cmm_accuracy::traffic::bsmp1::IngestOutcome {
-    ingest_with(path, threads, true)
-}
+mod traffic_support;
+use traffic_support::{gentime, ingest, row, shared_data, write_temp, DOWNTOWN};
 
 fn ingest_with(
     path: &Path,
@@ -267,23 +237,6 @@ fn a_fifo_is_streamed_like_a_file() {
     assert!(payload(&streamed) == payload(&regular));
     std::fs::remove_file(&fifo).ok();
     std::fs::remove_file(&file).ok();
-}
-
-/// The shared BsmP1 folder, or `None` after a SKIP line written straight to the process's
-/// stderr (not through `eprintln!`, which the test harness captures and shows only on
-/// failure), so that `cargo test` shows the skip.
-fn shared_data(test: &str) -> Option<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd");
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        let _ = writeln!(
-            std::io::stderr(),
-            "SKIP {test}: {} is absent (see /work/shared/data/README.md)",
-            dir.display()
-        );
-        None
-    }
 }
 
 #[test]

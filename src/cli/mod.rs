@@ -1,6 +1,7 @@
-//! Command-line front end: `serve`, `simulate`, `ingest`, `report` (and `openapi`).
+//! Command-line front end: `serve`, `simulate`, `ingest`, `merge`, `report` (and `openapi`).
 
 pub mod ingest;
+pub mod merge;
 pub mod report;
 pub mod serve;
 pub mod simulate;
@@ -38,6 +39,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Ingest BSM records into a traffic distribution file.
     Ingest(ingest::IngestArgs),
+    /// Merge distribution files ingested in pieces (days, months) into one.
+    Merge(merge::MergeArgs),
     /// Write accuracy reports and maps.
     Report(report::ReportArgs),
     /// Print the OpenAPI document (the checked-in openapi/openapi.json) to stdout.
@@ -50,6 +53,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Serve(args) => serve::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Ingest(args) => ingest::run(args),
+        Command::Merge(args) => merge::run(args),
         Command::Report(args) => report::run(args),
         Command::Openapi => {
             use std::io::Write;

@@ -2,6 +2,7 @@
 //!
 //! - [`distribution`]: the per-cell, per-hour-of-week distribution and its file format.
 //! - [`bsmp1`]: streaming, parallel ingest of Safety Pilot BsmP1 CSV.
+//! - [`merge`]: combining distributions ingested in pieces (days, months) into one.
 //! - [`synthetic`]: the embedded default `synthetic-ann-arbor-v1`.
 //! - [`predict`]: K draws of road angles evaluated with eq. 24 on exact geometry.
 //! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps.
@@ -11,6 +12,7 @@ mod csv_fields;
 pub mod distribution;
 mod error;
 pub mod map;
+pub mod merge;
 pub mod predict;
 pub mod report;
 pub mod service;
