@@ -416,15 +416,10 @@ fn a_version_1_file_is_refused_with_a_rebuild_hint() {
         "{e}"
     );
     // A version-2 header without its checksum line: cut short.
-    let mut unsealed = v1.clone();
-    let at = unsealed.iter().position(|&b| b == b'1').unwrap();
-    let _ = at;
-    let text = String::from_utf8(unsealed.clone()).unwrap().replacen(
-        "\"format_version\":1",
-        "\"format_version\":2",
-        1,
-    );
-    unsealed = text.into_bytes();
+    let unsealed = String::from_utf8(v1)
+        .unwrap()
+        .replacen("\"format_version\":1", "\"format_version\":2", 1)
+        .into_bytes();
     assert!(matches!(
         load(&unsealed),
         Err(TrafficError::Truncated { .. })

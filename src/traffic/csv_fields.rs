@@ -14,7 +14,12 @@
 //! the dot yet" per digit. Tried and dropped because they were not faster: SWAR digit
 //! conversion (8 digits per three multiplications, 48–93 ns for the four floats) and one
 //! fused newline-and-comma bitmask pass over whole chunks (~10% slower end to end than a
-//! `memchr` per line followed by [`comma_positions`]).
+//! `memchr` per line followed by [`comma_positions`]), and `memchr::memchr_iter` for the
+//! commas instead of the SSE2 bitmask (issue 12: the bench's scan phase went from ~300 to
+//! ~500–560 ms on the dense file and from ~460 to ~630–670 ms on the sparse one, two
+//! interleaved rounds on a loaded machine; a `memchr` search per comma pays its set-up for
+//! fields of 5–15 bytes). So the `unsafe` SSE2 compare stays, behind a byte-loop fallback
+//! off x86-64, and the property test below checks it against a byte loop.
 
 /// Bitmask of `byte` in 16 bytes: bit `i` is set when `chunk[i] == byte`.
 #[cfg(target_arch = "x86_64")]

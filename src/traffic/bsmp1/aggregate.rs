@@ -223,7 +223,9 @@ impl Partial {
         }
     }
 
-    /// Counts and, if it is valid, aggregates one line.
+    /// Counts and, if it is valid, aggregates one line (`#[inline]`: the per-line call
+    /// crosses modules, and so possibly codegen units).
+    #[inline]
     pub(super) fn line(&mut self, line: Line<'_>, ctx: &Context<'_>) {
         self.counts.lines += 1;
         let parsed = match line {

@@ -117,7 +117,9 @@ impl RowError {
     }
 }
 
-/// Parses one line (without its `\n`; a trailing `\r` is ignored).
+/// Parses one line (without its `\n`; a trailing `\r` is ignored). `#[inline]`: called
+/// per line from another module, which may sit in another codegen unit.
+#[inline]
 pub fn parse_row(line: &[u8]) -> Result<Result<Row, NotARow>, RowError> {
     let line = match line.last() {
         Some(b'\r') => &line[..line.len() - 1],
