@@ -46,10 +46,20 @@ fn an_ingest_of_garbage_fails_with_its_summary_and_writes_nothing() {
     assert!(stdout.contains("malformed           2"), "{stdout}");
     assert!(stdout.contains("truncated           1"), "{stdout}");
     assert!(stdout.contains("header lines       0"), "{stdout}");
-    assert!(stderr.contains("no row was accepted") && stderr.contains("--allow-empty"), "{stderr}");
+    assert!(
+        stderr.contains("no row was accepted") && stderr.contains("--allow-empty"),
+        "{stderr}"
+    );
     assert!(!out.exists(), "nothing is written");
     // Asked for explicitly, the empty distribution is written and loads.
-    let run = cli(&["ingest", "--quiet", "--allow-empty", "--out", text(&out), text(&input)]);
+    let run = cli(&[
+        "ingest",
+        "--quiet",
+        "--allow-empty",
+        "--out",
+        text(&out),
+        text(&input),
+    ]);
     assert!(run.status.success(), "{run:?}");
     let d = TrafficDistribution::read(&out).unwrap();
     assert_eq!(d.days_observed(), Some(0));
@@ -75,14 +85,20 @@ fn merge_combines_shards_and_refuses_overlaps() {
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(stdout.contains("merged 2 inputs: 5 local days"), "{stdout}");
     let merged = TrafficDistribution::read(&all).unwrap();
-    assert_eq!(merged.metadata.name, all.file_stem().unwrap().to_str().unwrap());
+    assert_eq!(
+        merged.metadata.name,
+        all.file_stem().unwrap().to_str().unwrap()
+    );
     assert_eq!(merged.provenance.len(), 2);
     // The same shard twice overlaps in every hour: refused, nothing written.
     let again = temp_out("again.ctd");
     let run = cli(&["merge", "--out", text(&again), text(&a_ctd), text(&a_ctd)]);
     assert_eq!(run.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("both hold records of the UTC hour"), "{stderr}");
+    assert!(
+        stderr.contains("both hold records of the UTC hour"),
+        "{stderr}"
+    );
     assert!(!again.exists());
     for p in [a_csv, b_csv, a_ctd, b_ctd, all] {
         std::fs::remove_file(p).ok();

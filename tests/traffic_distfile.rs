@@ -111,7 +111,7 @@ fn every_single_byte_change_and_every_truncation_is_refused() {
 #[test]
 fn seeded_random_corruptions_are_refused() {
     let bytes = sample_bytes();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10_5);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(105);
     for case in 0..2_000 {
         let mut bad = bytes.clone();
         match case % 4 {

@@ -90,8 +90,10 @@ impl MergeError {
     }
 }
 
-/// Record counts of one (cell, bin) summed over the inputs.
+/// Record counts of one (cell, bin) summed over the inputs: vehicles, heading histogram.
 type Counts = (u64, [u64; HEADING_BINS]);
+/// One merged bin: its days observed and its cells by (cy, cx), in row-major order.
+type MergedBin = (u32, BTreeMap<(u16, u16), Counts>);
 
 /// Merges `inputs` into one distribution named `name`. The result does not depend on the
 /// order of the inputs, except for the order of its provenance.
@@ -215,7 +217,7 @@ fn merge_table(
     inputs: &[MergeInput],
     table: impl Fn(&TrafficDistribution) -> &Vec<TimeBin>,
     days: &[u32],
-) -> Vec<(u32, BTreeMap<(u16, u16), Counts>)> {
+) -> Vec<MergedBin> {
     days.iter()
         .enumerate()
         .map(|(b, &merged_days)| {
