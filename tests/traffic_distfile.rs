@@ -9,7 +9,7 @@ use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 
 mod traffic_support;
-use traffic_support::{fleet_rows, ingest, seal, split_file, write_temp, FileParts};
+use traffic_support::{fleet_rows, header_end, ingest, seal, split_file, write_temp, FileParts};
 
 /// A small real ingest: 3 days, 6 vehicles.
 fn sample_bytes() -> Vec<u8> {
@@ -75,13 +75,7 @@ fn every_single_byte_change_and_every_truncation_is_refused() {
     // Every byte of the magic line, the header and the checksum line, three ways; every 7th
     // byte of the payload one way (each load hashes the whole file, so all of them would
     // take minutes in a debug build; FNV-1a changes on any single-byte change anyway).
-    let header_end = bytes
-        .iter()
-        .enumerate()
-        .filter(|(_, &b)| b == b'\n')
-        .nth(1)
-        .unwrap()
-        .0;
+    let header_end = header_end(&bytes);
     let seal_start = bytes.len() - 25;
     for pos in 0..bytes.len() {
         let flips: &[u8] = if pos <= header_end || pos >= seal_start {

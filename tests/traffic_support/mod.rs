@@ -93,16 +93,20 @@ pub fn split_file(bytes: &[u8]) -> FileParts {
     }
 }
 
-/// The bytes between the header line and the checksum line: the payload and its newline.
-pub fn payload_bytes(bytes: &[u8]) -> &[u8] {
-    let second = bytes
+/// Position of the header line's newline (the file's second).
+pub fn header_end(bytes: &[u8]) -> usize {
+    bytes
         .iter()
         .enumerate()
         .filter(|(_, &b)| b == b'\n')
         .nth(1)
         .unwrap()
-        .0;
-    &bytes[second + 1..bytes.len() - 25]
+        .0
+}
+
+/// The bytes between the header line and the checksum line: the payload and its newline.
+pub fn payload_bytes(bytes: &[u8]) -> &[u8] {
+    &bytes[header_end(bytes) + 1..bytes.len() - 25]
 }
 
 /// Writes the parts back as a well-sealed file (`payload_bytes` updated), as a careful
