@@ -1,43 +1,13 @@
 //! BsmP1 ingest: generated files with known counts (every invalid kind), DST boundaries in
 //! America/Detroit, thread-count independence, and the real shared files (skipped if absent).
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use chrono::{TimeZone, Utc};
-use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig, GENTIME_EPOCH_UNIX_S};
+use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig};
 use cmm_accuracy::traffic::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
 
-const DOWNTOWN: (f64, f64) = (42.2808, -83.7430);
-
-fn gentime(y: i32, mo: u32, d: u32, h: u32, mi: u32, s: u32) -> u64 {
-    let unix = Utc
-        .with_ymd_and_hms(y, mo, d, h, mi, s)
-        .unwrap()
-        .timestamp();
-    ((unix - GENTIME_EPOCH_UNIX_S) * 1_000_000) as u64
-}
-
-#[allow(clippy::too_many_arguments)]
-fn row(rx: u32, file: u64, t: u64, lat: f64, lon: f64, speed: f64, heading: f64) -> String {
-    format!(
-        "{rx},{file},{rx},{t},123,7,3500,{lat},{lon},250.1,{speed},{heading},0.1,0.2,0.0,0.3,5.0,3276.7,50"
-    )
-}
-
-fn write_temp(name: &str, lines: &[String]) -> PathBuf {
-    let path = std::env::temp_dir().join(format!("cmm-traffic-{}-{name}", std::process::id()));
-    let mut f = std::fs::File::create(&path).unwrap();
-    for l in lines {
-        f.write_all(l.as_bytes()).unwrap();
-        f.write_all(b"\n").unwrap();
-    }
-    path
-}
-
-fn ingest(path: &Path, threads: usize) -> cmm_accuracy::traffic::bsmp1::IngestOutcome {
-    ingest_with(path, threads, true)
-}
+mod traffic_support;
+use traffic_support::{gentime, ingest, row, shared_data, write_temp, DOWNTOWN};
 
 fn ingest_with(
     path: &Path,
@@ -89,11 +59,13 @@ fn generated_file_counts_every_kind() {
         row(6, 60, t0, lat, lon, 10.0, 400.0),             // bad heading
         full[..full.len() / 2].to_string(),                // truncated
         String::new(),                                     // blank
+        "Zq\u{7f}#x,,\u{1}9".to_string(),                   // random bytes: malformed
+        full.replace("42.2808", "42.28O8"),                // a letter in Latitude: malformed
     ];
     let path = write_temp("kinds.csv", &lines);
     let out = ingest(&path, 1);
     let c = &out.counts;
-    assert_eq!(c.lines, 12);
+    assert_eq!(c.lines, 14);
     assert_eq!(c.header_lines, 1);
     assert_eq!(c.blank_lines, 1);
     assert_eq!(c.accepted, 5);
@@ -103,7 +75,8 @@ fn generated_file_counts_every_kind() {
     assert_eq!(c.outside_coverage, 1);
     assert_eq!(c.bad_heading, 1);
     assert_eq!(c.truncated, 1);
-    assert_eq!(c.skipped(), 5);
+    assert_eq!(c.malformed, 2);
+    assert_eq!(c.skipped(), 7);
     assert_eq!(out.distinct_vehicles, 3);
     assert_eq!(out.days_observed, 1);
 
@@ -248,7 +221,8 @@ fn a_fifo_is_streamed_like_a_file() {
     assert_eq!(streamed.counts, regular.counts);
     assert_eq!(streamed.counts.accepted, 4_000);
     assert_eq!(streamed.bytes, regular.bytes);
-    // The same payload; only the source name in the header differs.
+    // The same payload; only the source name in the header (and so the checksum line at the
+    // end, 25 bytes) differs.
     let payload = |o: &cmm_accuracy::traffic::bsmp1::IngestOutcome| {
         let bytes = o.distribution.to_bytes().unwrap();
         let second_newline = bytes
@@ -258,30 +232,23 @@ fn a_fifo_is_streamed_like_a_file() {
             .nth(1)
             .map(|(i, _)| i)
             .unwrap();
-        bytes[second_newline..].to_vec()
+        bytes[second_newline..bytes.len() - 25].to_vec()
     };
     assert!(payload(&streamed) == payload(&regular));
     std::fs::remove_file(&fifo).ok();
     std::fs::remove_file(&file).ok();
 }
 
-fn shared_data() -> Option<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/spmd");
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("SKIPPED: {} is absent", dir.display());
-        None
-    }
-}
-
 #[test]
 fn real_trip_starts_file() {
-    let Some(dir) = shared_data() else { return };
+    let Some(dir) = shared_data("real_trip_starts_file") else {
+        return;
+    };
     let out = ingest(&dir.join("bsmp1-trip-starts-2013-04.csv"), 0);
     let c = &out.counts;
     assert_eq!(c.lines, 164_477);
     assert_eq!(c.header_lines, 0);
+    assert_eq!((c.truncated, c.malformed), (0, 0));
     assert_eq!(c.accepted + c.skipped(), c.lines);
     assert!(c.invalid_position > 0, "the file holds sentinel rows");
     assert!(out.distinct_vehicles <= 962 && out.distinct_vehicles > 900);
@@ -308,7 +275,9 @@ fn real_trip_starts_file() {
 
 #[test]
 fn real_small_files() {
-    let Some(dir) = shared_data() else { return };
+    let Some(dir) = shared_data("real_small_files") else {
+        return;
+    };
     let one = ingest(&dir.join("bsmp1-fhwa-one-vehicle-2013-04-01.csv"), 0);
     assert_eq!(one.counts.header_lines, 1);
     assert_eq!(one.counts.lines, 8_889);
@@ -330,7 +299,8 @@ mod garbage {
     use proptest::prelude::*;
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(24))]
+        // Fixed seed, no regression file: the same cases on every run.
+        #![proptest_config(ProptestConfig { cases: 24, rng_seed: proptest::test_runner::RngSeed::Fixed(14), failure_persistence: None, ..ProptestConfig::default() })]
         /// Arbitrary bytes never abort the ingest, and every line is accounted for once.
         #[test]
         fn arbitrary_lines_are_counted_never_fatal(
@@ -349,6 +319,8 @@ mod garbage {
             let c = &out.counts;
             prop_assert_eq!(c.lines, lines.len() as u64);
             prop_assert_eq!(c.accepted + c.skipped() + c.header_lines + c.blank_lines, c.lines);
+            // None of these is the header; random text goes under malformed.
+            prop_assert_eq!(c.header_lines, 0);
             std::fs::remove_file(path).ok();
         }
     }
