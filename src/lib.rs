@@ -10,6 +10,7 @@
 //! - [`geodesy`]: WGS84 latitude/longitude to a local east/north tangent plane and back.
 //! - [`theory`]: the paper's closed forms (eqs. 12-38) next to exact counterparts.
 //! - [`traffic`]: BSM ingest, traffic distributions and accuracy prediction.
+//! - [`osm`]: traffic distributions from OpenStreetMap road geometry.
 //!
 //! [`cancel`] holds the cancellation token that long domain computations check between units
 //! of work. The HTTP service lives in [`api`] only; [`cli`] holds the command-line front end.
@@ -23,5 +24,6 @@ pub mod cli;
 pub mod estimator;
 pub mod geodesy;
 pub mod geometry;
+pub mod osm;
 pub mod theory;
 pub mod traffic;

@@ -15,6 +15,8 @@ use crate::traffic::map::parse_bbox;
 pub enum InputFormat {
     /// Safety Pilot Model Deployment BsmP1 CSV (19 columns, header optional).
     Bsmp1,
+    /// OpenStreetMap XML (`.osm`) or PBF (`.osm.pbf`), told apart by content (see `cli::osm`).
+    Osm,
 }
 
 /// Arguments of `cmm-accuracy ingest`.
@@ -48,8 +50,17 @@ pub struct IngestArgs {
     /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
+    /// `--format osm` only: take presence (vehicles per cell and hour) from this BSM-built
+    /// distribution and headings from OSM, on its grid; without it, presence comes from the
+    /// road-class model.
+    #[arg(long)]
+    pub presence_from: Option<PathBuf>,
+    /// `--format osm` only: the share of all vehicles that the stored (equipped) counts
+    /// represent in the presence model; `/accuracy`'s `penetration` should match it.
+    #[arg(long, default_value_t = crate::traffic::predict::DEFAULT_PENETRATION)]
+    pub penetration: f64,
     /// BsmP1 CSV files; a pipe, FIFO or `/dev/stdin` (e.g. `<(zcat part.csv.gz)`) is streamed
-    /// by one thread.
+    /// by one thread. With `--format osm`, one `.osm` or `.osm.pbf` file.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
 }
@@ -97,7 +108,14 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
 
 /// Runs `cmm-accuracy ingest`.
 pub fn run(args: IngestArgs) -> Result<(), CliError> {
-    let InputFormat::Bsmp1 = args.format;
+    if args.format == InputFormat::Osm {
+        return super::osm::run(&args);
+    }
+    if args.presence_from.is_some() {
+        return Err(CliError::Failed(
+            "--presence-from applies to --format osm only".into(),
+        ));
+    }
     let time_zone: chrono_tz::Tz = args
         .time_zone
         .parse()

@@ -1,6 +1,7 @@
 //! Command-line front end: `serve`, `simulate`, `ingest`, `report` (and `openapi`).
 
 pub mod ingest;
+pub mod osm;
 pub mod report;
 pub mod serve;
 pub mod simulate;
@@ -16,6 +17,8 @@ pub enum CliError {
     Traffic(#[from] crate::traffic::TrafficError),
     #[error(transparent)]
     Theory(#[from] crate::theory::TheoryError),
+    #[error(transparent)]
+    Osm(#[from] crate::osm::OsmError),
     #[error("{0}")]
     Failed(String),
 }
@@ -36,7 +39,7 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Monte Carlo simulation of the CMM error against the paper's formulas.
     Simulate(simulate::SimulateArgs),
-    /// Ingest BSM records into a traffic distribution file.
+    /// Ingest BSM records or an OpenStreetMap extract into a traffic distribution file.
     Ingest(ingest::IngestArgs),
     /// Write accuracy reports and maps.
     Report(report::ReportArgs),
