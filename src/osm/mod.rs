@@ -58,6 +58,8 @@ pub enum OsmError {
     Pbf { path: String, message: String },
     #[error("the PBF file requires the feature {0:?}, which this reader does not implement")]
     UnsupportedPbfFeature(String),
+    #[error("{0}: the file is empty")]
+    EmptyInput(String),
     #[error("no drivable road lies inside the coverage")]
     NoRoads,
     #[error(
@@ -82,6 +84,7 @@ impl OsmError {
             OsmError::Xml { .. } => "malformed_osm_xml",
             OsmError::Pbf { .. } => "malformed_osm_pbf",
             OsmError::UnsupportedPbfFeature(_) => "unsupported_pbf_feature",
+            OsmError::EmptyInput(_) => "empty_input",
             OsmError::NoRoads => "no_roads",
             OsmError::GridTooLarge { .. } => "grid_too_large",
             OsmError::OutputTooLarge { .. } => "output_too_large",
@@ -175,9 +178,7 @@ pub fn read_network(
         threads
     };
     match first {
-        None => Err(OsmError::InvalidConfig(format!(
-            "{label}: the file is empty"
-        ))),
+        None => Err(OsmError::EmptyInput(label)),
         Some(b'<') => xml::read_xml(reader, &label, weights, cancel),
         Some(_) => pbf::read_pbf(reader, &label, weights, threads, cancel),
     }
@@ -201,7 +202,28 @@ pub fn grid_for(coverage: &BoundingBox, cell_size_m: f64) -> Result<Grid, OsmErr
     Ok(grid)
 }
 
-/// Reads `path`, segments its roads and builds the distribution.
+/// `b` grown by `margin_m` metres on every side (so that a road extent that is a line still
+/// spans cells).
+fn pad(b: BoundingBox, margin_m: f64) -> BoundingBox {
+    let dlat = margin_m / 111_000.0;
+    let dlon = margin_m
+        / (111_000.0
+            * b.max_lat
+                .abs()
+                .max(b.min_lat.abs())
+                .to_radians()
+                .cos()
+                .max(0.01));
+    BoundingBox {
+        min_lat: (b.min_lat - dlat).max(-89.0),
+        max_lat: (b.max_lat + dlat).min(89.0),
+        min_lon: (b.min_lon - dlon).max(-180.0),
+        max_lon: (b.max_lon + dlon).min(180.0),
+    }
+}
+
+/// Reads `path`, segments its roads and builds the distribution. Without a coverage and
+/// without bounds in the file, the coverage is the roads' extent grown by one cell.
 pub fn ingest(
     path: &Path,
     config: &OsmIngestConfig,
@@ -222,7 +244,7 @@ pub fn ingest(
             config
                 .coverage
                 .or(network.bounds)
-                .or_else(|| network.road_extent())
+                .or_else(|| network.road_extent().map(|b| pad(b, config.cell_size_m)))
                 .ok_or(OsmError::NoRoads)?,
             config.cell_size_m,
             config.time_zone.clone(),

@@ -34,6 +34,8 @@ pub struct OsmMap {
     pub ways: Vec<(i64, Vec<i64>, Vec<(String, String)>)>,
     /// min_lat, min_lon, max_lat, max_lon.
     pub bounds: Option<[f64; 4]>,
+    /// Required features written after `OsmSchema-V0.6` and `DenseNodes`.
+    pub required_features: Vec<String>,
 }
 
 pub fn tags(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
@@ -70,9 +72,13 @@ impl OsmMap {
         }
         for (id, lat, lon, t) in &self.nodes {
             if t.is_empty() {
-                s += &format!(" <node id=\"{id}\" version=\"1\" lat=\"{lat:.7}\" lon=\"{lon:.7}\"/>\n");
+                s += &format!(
+                    " <node id=\"{id}\" version=\"1\" lat=\"{lat:.7}\" lon=\"{lon:.7}\"/>\n"
+                );
             } else {
-                s += &format!(" <node id=\"{id}\" version=\"1\" lat=\"{lat:.7}\" lon=\"{lon:.7}\">\n");
+                s += &format!(
+                    " <node id=\"{id}\" version=\"1\" lat=\"{lat:.7}\" lon=\"{lon:.7}\">\n"
+                );
                 for (k, v) in t {
                     s += &format!("  <tag k=\"{k}\" v=\"{v}\"/>\n");
                 }
@@ -108,6 +114,9 @@ impl OsmMap {
         }
         bytes_field(&mut header, 4, b"OsmSchema-V0.6");
         bytes_field(&mut header, 4, b"DenseNodes");
+        for f in &self.required_features {
+            bytes_field(&mut header, 4, f.as_bytes());
+        }
         bytes_field(&mut header, 16, b"cmm-accuracy tests");
         write_blob(&mut out, "OSMHeader", &header, level);
         for chunk in self.nodes.chunks(8000) {
@@ -251,8 +260,16 @@ fn dense_block(nodes: &[Node]) -> Vec<u8> {
         deltas(nodes.iter().map(|n| 20_000_000 + n.0 / 50)).into_iter(),
     );
     bytes_field(&mut dense, 5, &info);
-    packed(&mut dense, 8, deltas(nodes.iter().map(|n| e7(n.1))).into_iter());
-    packed(&mut dense, 9, deltas(nodes.iter().map(|n| e7(n.2))).into_iter());
+    packed(
+        &mut dense,
+        8,
+        deltas(nodes.iter().map(|n| e7(n.1))).into_iter(),
+    );
+    packed(
+        &mut dense,
+        9,
+        deltas(nodes.iter().map(|n| e7(n.2))).into_iter(),
+    );
     if keys_vals.iter().any(|&k| k != 0) {
         packed(&mut dense, 10, keys_vals.into_iter());
     }
@@ -315,8 +332,14 @@ pub fn manhattan(lat0: f64, lon0: f64, streets: usize, spacing_m: f64, offset_m:
     }
     let street = tags(&[("highway", "residential"), ("name", "Grid Street")]);
     for i in 1..=streets {
-        map.way((0..stops.len()).map(|b| ids[&(i, b)]).collect(), street.clone());
-        map.way((0..stops.len()).map(|a| ids[&(a, i)]).collect(), street.clone());
+        map.way(
+            (0..stops.len()).map(|b| ids[&(i, b)]).collect(),
+            street.clone(),
+        );
+        map.way(
+            (0..stops.len()).map(|a| ids[&(a, i)]).collect(),
+            street.clone(),
+        );
     }
     map
 }
@@ -324,7 +347,14 @@ pub fn manhattan(lat0: f64, lon0: f64, streets: usize, spacing_m: f64, offset_m:
 /// A radial city: `spokes` two-way residential roads of `length_m` from a centre, at bearings
 /// `offset_deg + k · 360/spokes`, each with a node every `step_m`. Bounds: the square of side
 /// `2 · length_m + 400 m` around the centre.
-pub fn radial(lat0: f64, lon0: f64, spokes: usize, length_m: f64, step_m: f64, offset_deg: f64) -> OsmMap {
+pub fn radial(
+    lat0: f64,
+    lon0: f64,
+    spokes: usize,
+    length_m: f64,
+    step_m: f64,
+    offset_deg: f64,
+) -> OsmMap {
     let (m_lat, m_lon) = metres_per_degree(lat0);
     let half = length_m + 200.0;
     let mut map = OsmMap {
@@ -372,7 +402,7 @@ pub fn city(lat0: f64, lon0: f64, side_km: f64, buildings: usize, seed: u64) -> 
         i if i % 4 == 0 => "tertiary",
         _ => "residential",
     };
-    let mut jitter = |rng: &mut ChaCha8Rng| (rng.random::<f64>() - 0.5) * 2.0;
+    let jitter = |rng: &mut ChaCha8Rng| (rng.random::<f64>() - 0.5) * 2.0;
     for i in 0..streets {
         for vertical in [true, false] {
             let mut refs = Vec::new();
