@@ -98,14 +98,6 @@ fn normalised(h: &[f64]) -> [f64; BINS] {
     p
 }
 
-fn pearson(p: &[f64; BINS], q: &[f64; BINS]) -> f64 {
-    let (mp, mq) = (1.0 / BINS as f64, 1.0 / BINS as f64);
-    let cov: f64 = p.iter().zip(q).map(|(a, b)| (a - mp) * (b - mq)).sum();
-    let vp: f64 = p.iter().map(|a| (a - mp).powi(2)).sum();
-    let vq: f64 = q.iter().map(|b| (b - mq).powi(2)).sum();
-    cov / (vp * vq).sqrt()
-}
-
 /// Jensen–Shannon divergence, bits (0 = identical, 1 = disjoint).
 fn jsd(p: &[f64; BINS], q: &[f64; BINS]) -> f64 {
     let kl = |a: &[f64; BINS], m: &[f64; BINS]| -> f64 {
@@ -150,6 +142,13 @@ struct CellComparison {
     off_road: f64,
     service_share: f64,
     class: RoadClass,
+    /// Centre of the fullest 10° bin, OSM and BSM.
+    peaks: (f64, f64),
+}
+
+fn peak(p: &[f64; BINS]) -> f64 {
+    let b = (0..BINS).max_by(|&a, &b| p[a].total_cmp(&p[b])).unwrap();
+    10.0 * b as f64 + 5.0
 }
 
 /// "Agree": JSD below half a bit (the midpoint of its range).
@@ -182,6 +181,7 @@ fn compare(roads: &CellRoads, bsm: &TrafficDistribution, bounds: &[f64; 4]) -> V
             off_road: off_road(&p, &q),
             service_share: road.length_mm[RoadClass::Service.index()] as f64 / length as f64,
             class: dominant_class(road),
+            peaks: (peak(&p), peak(&q)),
         });
     }
     out
@@ -273,8 +273,8 @@ fn osm_and_bsm_heading_histograms_agree_downtown() {
             let (e, n) = roads.grid.cell_centre(c.cell.0, c.cell.1);
             let (lat, lon) = roads.grid.to_geodetic(e, n);
             println!(
-                "  {label} disagrees at ({lat:.4}, {lon:.4}): {} records, r {:.2}, JSD {:.2} (axial {:.2}), off-road {:.2}, service {:.2}, mostly {}",
-                c.records, c.r, c.jsd, c.axial_jsd, c.off_road, c.service_share, c.class.name()
+                "  {label} disagrees at ({lat:.4}, {lon:.4}): {} records, r {:.2}, JSD {:.2} (axial {:.2}), off-road {:.2}, service {:.2}, mostly {}; peak OSM {}°, BSM {}°",
+                c.records, c.r, c.jsd, c.axial_jsd, c.off_road, c.service_share, c.class.name(), c.peaks.0, c.peaks.1
             );
         }
     }
@@ -290,7 +290,8 @@ fn osm_and_bsm_heading_histograms_agree_downtown() {
     );
 }
 
-fn pearson_n(a: &[f64], b: &[f64]) -> f64 {
+/// Pearson correlation of two equally long series.
+fn pearson(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len() as f64;
     let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
     let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
@@ -379,7 +380,7 @@ fn accuracy_from_osm_headings_against_bsm_alone() {
         .filter(|(_, b)| **b > 0.0)
         .map(|(a, b)| a / b)
         .collect();
-    let r = pearson_n(&m, &o);
+    let r = pearson(&m, &o);
     let share = cmm_accuracy::osm::build::hourly_share();
     println!(
         "presence within 1 mile of downtown by hour of week: model vs BSM Pearson {r:.2}; model / BSM median {:.0}; the model's busiest hour carries {:.1} % of a day's traffic",

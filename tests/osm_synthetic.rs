@@ -95,16 +95,10 @@ fn centre_query(map: &OsmMap, n: Option<u64>, params: PredictParams) -> Accuracy
     }
 }
 
-/// P(every one of the directions appears among n multinomial draws), inclusion–exclusion.
-fn all_present(probs: &[f64], n: i32) -> f64 {
-    let m = probs.len();
-    (0u32..1 << m)
-        .map(|s| {
-            let missing: f64 = (0..m).filter(|j| s >> j & 1 == 1).map(|j| probs[j]).sum();
-            let sign = if s.count_ones() % 2 == 0 { 1.0 } else { -1.0 };
-            sign * (1.0 - missing).powi(n)
-        })
-        .sum()
+/// P(each of four equally likely directions appears among n draws), by inclusion–exclusion:
+/// 1 − 4 (3/4)ⁿ + 6 (1/2)ⁿ − 4 (1/4)ⁿ.
+fn all_four_present(n: i32) -> f64 {
+    1.0 - 4.0 * 0.75f64.powi(n) + 6.0 * 0.5f64.powi(n) - 4.0 * 0.25f64.powi(n)
 }
 
 #[test]
@@ -183,7 +177,7 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
             (r.rms_m.unwrap().powi(2) - orthogonal_m2).abs() < 1e-9,
             "{r:?}"
         );
-        let expected = 1.0 - all_present(&[0.25; 4], n as i32);
+        let expected = 1.0 - all_four_present(n as i32);
         let se = (expected * (1.0 - expected) / f64::from(k)).sqrt();
         assert!(
             (r.unobservable_fraction - expected).abs() < 4.0 * se,

@@ -65,6 +65,17 @@ pub struct IngestArgs {
     pub inputs: Vec<PathBuf>,
 }
 
+impl IngestArgs {
+    /// `--name`, else the output file's stem, else `fallback`.
+    pub fn output_name(&self, fallback: &str) -> String {
+        self.name.clone().unwrap_or_else(|| {
+            self.out
+                .file_stem()
+                .map_or_else(|| fallback.into(), |s| s.to_string_lossy().into_owned())
+        })
+    }
+}
+
 /// Human-readable summary of an ingest.
 pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
     let c = &outcome.counts;
@@ -124,11 +135,7 @@ pub fn run(args: IngestArgs) -> Result<(), CliError> {
         Some(text) => parse_bbox(text)?,
         None => ANN_ARBOR,
     };
-    let name = args.name.clone().unwrap_or_else(|| {
-        args.out
-            .file_stem()
-            .map_or_else(|| "bsmp1".into(), |s| s.to_string_lossy().into_owned())
-    });
+    let name = args.output_name("bsmp1");
     let config = IngestConfig {
         name,
         coverage,

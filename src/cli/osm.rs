@@ -99,11 +99,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
         .parse::<chrono_tz::Tz>()
         .map_err(|_| CliError::Failed(format!("unknown time zone {:?}", args.time_zone)))?;
     let coverage = args.bbox.as_deref().map(parse_bbox).transpose()?;
-    let name = args.name.clone().unwrap_or_else(|| {
-        args.out
-            .file_stem()
-            .map_or_else(|| "osm".into(), |s| s.to_string_lossy().into_owned())
-    });
+    let name = args.output_name("osm");
     let config = OsmIngestConfig {
         name,
         coverage,

@@ -285,53 +285,45 @@ pub fn ingest(
         },
     });
     let osm_source = format!("OpenStreetMap {file_name} (© OpenStreetMap contributors, ODbL 1.0)");
-    let distribution = match presence {
-        Presence::Model { penetration } => build::build_model(
-            &roads,
-            Metadata {
-                name: config.name.clone(),
-                source: format!("{osm_source}; presence from the road-class model"),
-                time_zone,
-                coverage,
-                cell_size_m,
-                build: serde_json::json!({
-                    "osm": osm_build,
-                    "presence": {
-                        "model": "equipped = penetration x vehicle-metres per day x 7 shape(h)/sum(shape) / (pi cell / 4)",
-                        "profile": "traffic::synthetic::hour_of_week_shape (fitted to bsmp1-trip-starts-2013-04)",
-                        "penetration": penetration,
-                        "mean_chord_m": build::mean_chord_m(cell_size_m),
-                        "month_factors": "none (1.0)",
-                    },
-                }),
-            },
-            penetration,
-        )?,
+    let (source, presence_build) = match presence {
+        Presence::Model { penetration } => (
+            format!("{osm_source}; presence from the road-class model"),
+            serde_json::json!({
+                "model": "equipped = penetration x vehicle-metres per day x 7 shape(h)/sum(shape) / (pi cell / 4)",
+                "profile": "traffic::synthetic::hour_of_week_shape (fitted to bsmp1-trip-starts-2013-04)",
+                "penetration": penetration,
+                "mean_chord_m": build::mean_chord_m(cell_size_m),
+                "month_factors": "none (1.0)",
+            }),
+        ),
         Presence::From {
             distribution,
             label,
-        } => build::build_with_presence(
-            &roads,
-            distribution,
-            Metadata {
-                name: config.name.clone(),
-                source: format!(
-                    "{osm_source} (headings); presence from {} ({})",
-                    distribution.metadata.name, distribution.metadata.source
-                ),
-                time_zone,
-                coverage,
-                cell_size_m,
-                build: serde_json::json!({
-                    "osm": osm_build,
-                    "presence": {
-                        "from": label,
-                        "name": distribution.metadata.name,
-                        "source": distribution.metadata.source,
-                    },
-                }),
-            },
-        )?,
+        } => (
+            format!(
+                "{osm_source} (headings); presence from {} ({})",
+                distribution.metadata.name, distribution.metadata.source
+            ),
+            serde_json::json!({
+                "from": label,
+                "name": distribution.metadata.name,
+                "source": distribution.metadata.source,
+            }),
+        ),
+    };
+    let metadata = Metadata {
+        name: config.name.clone(),
+        source,
+        time_zone,
+        coverage,
+        cell_size_m,
+        build: serde_json::json!({"osm": osm_build, "presence": presence_build}),
+    };
+    let distribution = match presence {
+        Presence::Model { penetration } => build::build_model(&roads, metadata, penetration)?,
+        Presence::From { distribution, .. } => {
+            build::build_with_presence(&roads, distribution, metadata)?
+        }
     };
     let build_s = started.elapsed().as_secs_f64() - read_s - segment_s;
     Ok(OsmIngestOutcome {

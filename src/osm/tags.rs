@@ -329,10 +329,7 @@ pub fn interpret(
         counts.excluded_area += 1;
         return None;
     }
-    if [tags.access, tags.vehicle, tags.motor_vehicle, tags.motorcar]
-        .iter()
-        .any(|v| *v == Some("no"))
-    {
+    if [tags.access, tags.vehicle, tags.motor_vehicle, tags.motorcar].contains(&Some("no")) {
         counts.excluded_access += 1;
         return None;
     }

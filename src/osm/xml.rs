@@ -86,14 +86,10 @@ pub fn read_xml<R: BufRead>(
                             .filter(|_| !is_empty)
                             .map(|id| (id, refs.len(), Default::default()));
                     }
-                    "nd" => {
-                        if current.is_some() {
-                            match number::<i64>(e, "ref") {
-                                Some(r) => refs.push(r),
-                                None => counts.invalid_refs += 1,
-                            }
-                        }
-                    }
+                    "nd" if current.is_some() => match number::<i64>(e, "ref") {
+                        Some(r) => refs.push(r),
+                        None => counts.invalid_refs += 1,
+                    },
                     "tag" => {
                         if let Some((_, _, tags)) = current.as_mut() {
                             let key = attribute(e, "k").unwrap_or_default();

@@ -27,15 +27,26 @@ pub fn metres_per_degree(lat: f64) -> (f64, f64) {
     (m.to_radians(), (n * phi.cos()).to_radians())
 }
 
+/// Tags of an element.
+pub type Tags = Vec<(String, String)>;
+/// A node: id, latitude, longitude, tags.
+pub type Node = (i64, f64, f64, Tags);
+/// A way: id, node refs, tags.
+pub type Way = (i64, Vec<i64>, Tags);
+
 /// A map: nodes (id, lat, lon, tags) and ways (id, node refs, tags).
 #[derive(Debug, Default, Clone)]
 pub struct OsmMap {
-    pub nodes: Vec<(i64, f64, f64, Vec<(String, String)>)>,
-    pub ways: Vec<(i64, Vec<i64>, Vec<(String, String)>)>,
+    pub nodes: Vec<Node>,
+    pub ways: Vec<Way>,
     /// min_lat, min_lon, max_lat, max_lon.
     pub bounds: Option<[f64; 4]>,
     /// Required features written after `OsmSchema-V0.6` and `DenseNodes`.
     pub required_features: Vec<String>,
+    /// Node ids grow by 1 + (a pseudo-random number below this); 0 or 1: consecutive ids.
+    /// Real extracts hold a sparse subset of the planet's ids, which makes their PBF larger.
+    pub id_spread: u64,
+    pub last_node_id: i64,
 }
 
 pub fn tags(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
@@ -51,7 +62,17 @@ impl OsmMap {
     }
 
     pub fn tagged_node(&mut self, lat: f64, lon: f64, t: Vec<(String, String)>) -> i64 {
-        let id = 1000 + self.nodes.len() as i64;
+        let step = if self.id_spread > 1 {
+            // SplitMix64 of the index: a reproducible gap.
+            let mut z = (self.nodes.len() as u64).wrapping_add(0x9e37_79b9_7f4a_7c15);
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            1 + ((z ^ (z >> 31)) % self.id_spread) as i64
+        } else {
+            1
+        };
+        self.last_node_id = self.last_node_id.max(999) + step;
+        let id = self.last_node_id;
         self.nodes.push((id, lat, lon, t));
         id
     }
@@ -232,8 +253,6 @@ fn block(strings: &Strings, group: &[u8]) -> Vec<u8> {
     b
 }
 
-type Node = (i64, f64, f64, Vec<(String, String)>);
-
 fn dense_block(nodes: &[Node]) -> Vec<u8> {
     let mut strings = Strings::new();
     let mut keys_vals = Vec::new();
@@ -277,8 +296,6 @@ fn dense_block(nodes: &[Node]) -> Vec<u8> {
     bytes_field(&mut group, 2, &dense);
     block(&strings, &group)
 }
-
-type Way = (i64, Vec<i64>, Vec<(String, String)>);
 
 fn way_block(ways: &[Way]) -> Vec<u8> {
     let mut strings = Strings::new();
@@ -387,13 +404,15 @@ pub fn radial(
 /// street primary, every 4th tertiary, the rest residential, every 3rd residential one-way)
 /// with a node every 25 m, and `buildings` closed building ways of 4 corners per block, plus
 /// address tags and some POI nodes, so that roads are a minority of the content as in real
-/// extracts. Coordinates are jittered by a seeded ChaCha8 (up to 1 m).
+/// extracts. Coordinates are jittered by a seeded ChaCha8 (up to 1 m); node ids have gaps of
+/// up to 2 000, as in a regional extract of the planet.
 pub fn city(lat0: f64, lon0: f64, side_km: f64, buildings: usize, seed: u64) -> OsmMap {
     let (m_lat, m_lon) = metres_per_degree(lat0);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let side = side_km * 1000.0;
     let mut map = OsmMap {
         bounds: Some([lat0, lon0, lat0 + side / m_lat, lon0 + side / m_lon]),
+        id_spread: 2000,
         ..OsmMap::default()
     };
     let streets = (side / 100.0) as usize + 1;
