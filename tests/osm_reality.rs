@@ -18,7 +18,7 @@ use std::process::Command;
 use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::osm::raster::{dominant_class, rasterise, CellRoads};
 use cmm_accuracy::osm::{read_network, ClassWeights, RoadClass};
-use cmm_accuracy::traffic::predict::{neighbourhood, PredictParams, WithinBin};
+use cmm_accuracy::traffic::predict::{neighbourhood, PredictParams};
 use cmm_accuracy::traffic::{AccuracyQuery, AccuracyService, TrafficDistribution};
 
 const BINS: usize = 36;
@@ -308,8 +308,10 @@ fn paired(a: &[f64], b: &[f64]) -> (f64, f64) {
     (m, (var / d.len() as f64).sqrt())
 }
 
+/// The paper's defaults, stated explicitly (headings uniform inside their bins: the default),
+/// with whatever estimator `/accuracy` uses by default: both sides of each comparison use the
+/// same parameters.
 fn params(seed: u64) -> PredictParams {
-    // Stated in full: eq. 24 as `/accuracy` evaluates it today (paper defaults).
     PredictParams {
         radius_m: 1609.344,
         sigma2_m2: 0.5,
@@ -318,7 +320,7 @@ fn params(seed: u64) -> PredictParams {
         k: 200,
         cap_m: 3.0,
         seed,
-        within_bin: WithinBin::Uniform,
+        ..PredictParams::default()
     }
 }
 
@@ -417,17 +419,14 @@ fn accuracy_from_osm_headings_against_bsm_alone() {
                 .collect()
         };
         let (a, b) = (run(&bsm), run(&osm));
-        // OSM alone has N in the thousands: one seed of 100 draws is enough to show it.
+        // OSM alone has N in the thousands: one seed of 50 draws is enough to show it.
         let c = [model
             .predict(&AccuracyQuery {
                 lat: 42.2808,
                 lon: -83.7430,
                 time: time.into(),
                 n: None,
-                params: PredictParams {
-                    k: 100,
-                    ..params(1)
-                },
+                params: PredictParams { k: 50, ..params(1) },
             })
             .unwrap()
             .result

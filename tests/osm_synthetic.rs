@@ -69,18 +69,19 @@ fn error_code(name: &str, bytes: &[u8]) -> String {
     }
 }
 
-/// The prediction parameters of eq. 24 as `/accuracy` evaluates it today, stated in full.
-/// (When `/accuracy` gains an estimator choice, these comparisons need its eq. 24 setting.)
+/// The prediction parameters of eq. 24 as `/accuracy` evaluates it today, stated explicitly
+/// (penetration: the paper's 3 %, the default). The theory compared with describes eq. 24:
+/// when `PredictParams` gains an estimator choice, set it here to the eq. 24 (linearised) one.
 fn eq24_params(k: u32, seed: u64, within_bin: WithinBin) -> PredictParams {
     PredictParams {
         radius_m: 1609.344,
         sigma2_m2: 0.5,
         half_width_m: 2.0,
-        penetration: 0.03,
         k,
         cap_m: 3.0,
         seed,
         within_bin,
+        ..PredictParams::default()
     }
 }
 

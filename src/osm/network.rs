@@ -168,8 +168,10 @@ mod tests {
         let (t, dup) = NodeTable::new(vec![5, 2, 5, 9], vec![50, 20, 51, 90], vec![1, 2, 3, 4]);
         assert_eq!(dup, 1);
         assert_eq!(t.len(), 3);
-        assert_eq!(t.get(5), Some((50e-7, 1e-7)));
-        assert_eq!(t.get(2), Some((20e-7, 2e-7)));
+        // The first of the two id-5 nodes is kept.
+        let e7 = |v: i32| f64::from(v) * 1e-7;
+        assert_eq!(t.get(5), Some((e7(50), e7(1))));
+        assert_eq!(t.get(2), Some((e7(20), e7(2))));
         assert_eq!(t.get(3), None);
     }
 }
