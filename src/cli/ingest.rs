@@ -18,6 +18,8 @@ use crate::traffic::map::parse_bbox;
 pub enum InputFormat {
     /// Safety Pilot Model Deployment BsmP1 CSV (19 columns, header optional).
     Bsmp1,
+    /// OpenStreetMap XML (`.osm`) or PBF (`.osm.pbf`), told apart by content (see `cli::osm`).
+    Osm,
 }
 
 /// Arguments of `cmm-accuracy ingest`.
@@ -55,10 +57,30 @@ pub struct IngestArgs {
     /// and writes nothing: an empty distribution would load and answer with 0 vehicles).
     #[arg(long)]
     pub allow_empty: bool,
+    /// `--format osm` only: take presence (vehicles per cell and hour) from this BSM-built
+    /// distribution and headings from OSM, on its grid; without it, presence comes from the
+    /// road-class model.
+    #[arg(long)]
+    pub presence_from: Option<PathBuf>,
+    /// `--format osm` only: the share of all vehicles that the stored (equipped) counts
+    /// represent in the presence model; `/accuracy`'s `penetration` should match it.
+    #[arg(long, default_value_t = crate::traffic::predict::DEFAULT_PENETRATION)]
+    pub penetration: f64,
     /// BsmP1 CSV files; a pipe, FIFO or `/dev/stdin` (e.g. `<(zcat part.csv.gz)`) is streamed
-    /// by one thread.
+    /// by one thread. With `--format osm`, one `.osm` or `.osm.pbf` file.
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
+}
+
+impl IngestArgs {
+    /// `--name`, else the output file's stem, else `fallback`.
+    pub fn output_name(&self, fallback: &str) -> String {
+        self.name.clone().unwrap_or_else(|| {
+            self.out
+                .file_stem()
+                .map_or_else(|| fallback.into(), |s| s.to_string_lossy().into_owned())
+        })
+    }
 }
 
 /// Human-readable summary of an ingest.
@@ -106,8 +128,14 @@ pub fn summary(outcome: &IngestOutcome, seconds: f64) -> String {
 
 /// Runs `cmm-accuracy ingest`.
 pub fn run(args: IngestArgs) -> Result<(), CliError> {
+    if args.format != InputFormat::Osm && args.presence_from.is_some() {
+        return Err(CliError::Failed(
+            "--presence-from applies to --format osm only".into(),
+        ));
+    }
     let started = Instant::now();
     let (distribution, summary_text, accepted) = match args.format {
+        InputFormat::Osm => return super::osm::run(&args),
         InputFormat::Bsmp1 => {
             let outcome = ingest_bsmp1(&args)?;
             let text = summary(&outcome, started.elapsed().as_secs_f64());
@@ -138,11 +166,7 @@ fn ingest_bsmp1(args: &IngestArgs) -> Result<IngestOutcome, CliError> {
         Some(text) => parse_bbox(text)?,
         None => ANN_ARBOR,
     };
-    let name = args.name.clone().unwrap_or_else(|| {
-        args.out
-            .file_stem()
-            .map_or_else(|| "bsmp1".into(), |s| s.to_string_lossy().into_owned())
-    });
+    let name = args.output_name("bsmp1");
     let config = IngestConfig {
         name,
         coverage,

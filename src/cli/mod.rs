@@ -2,6 +2,7 @@
 
 pub mod ingest;
 pub mod merge;
+pub mod osm;
 pub mod report;
 pub mod serve;
 pub mod simulate;
@@ -17,6 +18,8 @@ pub enum CliError {
     Traffic(#[from] crate::traffic::TrafficError),
     #[error(transparent)]
     Theory(#[from] crate::theory::TheoryError),
+    #[error(transparent)]
+    Osm(#[from] crate::osm::OsmError),
     #[error("{0}")]
     Failed(String),
 }
@@ -37,7 +40,7 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Monte Carlo simulation of the CMM error against the paper's formulas.
     Simulate(simulate::SimulateArgs),
-    /// Ingest BSM records into a traffic distribution file.
+    /// Ingest BSM records or an OpenStreetMap extract into a traffic distribution file.
     Ingest(ingest::IngestArgs),
     /// Merge distribution files ingested in pieces (days, months) into one.
     Merge(merge::MergeArgs),
