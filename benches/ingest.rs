@@ -29,6 +29,7 @@ use axum::body::Body;
 use axum::http::Request;
 use cmm_accuracy::api::pool::ComputePool;
 use cmm_accuracy::api::state::{AppState, Limits};
+use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig, PhaseTimes};
 use cmm_accuracy::traffic::map::compute_map;
 use cmm_accuracy::traffic::predict::PredictParams;
@@ -110,11 +111,11 @@ fn bench_ingest(c: &mut Criterion) {
 }
 
 fn state() -> AppState {
-    AppState {
-        limits: Arc::new(Limits::default()),
-        pool: ComputePool::new(64, 1),
-        traffic: Some(Arc::new(AccuracyService::embedded_default().unwrap())),
-    }
+    AppState::with_pool(
+        Limits::default(),
+        ComputePool::new(64, 1),
+        Some(Arc::new(AccuracyService::embedded_default().unwrap())),
+    )
 }
 
 async fn call(app: &axum::Router, uri: &str) {
@@ -167,7 +168,7 @@ fn bench_accuracy(c: &mut Criterion) {
             seed += 1;
             let mut q = uncached_query();
             q.params.seed = seed;
-            black_box(service.predict(&q).unwrap());
+            black_box(service.predict(&q, &CancelToken::never()).unwrap());
         })
     });
     g.finish();
@@ -242,7 +243,7 @@ fn ratios() {
             seed += 1;
             let mut q = uncached_query();
             q.params.seed = seed;
-            black_box(service.predict(&q).unwrap());
+            black_box(service.predict(&q, &CancelToken::never()).unwrap());
         },
         7,
     );
@@ -266,6 +267,7 @@ fn ratios() {
             ..PredictParams::default()
         },
         threads,
+        &CancelToken::never(),
     )
     .unwrap();
     let png = map.to_png().unwrap();

@@ -21,11 +21,7 @@ fn service() -> Arc<AccuracyService> {
 }
 
 fn app_with(traffic: Option<Arc<AccuracyService>>) -> Router {
-    let state = AppState {
-        limits: Arc::new(Limits::default()),
-        pool: ComputePool::new(8, 1),
-        traffic,
-    };
+    let state = AppState::with_pool(Limits::default(), ComputePool::new(8, 1), traffic);
     accuracy::routes().with_state(state)
 }
 

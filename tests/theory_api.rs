@@ -1,7 +1,5 @@
 //! `POST /theory/expected-error` through the router, with `tower::ServiceExt::oneshot`.
 
-use std::sync::Arc;
-
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use cmm_accuracy::api::pool::ComputePool;
@@ -12,11 +10,7 @@ use serde_json::{json, Value};
 use tower::ServiceExt;
 
 fn state() -> AppState {
-    AppState {
-        limits: Arc::new(Limits::default()),
-        pool: ComputePool::new(4, 1),
-        traffic: None,
-    }
+    AppState::with_pool(Limits::default(), ComputePool::new(4, 1), None)
 }
 
 async fn post(body: String) -> (StatusCode, Value) {

@@ -5,8 +5,8 @@
 
 use std::sync::Arc;
 
-use axum::extract::{Query, State};
-use axum::http::{header, StatusCode};
+use axum::extract::State;
+use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
@@ -15,11 +15,13 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::error::{ApiError, ErrorBody};
 use super::json::{parse_json, JsonBytes};
+use super::query::ApiQuery;
 use super::state::AppState;
 use crate::traffic::map::{
-    compute_map, parse_bbox, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M,
+    parse_bbox, MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M,
 };
 use crate::traffic::predict::PredictParams;
+use crate::traffic::service::encode;
 use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
 
 /// The `/accuracy` routes.
@@ -42,6 +44,7 @@ pub fn routes() -> Router<AppState> {
         BatchItem,
         CacheStats,
         PredictParams,
+        MapFormat,
         crate::traffic::TimeBinInfo
     ))
 )]
@@ -57,31 +60,55 @@ fn service(state: &AppState) -> Result<Arc<AccuracyService>, ApiError> {
     })
 }
 
-/// Query string of `GET /accuracy` (all values as text; parsed with stable error codes).
+/// Query string of `GET /accuracy` (with [`PredictionParams`]). Values are read as text and
+/// parsed with stable error codes.
 #[derive(Debug, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct AccuracyParams {
-    /// Latitude, degrees WGS84.
+    /// Latitude, degrees north (WGS84), in [-90, 90]; must lie in the distribution's coverage.
+    #[param(value_type = f64, required = true, minimum = -90, maximum = 90)]
     pub lat: Option<String>,
-    /// Longitude, degrees WGS84.
+    /// Longitude, degrees east (WGS84), in [-180, 180]; must lie in the distribution's
+    /// coverage.
+    #[param(value_type = f64, required = true, minimum = -180, maximum = 180)]
     pub lon: Option<String>,
-    /// RFC 3339 time with offset, e.g. `2013-04-15T08:30:00-04:00`.
+    /// RFC 3339 time with offset, e.g. `2013-04-15T08:30:00-04:00`; picks the local
+    /// hour-of-week bin. In a URL, write a `+` offset as `%2B` (a bare `+` means a space).
+    #[param(value_type = String, format = DateTime, required = true)]
     pub time: Option<String>,
-    /// Connected vehicles within range (default: from the distribution).
+    /// Connected vehicles within range, 0 to `--accuracy-max-n` (default 20 000); default:
+    /// derived from the distribution as `round(equipped in range / penetration)`.
+    #[param(value_type = Option<u64>, minimum = 0, maximum = 20000)]
     pub n: Option<String>,
-    /// Radio range, m (default 1609.344).
+}
+
+/// The prediction parameters shared by `GET /accuracy` and `/accuracy/map` (query strings).
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct PredictionParams {
+    /// Radio range, metres, in (0, 20 000] (default 1609.344, one mile).
+    #[param(value_type = Option<f64>, exclusive_minimum = 0, maximum = 20000)]
     pub radius_m: Option<String>,
-    /// Non-common error variance, m² (default 0.5).
+    /// Variance σ² of each vehicle's non-common error along its lane normal, m², in [0, 10⁴]
+    /// (default 0.5).
+    #[param(value_type = Option<f64>, minimum = 0, maximum = 10000)]
     pub sigma2_m2: Option<String>,
-    /// Lane half-width, m (default 2).
+    /// Lane half-width w, metres, in (0, 100] (default 2).
+    #[param(value_type = Option<f64>, exclusive_minimum = 0, maximum = 100)]
     pub half_width_m: Option<String>,
-    /// Fleet penetration (default 0.03).
+    /// Share of all vehicles that the distribution's fleet represents, in (0, 1] (default
+    /// 0.03).
+    #[param(value_type = Option<f64>, exclusive_minimum = 0, maximum = 1)]
     pub penetration: Option<String>,
-    /// Draws (default 200).
+    /// Draws K, 1 to `--accuracy-max-k` (default 5 000); default 200 for `/accuracy`, 64 per
+    /// cell for `/accuracy/map`.
+    #[param(value_type = Option<u32>, minimum = 1, maximum = 5000)]
     pub k: Option<String>,
-    /// Unobservable above this RMS, m (default 3).
+    /// A draw whose RMS error is above this, metres, > 0, counts as unobservable (default 3).
+    #[param(value_type = Option<f64>, exclusive_minimum = 0)]
     pub cap_m: Option<String>,
-    /// Seed (default 0).
+    /// Seed of the draws, 0 to 2⁶⁴ − 1 (default 0); equal seeds give equal answers.
+    #[param(value_type = Option<u64>, minimum = 0)]
     pub seed: Option<String>,
 }
 
@@ -97,28 +124,82 @@ fn parse_num<T: std::str::FromStr>(
                 .map(Some)
                 .map_err(|_| TrafficError::InvalidParameter {
                     name,
-                    message: format!("{text:?} is not a valid number"),
+                    message: if text.trim().is_empty() {
+                        "is empty; give a number or leave the parameter out".to_string()
+                    } else {
+                        format!("{text:?} is not a valid number")
+                    },
                 })
         }
     }
 }
 
-/// A required coordinate: missing is `invalid_parameter`, unparseable is `err(NaN)`.
+/// A required coordinate: missing is `invalid_parameter`; empty or unparseable is `code`
+/// (`invalid_latitude`, `invalid_longitude`) with the text that was sent.
 fn required_coordinate(
     name: &'static str,
     value: &Option<String>,
-    err: fn(f64) -> TrafficError,
-) -> Result<f64, TrafficError> {
+    code: &'static str,
+    range: &str,
+) -> Result<f64, ApiError> {
     let text = value.as_ref().ok_or(TrafficError::InvalidParameter {
         name,
         message: "is required".into(),
     })?;
-    text.trim().parse().map_err(|_| err(f64::NAN))
+    text.trim().parse().map_err(|_| {
+        let got = if text.trim().is_empty() {
+            "it is empty".to_string()
+        } else {
+            format!("got {text:?}")
+        };
+        ApiError::bad_request(
+            code,
+            format!("{name} must be a number of degrees in {range}; {got}"),
+        )
+    })
+}
+
+/// The required `time`: missing is `invalid_time`; a space where an offset's sign belongs
+/// (`…08:30:00 02:00`, what an unencoded `+02:00` becomes in a query string) gets a hint to
+/// encode the `+` as `%2B`.
+fn required_time(value: &Option<String>) -> Result<String, TrafficError> {
+    let text = value
+        .clone()
+        .ok_or_else(|| TrafficError::InvalidTime("time is required".into()))?;
+    if let Some((head, offset)) = text.trim_end().rsplit_once(' ') {
+        let b = offset.as_bytes();
+        let looks_like_offset = b.len() == 5
+            && b[2] == b':'
+            && [0, 1, 3, 4].iter().all(|&i| b[i].is_ascii_digit())
+            && head.ends_with(|c: char| c.is_ascii_digit());
+        if looks_like_offset {
+            return Err(TrafficError::InvalidTime(format!(
+                "{text:?} has a space where the offset's sign belongs: in a URL query a `+` \
+                 means a space, so send `+{offset}` as `%2B{offset}`"
+            )));
+        }
+    }
+    Ok(text)
+}
+
+/// [`PredictParams`] from the shared query parameters, with the paper's defaults and
+/// `default_k` draws.
+fn predict_params(p: &PredictionParams, default_k: u32) -> Result<PredictParams, TrafficError> {
+    batch_params(
+        parse_num("radius_m", &p.radius_m)?,
+        parse_num("sigma2_m2", &p.sigma2_m2)?,
+        parse_num("half_width_m", &p.half_width_m)?,
+        parse_num("penetration", &p.penetration)?,
+        parse_num("k", &p.k)?,
+        parse_num("cap_m", &p.cap_m)?,
+        parse_num("seed", &p.seed)?,
+        default_k,
+    )
 }
 
 /// Parameters shared by GET, POST items and the map, with the paper's defaults.
 #[allow(clippy::too_many_arguments)]
-fn params_from(
+fn batch_params(
     radius_m: Option<f64>,
     sigma2_m2: Option<f64>,
     half_width_m: Option<f64>,
@@ -148,23 +229,11 @@ fn params_from(
     })
 }
 
-fn query_from_params(p: &AccuracyParams) -> Result<AccuracyQuery, TrafficError> {
-    let lat = required_coordinate("lat", &p.lat, TrafficError::InvalidLatitude)?;
-    let lon = required_coordinate("lon", &p.lon, TrafficError::InvalidLongitude)?;
-    let time = p
-        .time
-        .clone()
-        .ok_or_else(|| TrafficError::InvalidTime("time is required".into()))?;
-    let params = params_from(
-        parse_num("radius_m", &p.radius_m)?,
-        parse_num("sigma2_m2", &p.sigma2_m2)?,
-        parse_num("half_width_m", &p.half_width_m)?,
-        parse_num("penetration", &p.penetration)?,
-        parse_num("k", &p.k)?,
-        parse_num("cap_m", &p.cap_m)?,
-        parse_num("seed", &p.seed)?,
-        crate::traffic::predict::DEFAULT_K,
-    )?;
+fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<AccuracyQuery, ApiError> {
+    let lat = required_coordinate("lat", &p.lat, "invalid_latitude", "[-90, 90]")?;
+    let lon = required_coordinate("lon", &p.lon, "invalid_longitude", "[-180, 180]")?;
+    let time = required_time(&p.time)?;
+    let params = predict_params(q, crate::traffic::predict::DEFAULT_K)?;
     Ok(AccuracyQuery {
         lat,
         lon,
@@ -178,25 +247,31 @@ fn query_from_params(p: &AccuracyParams) -> Result<AccuracyQuery, TrafficError> 
 #[utoipa::path(
     get,
     path = "/accuracy",
-    params(AccuracyParams),
+    params(AccuracyParams, PredictionParams),
     responses(
         (status = 200, description = "Prediction", body = AccuracyResult),
-        (status = 400, description = "`invalid_latitude`, `invalid_longitude`, `invalid_time`, `invalid_parameter`", body = ErrorBody),
-        (status = 422, description = "`outside_coverage`, `n_too_large`, `k_too_large`", body = ErrorBody),
-        (status = 503, description = "`not_ready` or `overloaded`", body = ErrorBody),
+        (status = 400, description = "`invalid_latitude`, `invalid_longitude`, `invalid_time`, `invalid_parameter`, `unknown_parameter`, `duplicate_parameter`", body = ErrorBody),
+        (status = 422, description = "`outside_coverage`, `n_too_large`, `k_too_large`, `too_expensive`", body = ErrorBody),
+        (status = 503, description = "`not_ready`, `overloaded`, `request_timeout` or `shutting_down`", body = ErrorBody),
     ),
     tag = "accuracy"
 )]
 pub async fn get_accuracy(
     State(state): State<AppState>,
-    Query(params): Query<AccuracyParams>,
+    ApiQuery((params, prediction)): ApiQuery<(AccuracyParams, PredictionParams)>,
 ) -> Result<Response, ApiError> {
     let service = service(&state)?;
-    let query = query_from_params(&params)?;
+    let query = query_from_params(&params, &prediction)?;
     // Cache hits are answered here, without a hop to the blocking pool.
     let answer = match service.cached(&query)? {
         Some(hit) => hit,
-        None => state.pool.run(move || service.predict(&query)).await??,
+        None => {
+            service.admit(&query)?;
+            state
+                .pool
+                .run_cancellable(move |cancel| service.predict(&query, cancel))
+                .await??
+        }
     };
     Ok((
         [(header::CONTENT_TYPE, "application/json")],
@@ -205,20 +280,42 @@ pub async fn get_accuracy(
         .into_response())
 }
 
-/// One query of a batch (the GET parameters as JSON).
+/// One query of a batch (the GET parameters as JSON; units and ranges as there).
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BatchQuery {
+    /// Latitude, degrees north (WGS84).
+    #[schema(minimum = -90, maximum = 90)]
     pub lat: f64,
+    /// Longitude, degrees east (WGS84).
+    #[schema(minimum = -180, maximum = 180)]
     pub lon: f64,
+    /// RFC 3339 time with offset.
+    #[schema(format = DateTime)]
     pub time: String,
+    /// Connected vehicles within range (default: from the distribution).
+    #[schema(minimum = 0, maximum = 20000)]
     pub n: Option<u64>,
+    /// Radio range, metres (default 1609.344).
+    #[schema(exclusive_minimum = 0, maximum = 20000)]
     pub radius_m: Option<f64>,
+    /// Non-common error variance along the lane normal, m² (default 0.5).
+    #[schema(minimum = 0, maximum = 10000)]
     pub sigma2_m2: Option<f64>,
+    /// Lane half-width, metres (default 2).
+    #[schema(exclusive_minimum = 0, maximum = 100)]
     pub half_width_m: Option<f64>,
+    /// Fleet penetration (default 0.03).
+    #[schema(exclusive_minimum = 0, maximum = 1)]
     pub penetration: Option<f64>,
+    /// Draws K (default 200).
+    #[schema(minimum = 1, maximum = 5000)]
     pub k: Option<u64>,
+    /// Unobservable above this RMS, metres (default 3).
+    #[schema(exclusive_minimum = 0)]
     pub cap_m: Option<f64>,
+    /// Seed (default 0).
+    #[schema(value_type = Option<u64>, minimum = 0)]
     pub seed: Option<u64>,
 }
 
@@ -226,7 +323,8 @@ pub struct BatchQuery {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BatchRequest {
-    /// At most 10 000 queries.
+    /// At most `--accuracy-max-batch` queries (default 10 000).
+    #[schema(max_items = 10000)]
     pub queries: Vec<BatchQuery>,
 }
 
@@ -250,7 +348,7 @@ fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
         lon: q.lon,
         time: q.time.clone(),
         n: q.n,
-        params: params_from(
+        params: batch_params(
             q.radius_m,
             q.sigma2_m2,
             q.half_width_m,
@@ -271,9 +369,10 @@ fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
     responses(
         (status = 200, description = "Results in query order", body = BatchResponse),
         (status = 400, description = "`malformed_json`", body = ErrorBody),
+        (status = 413, description = "`payload_too_large`", body = ErrorBody),
         (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
-        (status = 422, description = "`batch_too_large`, or a schema error (`unknown_field`, `missing_field`, `invalid_type`)", body = ErrorBody),
-        (status = 503, description = "`not_ready` or `overloaded`", body = ErrorBody),
+        (status = 422, description = "`batch_too_large`, `too_expensive`, or a schema error (`unknown_field`, `missing_field`, `invalid_type`, `non_finite`)", body = ErrorBody),
+        (status = 503, description = "`not_ready`, `overloaded`, `request_timeout` or `shutting_down`", body = ErrorBody),
     ),
     tag = "accuracy"
 )]
@@ -284,21 +383,14 @@ pub async fn post_accuracy(
     let service = service(&state)?;
     let results = state
         .pool
-        .run(move || -> Result<Vec<BatchItem>, ApiError> {
+        .run_cancellable(move |cancel| -> Result<Vec<BatchItem>, ApiError> {
             // Parsed on the pool: a 10 000-query body is a few megabytes.
             let request: BatchRequest = parse_json(&body)?;
-            let max_batch = service.limits().max_batch;
-            if request.queries.len() > max_batch {
-                return Err(TrafficError::BatchTooLarge {
-                    count: request.queries.len(),
-                    limit: max_batch,
-                }
-                .into());
-            }
-            Ok(request
-                .queries
-                .iter()
-                .map(|q| match batch_query(q).and_then(|q| service.predict(&q)) {
+            let queries = request.queries.iter().map(batch_query).collect();
+            let answers = service.predict_batch(queries, cancel)?;
+            Ok(answers
+                .into_iter()
+                .map(|answer| match answer {
                     Ok(r) => BatchItem::Ok(r.result.clone()),
                     Err(e) => {
                         let api = ApiError::from(e);
@@ -316,60 +408,64 @@ pub async fn post_accuracy(
     Ok(Json(BatchResponse { results }))
 }
 
-/// Query string of `GET /accuracy/map`.
+/// Query string of `GET /accuracy/map` (with [`PredictionParams`]).
 #[derive(Debug, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct MapParams {
-    /// RFC 3339 time with offset; picks the hour-of-week bin.
+    /// RFC 3339 time with offset; picks the hour-of-week bin (`+` written as `%2B`).
+    #[param(value_type = String, format = DateTime, required = true)]
     pub time: Option<String>,
-    /// `minlon,minlat,maxlon,maxlat` (default: the whole coverage).
+    /// `minlon,minlat,maxlon,maxlat`, degrees WGS84 (default: the whole coverage; clipped
+    /// to it).
     pub bbox: Option<String>,
     /// `png` (default) or `geojson`.
+    #[param(value_type = Option<MapFormat>)]
     pub format: Option<String>,
-    /// Map cell side, m (default 400).
+    /// Map cell side, metres, in [50, 10 000] (default 400).
+    #[param(value_type = Option<f64>, minimum = 50, maximum = 10000)]
     pub cell_m: Option<String>,
-    /// Draws per cell (default 64).
-    pub k: Option<String>,
-    /// RMS drawn red in the PNG, m (default 1).
+    /// RMS error drawn red in the PNG, metres, > 0 (default 1).
+    #[param(value_type = Option<f64>, exclusive_minimum = 0)]
     pub scale_m: Option<String>,
-    pub radius_m: Option<String>,
-    pub sigma2_m2: Option<String>,
-    pub half_width_m: Option<String>,
-    pub penetration: Option<String>,
-    pub cap_m: Option<String>,
-    pub seed: Option<String>,
+}
+
+/// Output format of `/accuracy/map`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MapFormat {
+    Png,
+    Geojson,
 }
 
 /// The RMS field over a box (paper Fig. 9): colour scale, black where unobservable.
 #[utoipa::path(
     get,
     path = "/accuracy/map",
-    params(MapParams),
+    params(MapParams, PredictionParams),
     responses(
-        (status = 200, description = "PNG image (`image/png`: the map, north up, and a legend strip under it) or GeoJSON FeatureCollection"),
-        (status = 400, description = "`invalid_time`, `invalid_bbox`, `invalid_parameter`", body = ErrorBody),
-        (status = 422, description = "`bbox_too_large`, `outside_coverage`, `k_too_large`", body = ErrorBody),
-        (status = 503, description = "`not_ready` or `overloaded`", body = ErrorBody),
+        (status = 200, description = "PNG image (`image/png`: the map, north up, and a legend strip under it) or GeoJSON FeatureCollection (`application/geo+json`)",
+         content(("image/png"), ("application/geo+json"))),
+        (status = 400, description = "`invalid_time`, `invalid_bbox`, `invalid_latitude`, `invalid_longitude`, `invalid_format`, `invalid_parameter`, `unknown_parameter`, `duplicate_parameter`", body = ErrorBody),
+        (status = 422, description = "`bbox_too_large`, `outside_coverage`, `k_too_large`, `too_expensive`", body = ErrorBody),
+        (status = 503, description = "`not_ready`, `overloaded`, `request_timeout` or `shutting_down`", body = ErrorBody),
     ),
     tag = "accuracy"
 )]
 pub async fn get_map(
     State(state): State<AppState>,
-    Query(p): Query<MapParams>,
+    ApiQuery((p, prediction)): ApiQuery<(MapParams, PredictionParams)>,
 ) -> Result<Response, ApiError> {
     let service = service(&state)?;
-    let time = p
-        .time
-        .clone()
-        .ok_or_else(|| TrafficError::InvalidTime("time is required".into()))?;
-    let time_bin = service.time_bin(&time)?;
-    let bbox = match &p.bbox {
-        Some(text) => parse_bbox(text)?,
-        None => service.distribution().metadata.coverage,
+    let query = MapQuery {
+        time: required_time(&p.time)?,
+        bbox: p.bbox.as_deref().map(parse_bbox).transpose()?,
+        cell_m: parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M),
+        scale_m: parse_num("scale_m", &p.scale_m)?.unwrap_or(DEFAULT_SCALE_M),
+        params: predict_params(&prediction, DEFAULT_MAP_K)?,
     };
-    let geojson = match p.format.as_deref().unwrap_or("png") {
-        "png" => false,
-        "geojson" => true,
+    let format = match p.format.as_deref().unwrap_or("png") {
+        "png" => MapFormat::Png,
+        "geojson" => MapFormat::Geojson,
         other => {
             return Err(ApiError::bad_request(
                 "invalid_format",
@@ -377,55 +473,30 @@ pub async fn get_map(
             ))
         }
     };
-    let cell_m = parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M);
-    let scale_m = parse_num("scale_m", &p.scale_m)?.unwrap_or(DEFAULT_SCALE_M);
-    let params = params_from(
-        parse_num("radius_m", &p.radius_m)?,
-        parse_num("sigma2_m2", &p.sigma2_m2)?,
-        parse_num("half_width_m", &p.half_width_m)?,
-        parse_num("penetration", &p.penetration)?,
-        parse_num("k", &p.k)?,
-        parse_num("cap_m", &p.cap_m)?,
-        parse_num("seed", &p.seed)?,
-        DEFAULT_MAP_K,
-    )?;
-    params.validate(service.limits())?;
-    let body = state
+    let (bytes, distribution) = state
         .pool
-        .run(move || -> Result<Response, TrafficError> {
-            let table = &service.distribution().hour_of_week[usize::from(time_bin.hour_of_week)];
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let map = compute_map(
-                &service,
-                table,
-                Some(time_bin),
-                &bbox,
-                cell_m,
-                &params,
-                threads,
-            )?
-            .with_scale(scale_m)?;
-            let name = axum::http::HeaderValue::from_str(&map.distribution)
-                .unwrap_or(axum::http::HeaderValue::from_static("unnamed"));
-            let headers = [(header::HeaderName::from_static("x-distribution"), name)];
-            Ok(if geojson {
-                (
-                    headers,
-                    [(header::CONTENT_TYPE, "application/geo+json")],
-                    Json(map.to_geojson()),
-                )
-                    .into_response()
-            } else {
-                (
-                    headers,
-                    [(header::CONTENT_TYPE, "image/png")],
-                    map.to_png()?,
-                )
-                    .into_response()
-            })
+        .run_cancellable(move |cancel| -> Result<(Vec<u8>, String), TrafficError> {
+            let map = service.map(&query, cancel)?;
+            let bytes = match format {
+                MapFormat::Png => map.to_png()?,
+                MapFormat::Geojson => encode(&map.to_geojson())?,
+            };
+            Ok((bytes, map.distribution))
         })
         .await??;
-    Ok(body)
+    let content_type = match format {
+        MapFormat::Png => "image/png",
+        MapFormat::Geojson => "application/geo+json",
+    };
+    let name = HeaderValue::from_str(&distribution).unwrap_or(HeaderValue::from_static("unnamed"));
+    Ok((
+        [
+            (header::HeaderName::from_static("x-distribution"), name),
+            (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 /// Result-cache counters.

@@ -63,14 +63,44 @@ impl ApiError {
             )
         }
     }
-    /// 500: a bug or a panic inside a computation. The service stays up.
-    pub fn internal(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
+    /// 503 `shutting_down` with `Retry-After`: the server is stopping (the request was cut
+    /// at the end of the shutdown grace period, or arrived after it).
+    pub fn shutting_down() -> Self {
+        Self {
+            retry_after_s: Some(1),
+            ..Self::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "shutting_down",
+                "the server is shutting down; retry on another instance",
+            )
+        }
+    }
+    /// 500: a bug or a panic inside a computation. The service stays up. `detail` goes to
+    /// the log (ERROR, inside the request's span with its request id), never to the client,
+    /// which gets [`INTERNAL_MESSAGE`].
+    pub fn internal(detail: impl Into<String>) -> Self {
+        let detail = detail.into();
+        tracing::error!(detail = %detail, "internal error");
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            INTERNAL_MESSAGE,
+        )
     }
 }
 
+/// The message of every 500 response; the details are logged.
+pub const INTERNAL_MESSAGE: &str =
+    "internal error; the details are in the server log under this request's x-request-id";
+
+/// The `code` of an error response, as a response extension (read by the middleware that
+/// keeps the counters).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ErrorCode(pub &'static str);
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let code = self.code;
         let body = ErrorBody {
             error: ErrorDetail {
                 code: self.code.to_string(),
@@ -78,6 +108,7 @@ impl IntoResponse for ApiError {
             },
         };
         let mut response = (self.status, axum::Json(body)).into_response();
+        response.extensions_mut().insert(ErrorCode(code));
         if let Some(seconds) = self.retry_after_s {
             if let Ok(value) = HeaderValue::from_str(&seconds.to_string()) {
                 response.headers_mut().insert(header::RETRY_AFTER, value);
@@ -101,7 +132,27 @@ impl From<crate::geodesy::GeodesyError> for ApiError {
 
 impl From<crate::theory::TheoryError> for ApiError {
     fn from(err: crate::theory::TheoryError) -> Self {
-        ApiError::unprocessable(err.code(), err.to_string())
+        use crate::theory::TheoryError as T;
+        let status = match &err {
+            T::InvalidN { .. }
+            | T::TooManySamples { .. }
+            | T::InvalidSigma { .. }
+            | T::InvalidHalfWidth { .. }
+            | T::InvalidRoads(_)
+            | T::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            T::Cancelled => StatusCode::SERVICE_UNAVAILABLE,
+        };
+        ApiError::new(status, err.code(), err.to_string())
+    }
+}
+
+impl From<crate::cancel::Cancelled> for ApiError {
+    fn from(err: crate::cancel::Cancelled) -> Self {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "request_timeout",
+            err.to_string(),
+        )
     }
 }
 
@@ -118,8 +169,19 @@ impl From<crate::traffic::TrafficError> for ApiError {
             | T::NTooLarge { .. }
             | T::KTooLarge { .. }
             | T::BboxTooLarge { .. }
-            | T::BatchTooLarge { .. } => StatusCode::UNPROCESSABLE_ENTITY,
-            _ => StatusCode::INTERNAL_SERVER_ERROR,
+            | T::BatchTooLarge { .. }
+            | T::TooExpensive { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            // The token is cancelled when the request timed out or the client left, so this
+            // answer is rarely read; at shutdown the pool answers `shutting_down` instead.
+            T::Cancelled => StatusCode::SERVICE_UNAVAILABLE,
+            // A bad distribution file or a failed serialisation is the server's fault.
+            T::Io { .. }
+            | T::BadMagic
+            | T::UnsupportedVersion { .. }
+            | T::Truncated { .. }
+            | T::ChecksumMismatch { .. }
+            | T::Malformed(_)
+            | T::Serialise(_) => return ApiError::internal(err.to_string()),
         };
         ApiError::new(status, err.code(), err.to_string())
     }

@@ -18,6 +18,7 @@ use utoipa::ToSchema;
 use super::error::{ApiError, ErrorBody};
 use super::json::{parse_json, JsonBytes};
 use super::state::{AppState, Limits};
+use crate::cancel::CancelToken;
 use crate::estimator::particle::{estimate_particle, ParticleParams};
 use crate::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
 use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
@@ -326,7 +327,7 @@ impl StageTimings {
         (status = 413, description = "`payload_too_large`", body = ErrorBody),
         (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
         (status = 422, description = "Invalid values: `unknown_field`, `missing_field`, `invalid_type`, `non_finite`, `out_of_range`, `no_vehicles`, `too_many_vehicles`, `zero_normal`, `invalid_half_width`, `invalid_sigma`, `unknown_method`, `unknown_frame`, `missing_origin`, `field_not_applicable`, `invalid_latitude`, `invalid_longitude`, `invalid_height`, `too_far_from_origin`, `invalid_prior`, `invalid_outlier_probability`, `invalid_particle_settings`", body = ErrorBody),
-        (status = 503, description = "`overloaded` (with Retry-After) or `request_timeout`", body = ErrorBody),
+        (status = 503, description = "`overloaded` (with Retry-After), `request_timeout` or `shutting_down`", body = ErrorBody),
     )
 )]
 pub async fn estimate(
@@ -336,7 +337,7 @@ pub async fn estimate(
     let limits = state.limits.clone();
     let (bytes, timings) = state
         .pool
-        .run(move || estimate_json(&body, &limits))
+        .run_cancellable(move |cancel| estimate_json_with(&body, &limits, cancel))
         .await??;
     tracing::debug!(
         parse_ms = timings.parse_ms,
@@ -361,13 +362,26 @@ pub async fn estimate(
 
 /// The whole request on bytes: parse, validate, estimate, serialise. Runs on the pool.
 pub fn estimate_json(body: &[u8], limits: &Limits) -> Result<(Vec<u8>, StageTimings), ApiError> {
+    estimate_json_with(body, limits, &CancelToken::never())
+}
+
+/// [`estimate_json`], checking `cancel` between the stages (each stage is bounded by the
+/// body and vehicle limits).
+pub fn estimate_json_with(
+    body: &[u8],
+    limits: &Limits,
+    cancel: &CancelToken,
+) -> Result<(Vec<u8>, StageTimings), ApiError> {
     let mut timings = StageTimings::default();
     let t0 = Instant::now();
     let request: EstimateRequest = parse_json(body)?;
+    cancel.check()?;
     let t1 = Instant::now();
     let validated = ValidatedRequest::new(request, limits)?;
+    cancel.check()?;
     let t2 = Instant::now();
     let response = validated.estimate()?;
+    cancel.check()?;
     let t3 = Instant::now();
     let bytes = serde_json::to_vec(&response)
         .map_err(|err| ApiError::internal(format!("could not serialise the response: {err}")))?;

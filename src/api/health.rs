@@ -9,12 +9,14 @@ use utoipa::ToSchema;
 
 use super::error::{ApiError, ErrorBody};
 use super::state::AppState;
+use super::stats::CounterSnapshot;
 
 /// The routes of this module.
 pub fn routes() -> Router<AppState> {
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
+        .route("/stats", get(stats))
 }
 
 /// Body of `/healthz`.
@@ -40,22 +42,90 @@ pub async fn healthz() -> Json<Health> {
     Json(Health { status: "ok" })
 }
 
-/// Readiness: 200 once the traffic distribution is loaded, 503 `not_ready` before.
+/// Readiness: 200 when new work can be served. 503 with `not_ready` when no traffic
+/// distribution is loaded, `shutting_down` once a shutdown signal arrived, and `saturated`
+/// when every pool thread has run one job for longer than the stuck threshold
+/// (`--stuck-job-ms`, default request timeout + 5 s): new work could only queue behind work
+/// that does not stop.
 #[utoipa::path(get, path = "/readyz", tag = "ops",
     responses(
         (status = 200, description = "Ready to serve every endpoint", body = Readiness),
-        (status = 503, description = "`not_ready`: the traffic distribution is not loaded", body = ErrorBody),
+        (status = 503, description = "`not_ready` (no traffic distribution), `shutting_down` (draining after SIGTERM), `saturated` (every pool thread is held by stuck work)", body = ErrorBody),
     ))]
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<Readiness>, ApiError> {
+    let unavailable =
+        |code, message: String| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, code, message);
     if state.traffic.is_none() {
-        return Err(ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
+        return Err(unavailable(
             "not_ready",
-            "the traffic distribution is not loaded yet",
+            "the traffic distribution is not loaded yet".into(),
+        ));
+    }
+    if state.shutdown.is_draining() {
+        return Err(ApiError::shutting_down());
+    }
+    let pool = state.pool.snapshot(state.stuck_after);
+    if pool.stuck >= pool.threads {
+        return Err(unavailable(
+            "saturated",
+            format!(
+                "all {} pool threads have run one job for over {} ms (stuck work); \
+                 {} more jobs are queued",
+                pool.threads,
+                state.stuck_after.as_millis(),
+                pool.queued
+            ),
         ));
     }
     Ok(Json(Readiness {
         status: "ready",
-        pool_available: state.pool.available(),
+        pool_available: pool.available,
     }))
+}
+
+/// Body of `/stats`.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Stats {
+    pub pool: PoolStats,
+    /// Counters since start-up.
+    pub counters: CounterSnapshot,
+}
+
+/// The compute pool right now.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct PoolStats {
+    /// Jobs admitted at once at most (threads plus queue).
+    pub capacity: usize,
+    /// Blocking threads.
+    pub threads: usize,
+    /// Jobs that may still be admitted.
+    pub available: usize,
+    /// Jobs running on a thread.
+    pub running: usize,
+    /// Jobs admitted and waiting for a thread.
+    pub queued: usize,
+    /// Running jobs older than the stuck threshold.
+    pub stuck: usize,
+    /// The stuck threshold, milliseconds.
+    pub stuck_after_ms: u64,
+}
+
+/// Pool occupancy and the service's counters (shed, timed-out, refused and cut requests,
+/// connections). The same numbers a metrics exporter would publish.
+#[utoipa::path(get, path = "/stats", tag = "ops",
+    responses((status = 200, description = "Pool occupancy and counters", body = Stats)))]
+pub async fn stats(State(state): State<AppState>) -> Json<Stats> {
+    let pool = state.pool.snapshot(state.stuck_after);
+    Json(Stats {
+        pool: PoolStats {
+            capacity: pool.capacity,
+            threads: pool.threads,
+            available: pool.available,
+            running: pool.running,
+            queued: pool.queued,
+            stuck: pool.stuck,
+            stuck_after_ms: u64::try_from(state.stuck_after.as_millis()).unwrap_or(u64::MAX),
+        },
+        counters: state.counters.snapshot(),
+    })
 }

@@ -14,13 +14,20 @@ pub mod health;
 pub mod json;
 pub mod openapi;
 pub mod pool;
+pub mod query;
+pub mod server;
 pub mod state;
+pub mod stats;
 pub mod theory;
 
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::task::{Context, Poll};
 use std::time::Duration;
 
-use axum::body::Body;
-use axum::extract::{DefaultBodyLimit, Request};
+use axum::body::{Body, Bytes, HttpBody};
+use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -28,8 +35,9 @@ use axum::Router;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
-use error::ApiError;
+use error::{ApiError, ErrorCode};
 use state::AppState;
+use stats::bump;
 
 /// Largest non-JSON error body read by the fallback converter, bytes.
 const MAX_FOREIGN_ERROR_BODY: usize = 64 * 1024;
@@ -38,7 +46,6 @@ const MAX_FOREIGN_ERROR_BODY: usize = 64 * 1024;
 /// line each, where `routes() -> Router<AppState>`.
 pub fn router(state: AppState) -> Router {
     let limits = state.limits.clone();
-    let timeout = Duration::from_millis(limits.request_timeout_ms.max(1));
     Router::new()
         .merge(health::routes())
         .merge(estimate::routes())
@@ -49,9 +56,11 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limits.max_body_bytes))
         .layer(middleware::from_fn(json_error_bodies))
-        .layer(middleware::from_fn(move |req: Request, next: Next| {
-            request_timeout(timeout, req, next)
-        }))
+        .layer(middleware::from_fn_with_state(state.clone(), deadline))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            connection_hygiene,
+        ))
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(
             TraceLayer::new_for_http()
@@ -72,7 +81,11 @@ pub fn router(state: AppState) -> Router {
                     DefaultOnResponse::new()
                         .level(tracing::Level::INFO)
                         .latency_unit(tower_http::LatencyUnit::Micros),
-                ),
+                )
+                // No ERROR line per 5xx: under overload that is one line per shed request.
+                // Shed and timed-out requests are counted and logged at a limited rate
+                // (`stats`); 500s are logged where they arise (`ApiError::internal`).
+                .on_failure(()),
         )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
         .with_state(state)
@@ -94,21 +107,85 @@ async fn method_not_allowed(req: Request) -> ApiError {
     )
 }
 
-/// Fails the request with 503 `request_timeout` when it takes longer than `timeout`. Work
-/// already on the compute pool runs to completion (and keeps its admission permit until then).
-async fn request_timeout(timeout: Duration, req: Request, next: Next) -> Response {
-    match tokio::time::timeout(timeout, next.run(req)).await {
-        Ok(response) => response,
-        Err(_) => ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "request_timeout",
-            format!(
-                "the request took longer than {} ms (serve --request-timeout-ms)",
-                timeout.as_millis()
-            ),
-        )
-        .into_response(),
+/// Answers 503 `request_timeout` when the request takes longer than `--request-timeout-ms`,
+/// and 503 `shutting_down` when the shutdown grace period ends first. Either way the inner
+/// future is dropped, which cancels its pool work (see [`pool::ComputePool::run_cancellable`]).
+async fn deadline(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let timeout = Duration::from_millis(state.limits.request_timeout_ms.max(1));
+    tokio::select! {
+        response = next.run(req) => response,
+        _ = tokio::time::sleep(timeout) => {
+            state.counters.timed_out.note();
+            ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "request_timeout",
+                format!(
+                    "the request took longer than {} ms (serve --request-timeout-ms); its work was cancelled",
+                    timeout.as_millis()
+                ),
+            )
+            .into_response()
+        }
+        _ = state.shutdown.wait_for_cut() => {
+            bump(&state.counters.cut_at_shutdown);
+            let mut response = ApiError::shutting_down().into_response();
+            response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+            response
+        }
     }
+}
+
+/// A request body that records when it has been read to the end.
+struct TrackedBody {
+    inner: Body,
+    finished: Arc<AtomicBool>,
+}
+
+impl HttpBody for TrackedBody {
+    type Data = Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<http_body::Frame<Bytes>, axum::Error>>> {
+        let polled = Pin::new(&mut self.inner).poll_frame(cx);
+        if let Poll::Ready(None) = polled {
+            self.finished.store(true, Ordering::Relaxed);
+        }
+        polled
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        self.inner.size_hint()
+    }
+}
+
+/// Adds `Connection: close` to a response sent before the request body was read to the end
+/// (an early 413 or 415, a timeout during upload): the server closes such a connection
+/// rather than drain an unbounded body, and the header tells the client so. Also counts the
+/// responses whose code the counters track (`too_expensive`).
+async fn connection_hygiene(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let (parts, body) = req.into_parts();
+    let finished = Arc::new(AtomicBool::new(body.is_end_stream()));
+    let tracked = Body::new(TrackedBody {
+        inner: body,
+        finished: Arc::clone(&finished),
+    });
+    let mut response = next.run(Request::from_parts(parts, tracked)).await;
+    if !finished.load(Ordering::Relaxed) {
+        response
+            .headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    if let Some(ErrorCode("too_expensive")) = response.extensions().get::<ErrorCode>() {
+        bump(&state.counters.too_expensive);
+    }
+    response
 }
 
 /// Rewrites any 4xx/5xx response that is not already JSON (e.g. a rejection of a plain
@@ -136,6 +213,7 @@ async fn json_error_bodies(req: Request, next: Next) -> Response {
             .unwrap_or("request failed")
             .to_string(),
     };
+
     let code = match status {
         StatusCode::BAD_REQUEST => "bad_request",
         StatusCode::NOT_FOUND => "not_found",
@@ -148,7 +226,13 @@ async fn json_error_bodies(req: Request, next: Next) -> Response {
         s if s.is_server_error() => "internal",
         _ => "client_error",
     };
-    let mut rewritten = ApiError::new(status, code, text).into_response();
+    let error = if status == StatusCode::INTERNAL_SERVER_ERROR {
+        // Logged, and answered with the generic message.
+        ApiError::internal(text)
+    } else {
+        ApiError::new(status, code, text)
+    };
+    let mut rewritten = error.into_response();
     // Keep headers such as Retry-After or Allow; the body and its type are new.
     for (name, value) in parts.headers.iter() {
         if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {

@@ -23,11 +23,11 @@ use super::{estimate, health};
                        east/north frame unless a request says `\"frame\": \"wgs84\"`. Every \
                        error is `{\"error\": {\"code\", \"message\"}}`."
     ),
-    paths(estimate::estimate, health::healthz, health::readyz),
+    paths(estimate::estimate, health::healthz, health::readyz, health::stats),
     components(schemas(ErrorBody, ErrorDetail)),
     tags(
         (name = "cmm", description = "Common-error estimation"),
-        (name = "ops", description = "Probes"),
+        (name = "ops", description = "Probes and counters"),
     )
 )]
 pub struct ApiDoc;

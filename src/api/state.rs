@@ -1,8 +1,13 @@
 //! Shared state of the HTTP service.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::sync::watch;
 
 use super::pool::ComputePool;
+use super::stats::Counters;
 
 /// Request limits. Each is configurable by flag or environment variable (see `serve --help`).
 #[derive(Debug, Clone)]
@@ -25,6 +30,49 @@ impl Default for Limits {
     }
 }
 
+/// The shutdown sequence as the router sees it: *draining* from the signal (readiness says
+/// 503 `shutting_down`, so load balancers stop sending), then *cut* at the end of the grace
+/// period (every request still in flight is answered 503 `shutting_down` and its pool work
+/// is cancelled).
+#[derive(Debug, Clone)]
+pub struct Shutdown {
+    draining: Arc<AtomicBool>,
+    cut: watch::Sender<bool>,
+}
+
+impl Default for Shutdown {
+    fn default() -> Self {
+        Self {
+            draining: Arc::new(AtomicBool::new(false)),
+            cut: watch::Sender::new(false),
+        }
+    }
+}
+
+impl Shutdown {
+    /// The signal arrived: stop reporting ready.
+    pub fn start_draining(&self) {
+        self.draining.store(true, Ordering::Relaxed);
+    }
+
+    pub fn is_draining(&self) -> bool {
+        self.draining.load(Ordering::Relaxed)
+    }
+
+    /// The grace period is over: cut every request in flight.
+    pub fn cut(&self) {
+        self.start_draining();
+        self.cut.send_replace(true);
+    }
+
+    /// Resolves once [`Shutdown::cut`] was called (at once if it already was).
+    pub async fn wait_for_cut(&self) {
+        let mut receiver = self.cut.subscribe();
+        // An error means the sender is gone, which cannot happen while `self` lives.
+        let _ = receiver.wait_for(|cut| *cut).await;
+    }
+}
+
 /// Everything a handler may need; cheap to clone.
 #[derive(Clone)]
 pub struct AppState {
@@ -33,6 +81,11 @@ pub struct AppState {
     /// The loaded traffic distribution and its accuracy predictor; `None` until loaded
     /// (`/readyz` answers 503 meanwhile).
     pub traffic: Option<Arc<crate::traffic::AccuracyService>>,
+    /// Operational counters (`/stats`).
+    pub counters: Arc<Counters>,
+    pub shutdown: Shutdown,
+    /// A running pool job older than this counts as stuck (`/readyz`).
+    pub stuck_after: Duration,
 }
 
 impl AppState {
@@ -43,13 +96,38 @@ impl AppState {
         pool_capacity: usize,
         traffic: Option<Arc<crate::traffic::AccuracyService>>,
     ) -> Self {
+        Self::with_pool(
+            limits,
+            ComputePool::new(pool_capacity, DEFAULT_RETRY_AFTER_S),
+            traffic,
+        )
+    }
+
+    /// State around a configured pool (its counters are replaced by the state's).
+    pub fn with_pool(
+        limits: Limits,
+        pool: ComputePool,
+        traffic: Option<Arc<crate::traffic::AccuracyService>>,
+    ) -> Self {
+        let counters = Arc::new(Counters::default());
+        let stuck_after = default_stuck_after(limits.request_timeout_ms);
         Self {
             limits: Arc::new(limits),
-            pool: ComputePool::new(pool_capacity, DEFAULT_RETRY_AFTER_S),
+            pool: pool.with_counters(Arc::clone(&counters)),
             traffic,
+            counters,
+            shutdown: Shutdown::default(),
+            stuck_after,
         }
     }
 }
 
 /// `Retry-After` sent with 503 `overloaded`, seconds.
 pub const DEFAULT_RETRY_AFTER_S: u64 = 1;
+
+/// Default stuck threshold: the request timeout plus 5 s. Cancelled work stops within one
+/// unit of work (milliseconds) after its request times out, so a job still running 5 s after
+/// the longest a request may take is work that does not check its token.
+pub fn default_stuck_after(request_timeout_ms: u64) -> Duration {
+    Duration::from_millis(request_timeout_ms.saturating_add(5_000))
+}

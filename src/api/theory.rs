@@ -12,7 +12,7 @@ use super::error::{ApiError, ErrorBody};
 use super::json::ApiJson;
 use super::state::AppState;
 use crate::theory::simulate::{default_threads, SimulationLimits};
-use crate::theory::{expected_error, ExpectedError, ExpectedErrorRequest, RoadModel, Summary};
+use crate::theory::{expected_error_with, ExpectedError, ExpectedErrorRequest, RoadModel, Summary};
 
 /// Default `samples` when the request omits it.
 pub const DEFAULT_SAMPLES: usize = 4000;
@@ -167,7 +167,7 @@ fn to_request(input: ExpectedErrorInput) -> Result<ExpectedErrorRequest, ApiErro
         (status = 400, description = "Malformed JSON (`malformed_json`)", body = ErrorBody),
         (status = 415, description = "Not JSON (`unsupported_media_type`)", body = ErrorBody),
         (status = 422, description = "Invalid values (`invalid_n`, `too_many_samples`, `invalid_sigma`, `invalid_half_width`, `invalid_roads`) or schema errors (`unknown_field`, `missing_field`, `invalid_type`, `invalid_request`)", body = ErrorBody),
-        (status = 503, description = "Compute pool saturated (`overloaded`)", body = ErrorBody),
+        (status = 503, description = "`overloaded` (compute pool saturated, with Retry-After), `request_timeout` (work cancelled) or `shutting_down`", body = ErrorBody),
     )
 )]
 pub async fn expected_error_handler(
@@ -180,7 +180,7 @@ pub async fn expected_error_handler(
     let threads = default_threads().min(MAX_THREADS_PER_REQUEST);
     let result = state
         .pool
-        .run(move || expected_error(&request, &limits, threads))
+        .run_cancellable(move |cancel| expected_error_with(&request, &limits, threads, cancel))
         .await??;
     Ok(Json(result.into()))
 }

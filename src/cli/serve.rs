@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use super::CliError;
 use crate::api::pool::ComputePool;
+use crate::api::server::{effective_max_connections, open_files_limit, ServerConfig};
 use crate::api::state::{AppState, Limits, DEFAULT_RETRY_AFTER_S};
+use crate::traffic::cost::DEFAULT_MAX_COST;
 use crate::traffic::predict::PredictLimits;
 use crate::traffic::service::DEFAULT_CACHE_CAPACITY;
 use crate::traffic::AccuracyService;
@@ -50,9 +52,28 @@ pub struct ServeArgs {
     /// Async worker threads (I/O and routing) [default: number of CPUs].
     #[arg(long, env = "CMM_WORKER_THREADS")]
     pub worker_threads: Option<usize>,
-    /// On SIGINT/SIGTERM, time allowed for requests in flight to finish, milliseconds.
+    /// On SIGINT/SIGTERM, time allowed for requests in flight to finish, milliseconds; then
+    /// they are answered 503 shutting_down, their work is cancelled and the process exits
+    /// (within about 1 s more).
     #[arg(long, env = "CMM_SHUTDOWN_GRACE_MS", default_value_t = 10_000)]
     pub shutdown_grace_ms: u64,
+    /// A connection must deliver a complete request head within this time (of its accept,
+    /// or of the first byte of a later request), milliseconds; else it is closed.
+    #[arg(long, env = "CMM_HEADER_READ_TIMEOUT_MS", default_value_t = ServerConfig::default().header_read_timeout.as_millis() as u64)]
+    pub header_read_timeout_ms: u64,
+    /// A kept-alive connection with no request in flight and nothing written for this long
+    /// is closed, milliseconds.
+    #[arg(long, env = "CMM_IDLE_TIMEOUT_MS", default_value_t = ServerConfig::default().idle_timeout.as_millis() as u64)]
+    pub idle_timeout_ms: u64,
+    /// Most open connections (lowered to the open-file limit minus 256). At the cap the
+    /// oldest connection without a request in flight is closed to make room, or the new one
+    /// gets 503 too_many_connections.
+    #[arg(long, env = "CMM_MAX_CONNECTIONS", default_value_t = ServerConfig::default().max_connections)]
+    pub max_connections: usize,
+    /// A pool job running longer than this counts as stuck; /readyz answers 503 saturated
+    /// when every pool thread runs one, milliseconds [default: request timeout + 5000].
+    #[arg(long, env = "CMM_STUCK_JOB_MS")]
+    pub stuck_job_ms: Option<u64>,
     /// Largest N of an `/accuracy` query (given as `n`, or derived and then capped).
     #[arg(long, env = "CMM_ACCURACY_MAX_N", default_value_t = PredictLimits::default().max_n)]
     pub accuracy_max_n: u64,
@@ -65,6 +86,10 @@ pub struct ServeArgs {
     /// Most cells in one `/accuracy/map`.
     #[arg(long, env = "CMM_ACCURACY_MAX_MAP_CELLS", default_value_t = PredictLimits::default().max_map_cells)]
     pub accuracy_max_map_cells: u64,
+    /// Admission budget of one `/accuracy` request (query, batch or map), vehicle-draws:
+    /// predictions × K × N (N bounded from the distribution); above it 422 too_expensive.
+    #[arg(long, env = "CMM_ACCURACY_MAX_COST", default_value_t = DEFAULT_MAX_COST)]
+    pub accuracy_max_cost: u64,
     /// Entries of the `/accuracy` result cache (when full, the least recently used eighth is
     /// evicted).
     #[arg(long, env = "CMM_ACCURACY_CACHE_ENTRIES", default_value_t = DEFAULT_CACHE_CAPACITY)]
@@ -118,18 +143,39 @@ pub fn build_state(args: &ServeArgs) -> Result<AppState, CliError> {
         max_k: args.accuracy_max_k,
         max_batch: args.accuracy_max_batch,
         max_map_cells: args.accuracy_max_map_cells,
+        max_cost: args.accuracy_max_cost,
     })
     .with_cache_capacity(args.accuracy_cache_entries.max(1));
-    Ok(AppState {
-        limits: Arc::new(Limits {
+    let pool = ComputePool::new(pool_threads + args.pool_queue, args.retry_after_s)
+        .with_threads(pool_threads);
+    let mut state = AppState::with_pool(
+        Limits {
             max_vehicles: args.max_vehicles,
             max_body_bytes: args.max_body_bytes,
             request_timeout_ms: args.request_timeout_ms,
-        }),
-        pool: ComputePool::new(pool_threads + args.pool_queue, args.retry_after_s),
-        traffic: Some(Arc::new(traffic)),
-    })
+        },
+        pool,
+        Some(Arc::new(traffic)),
+    );
+    if let Some(ms) = args.stuck_job_ms {
+        state.stuck_after = Duration::from_millis(ms);
+    }
+    Ok(state)
 }
+
+/// The connection limits and timeouts from the arguments.
+pub fn server_config(args: &ServeArgs) -> ServerConfig {
+    ServerConfig {
+        header_read_timeout: Duration::from_millis(args.header_read_timeout_ms.max(1)),
+        idle_timeout: Duration::from_millis(args.idle_timeout_ms.max(1)),
+        max_connections: effective_max_connections(args.max_connections, open_files_limit()),
+        shutdown_grace: Duration::from_millis(args.shutdown_grace_ms),
+    }
+}
+
+/// How long the runtime waits for blocking threads at exit. Cancelled work stops within
+/// milliseconds; work that never checks its token must not keep the process alive.
+const RUNTIME_SHUTDOWN_TIMEOUT: Duration = Duration::from_millis(300);
 
 /// Runs `cmm-accuracy serve` until SIGINT or SIGTERM.
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
@@ -143,16 +189,29 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
         runtime.worker_threads(workers.max(1));
     }
     let runtime = runtime.build()?;
-    runtime.block_on(serve(args))
+    let result = runtime.block_on(serve(args));
+    runtime.shutdown_timeout(RUNTIME_SHUTDOWN_TIMEOUT);
+    if result.is_ok() {
+        tracing::info!("stopped");
+    }
+    result
 }
 
 async fn serve(args: ServeArgs) -> Result<(), CliError> {
     let state = build_state(&args)?;
-    let app = crate::api::router(state);
+    let config = server_config(&args);
+    let app = crate::api::router(state.clone());
     let listener = tokio::net::TcpListener::bind(args.addr)
         .await
         .map_err(|err| CliError::Failed(format!("cannot listen on {}: {err}", args.addr)))?;
     let local = listener.local_addr()?;
+    if config.max_connections < args.max_connections {
+        tracing::warn!(
+            requested = args.max_connections,
+            effective = config.max_connections,
+            "--max-connections lowered to fit the open-file limit"
+        );
+    }
     tracing::info!(
         addr = %local,
         max_vehicles = args.max_vehicles,
@@ -160,24 +219,13 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         request_timeout_ms = args.request_timeout_ms,
         pool_threads = args.pool_threads.unwrap_or_else(default_threads),
         pool_queue = args.pool_queue,
+        max_connections = config.max_connections,
+        header_read_timeout_ms = args.header_read_timeout_ms,
+        idle_timeout_ms = args.idle_timeout_ms,
+        accuracy_max_cost = args.accuracy_max_cost,
         "listening"
     );
-    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
-    let server = axum::serve(listener, app).with_graceful_shutdown(async move {
-        shutdown_signal().await;
-        tracing::info!("shutdown signal received; draining requests in flight");
-        let _ = stop_tx.send(true);
-    });
-    let grace = Duration::from_millis(args.shutdown_grace_ms);
-    let deadline = async move {
-        let _ = stop_rx.wait_for(|stopped| *stopped).await;
-        tokio::time::sleep(grace).await;
-    };
-    tokio::select! {
-        result = std::future::IntoFuture::into_future(server) => result?,
-        _ = deadline => tracing::warn!(grace_ms = args.shutdown_grace_ms, "grace period over; exiting with requests in flight"),
-    }
-    tracing::info!("stopped");
+    crate::api::server::serve(listener, app, state, config, shutdown_signal()).await?;
     Ok(())
 }
 

@@ -28,7 +28,8 @@ pub mod simulate;
 
 pub use roads::RoadModel;
 pub use simulate::{
-    expected_error, ExpectedError, ExpectedErrorRequest, SimulationLimits, Summary,
+    expected_error, expected_error_with, ExpectedError, ExpectedErrorRequest, SimulationLimits,
+    Summary,
 };
 
 /// Errors of the theory layer. Each variant has a stable [`TheoryError::code`].
@@ -50,6 +51,15 @@ pub enum TheoryError {
     InvalidRoads(String),
     #[error("{0}")]
     Invalid(String),
+    /// The computation's token was cancelled (time limit, client gone or shutdown).
+    #[error("the computation was cancelled before it finished")]
+    Cancelled,
+}
+
+impl From<crate::cancel::Cancelled> for TheoryError {
+    fn from(_: crate::cancel::Cancelled) -> Self {
+        TheoryError::Cancelled
+    }
 }
 
 impl TheoryError {
@@ -62,6 +72,7 @@ impl TheoryError {
             TheoryError::InvalidHalfWidth { .. } => "invalid_half_width",
             TheoryError::InvalidRoads(_) => "invalid_roads",
             TheoryError::Invalid(_) => "invalid_request",
+            TheoryError::Cancelled => "request_timeout",
         }
     }
 }

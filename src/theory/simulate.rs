@@ -30,6 +30,7 @@ use rand_distr::{Distribution, StandardNormal};
 use super::exact::{corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error};
 use super::mc_integration::mc_centroid;
 use super::{paper, sample_seed, RoadModel, TheoryError};
+use crate::cancel::{CancelToken, Cancelled};
 use crate::estimator::{estimate_centroid, linearized_error, Status, Vehicle};
 
 /// Default largest number of samples per request.
@@ -266,25 +267,46 @@ pub fn simulate_draws(
     mc: Option<McOptions>,
     threads: usize,
 ) -> Vec<Draw> {
+    match simulate_draws_with(request, mc, threads, &CancelToken::never()) {
+        Ok(draws) => draws,
+        Err(Cancelled) => unreachable!("a token that is never cancelled"),
+    }
+}
+
+/// [`simulate_draws`], checking `cancel` before every draw: once it is cancelled the draws
+/// stop and the result is `Err(Cancelled)`.
+pub fn simulate_draws_with(
+    request: &ExpectedErrorRequest,
+    mc: Option<McOptions>,
+    threads: usize,
+    cancel: &CancelToken,
+) -> Result<Vec<Draw>, Cancelled> {
     let samples = request.samples;
     let threads = threads.clamp(1, samples.max(1));
     let chunk = samples.div_ceil(threads);
-    std::thread::scope(|scope| {
+    let draws: Vec<Draw> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
                 let range = (t * chunk)..((t + 1) * chunk).min(samples);
                 scope.spawn(move || {
                     range
-                        .map(|k| simulate_draw(request, k as u64, mc))
+                        .map_while(|k| {
+                            (!cancel.is_cancelled()).then(|| simulate_draw(request, k as u64, mc))
+                        })
                         .collect::<Vec<_>>()
                 })
             })
             .collect();
         handles
             .into_iter()
-            .flat_map(|h| h.join().expect("simulation thread panicked"))
+            .flat_map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
             .collect()
-    })
+    });
+    cancel.check()?;
+    Ok(draws)
 }
 
 /// Threads to use by default: the machine's available parallelism.
@@ -370,7 +392,17 @@ pub fn expected_error(
     limits: &SimulationLimits,
     threads: usize,
 ) -> Result<ExpectedError, TheoryError> {
+    expected_error_with(request, limits, threads, &CancelToken::never())
+}
+
+/// [`expected_error`], checking `cancel` between draws ([`TheoryError::Cancelled`]).
+pub fn expected_error_with(
+    request: &ExpectedErrorRequest,
+    limits: &SimulationLimits,
+    threads: usize,
+    cancel: &CancelToken,
+) -> Result<ExpectedError, TheoryError> {
     request.validate(limits)?;
-    let draws = simulate_draws(request, None, threads);
+    let draws = simulate_draws_with(request, None, threads, cancel)?;
     Ok(summarise(request, &draws))
 }

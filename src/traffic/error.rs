@@ -50,6 +50,27 @@ pub enum TrafficError {
     InvalidParameter { name: &'static str, message: String },
     #[error("a batch may hold at most {limit} queries, got {count}")]
     BatchTooLarge { count: usize, limit: usize },
+    /// Admission control: the request's estimated cost (see [`super::cost`]) is over the
+    /// configured budget. `fits` says what would fit.
+    #[error("the request would cost about {cost} vehicle-draws, over the budget of {budget} (serve --accuracy-max-cost); {fits}")]
+    TooExpensive {
+        cost: u64,
+        budget: u64,
+        fits: String,
+    },
+    /// The computation's [`crate::cancel::CancelToken`] was cancelled (time limit, client
+    /// gone, or shutdown) before it finished.
+    #[error("the computation was cancelled before it finished (time limit reached, client gone or server stopping)")]
+    Cancelled,
+    /// A result could not be serialised (a bug).
+    #[error("could not serialise the result: {0}")]
+    Serialise(String),
+}
+
+impl From<crate::cancel::Cancelled> for TrafficError {
+    fn from(_: crate::cancel::Cancelled) -> Self {
+        TrafficError::Cancelled
+    }
 }
 
 impl TrafficError {
@@ -72,6 +93,9 @@ impl TrafficError {
             TrafficError::InvalidBbox(_) => "invalid_bbox",
             TrafficError::InvalidParameter { .. } => "invalid_parameter",
             TrafficError::BatchTooLarge { .. } => "batch_too_large",
+            TrafficError::TooExpensive { .. } => "too_expensive",
+            TrafficError::Cancelled => "request_timeout",
+            TrafficError::Serialise(_) => "internal",
         }
     }
 
@@ -85,6 +109,8 @@ impl TrafficError {
                 | TrafficError::Truncated { .. }
                 | TrafficError::ChecksumMismatch { .. }
                 | TrafficError::Malformed(_)
+                | TrafficError::Cancelled
+                | TrafficError::Serialise(_)
         )
     }
 }

@@ -10,10 +10,12 @@
 
 use serde::Serialize;
 
+use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::{BoundingBox, TimeBin};
 use super::predict::PredictParams;
 use super::service::{AccuracyResult, AccuracyService, TimeBinInfo};
 use super::TrafficError;
+use crate::cancel::CancelToken;
 
 /// Default map cell side, metres.
 pub const DEFAULT_MAP_CELL_M: f64 = 400.0;
@@ -91,16 +93,31 @@ pub fn parse_bbox(text: &str) -> Result<BoundingBox, TrafficError> {
     })
 }
 
-/// Evaluates the map of `bbox` (clipped to coverage) in one time bin.
-pub fn compute_map(
+/// The cells of a map: `cols × rows` squares of `cell_m` metres from the south-west corner
+/// `(x0, y0)` of the box clipped to the coverage (local plane of the distribution's grid).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MapGrid {
+    pub cols: u32,
+    pub rows: u32,
+    pub cell_m: f64,
+    x0: f64,
+    y0: f64,
+}
+
+impl MapGrid {
+    /// Number of cells.
+    pub fn cells(&self) -> u64 {
+        u64::from(self.cols) * u64::from(self.rows)
+    }
+}
+
+/// Validates `cell_m`, clips `bbox` to the coverage and counts the cells (at most the
+/// service's `max_map_cells`). Cheap: no prediction.
+pub fn map_grid(
     service: &AccuracyService,
-    table: &TimeBin,
-    time_bin: Option<TimeBinInfo>,
     bbox: &BoundingBox,
     cell_m: f64,
-    params: &PredictParams,
-    threads: usize,
-) -> Result<AccuracyMap, TrafficError> {
+) -> Result<MapGrid, TrafficError> {
     if !(cell_m.is_finite() && (50.0..=10_000.0).contains(&cell_m)) {
         return Err(TrafficError::InvalidParameter {
             name: "cell_m",
@@ -128,19 +145,64 @@ pub fn compute_map(
     let cols = ((x1 - x0) / cell_m).ceil().max(1.0) as u64;
     let rows = ((y1 - y0) / cell_m).ceil().max(1.0) as u64;
     let max_cells = service.limits().max_map_cells;
-    if cols * rows > max_cells {
+    if cols.saturating_mul(rows) > max_cells {
         return Err(TrafficError::BboxTooLarge {
-            cells: cols * rows,
+            cells: cols.saturating_mul(rows),
             limit: max_cells,
         });
     }
+    Ok(MapGrid {
+        cols: cols as u32,
+        rows: rows as u32,
+        cell_m,
+        x0,
+        y0,
+    })
+}
+
+/// Evaluates the map of `bbox` (clipped to coverage) in one time bin, on up to `threads`
+/// threads. `cancel` is checked between cells (and between draws inside each cell).
+#[allow(clippy::too_many_arguments)]
+pub fn compute_map(
+    service: &AccuracyService,
+    table: &TimeBin,
+    time_bin: Option<TimeBinInfo>,
+    bbox: &BoundingBox,
+    cell_m: f64,
+    params: &PredictParams,
+    threads: usize,
+    cancel: &CancelToken,
+) -> Result<AccuracyMap, TrafficError> {
+    let map = map_grid(service, bbox, cell_m)?;
+    evaluate_map(service, table, time_bin, &map, params, threads, cancel)
+}
+
+/// Evaluates every cell of `map`.
+#[allow(clippy::too_many_arguments)]
+fn evaluate_map(
+    service: &AccuracyService,
+    table: &TimeBin,
+    time_bin: Option<TimeBinInfo>,
+    map: &MapGrid,
+    params: &PredictParams,
+    threads: usize,
+    cancel: &CancelToken,
+) -> Result<AccuracyMap, TrafficError> {
+    let distribution = service.distribution();
+    let grid = &distribution.grid;
     let info = time_bin.clone().unwrap_or(TimeBinInfo {
         hour_of_week: 0,
         weekday: String::new(),
         local_hour: 0,
         time_zone: distribution.metadata.time_zone.clone(),
     });
-    let (cols, rows) = (cols as u32, rows as u32);
+    let MapGrid {
+        cols,
+        rows,
+        cell_m,
+        x0,
+        y0,
+    } = *map;
     let evaluate = |index: u32| -> Result<MapCell, TrafficError> {
         let (col, row) = (index % cols, index / cols);
         let (sx, sy) = (x0 + f64::from(col) * cell_m, y0 + f64::from(row) * cell_m);
@@ -148,7 +210,7 @@ pub fn compute_map(
         let (max_lat, max_lon) = grid.to_geodetic(sx + cell_m, sy + cell_m);
         let (clat, clon) = grid.to_geodetic(sx + cell_m / 2.0, sy + cell_m / 2.0);
         let r: AccuracyResult =
-            service.compute(table, clat, clon, None, params, info.clone(), 1)?;
+            service.compute(table, clat, clon, None, params, info.clone(), 1, cancel)?;
         let observable = r.rms_m.is_some() && r.unobservable_fraction <= 0.5;
         Ok(MapCell {
             col,
@@ -163,44 +225,123 @@ pub fn compute_map(
             observable,
         })
     };
-    let total = cols * rows;
-    let threads = threads.clamp(1, 64) as u32;
-    let mut cells: Vec<Result<MapCell, TrafficError>> = Vec::with_capacity(total as usize);
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads)
-            .map(|t| {
-                let evaluate = &evaluate;
-                scope.spawn(move || {
-                    (0..total)
-                        .filter(|i| i % threads == t)
-                        .map(|i| (i, evaluate(i)))
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        let mut all: Vec<(u32, Result<MapCell, TrafficError>)> = handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_default())
-            .collect();
-        all.sort_by_key(|(i, _)| *i);
-        cells = all.into_iter().map(|(_, c)| c).collect();
-    });
-    if cells.len() != total as usize {
-        return Err(TrafficError::InvalidParameter {
-            name: "bbox",
-            message: "map computation failed".into(),
-        });
-    }
+    let cells = evaluate_parallel(cols * rows, threads, cancel, evaluate)?;
     Ok(AccuracyMap {
         cols,
         rows,
         cell_m,
         cap_m: params.cap_m,
         scale_m: DEFAULT_SCALE_M,
-        cells: cells.into_iter().collect::<Result<_, _>>()?,
+        cells,
         time_bin,
         distribution: distribution.metadata.name.clone(),
     })
+}
+
+/// `evaluate(i)` for `i` in `0..total`, in index order, on up to `threads` threads
+/// (interleaved, so expensive regions are shared). Stops at the first error or once `cancel`
+/// is cancelled. A panic in a worker is resumed on the caller's thread, so it reaches the
+/// pool as a panic (a logged 500), never as a client error.
+pub fn evaluate_parallel<T, F>(
+    total: u32,
+    threads: usize,
+    cancel: &CancelToken,
+    evaluate: F,
+) -> Result<Vec<T>, TrafficError>
+where
+    T: Send,
+    F: Fn(u32) -> Result<T, TrafficError> + Sync,
+{
+    let threads = threads.clamp(1, 64) as u32;
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    let worker = |t: u32| -> Result<Vec<(u32, T)>, TrafficError> {
+        let mut out = Vec::new();
+        for i in (t..total).step_by(threads as usize) {
+            if failed.load(std::sync::atomic::Ordering::Relaxed) {
+                break;
+            }
+            cancel.check()?;
+            match evaluate(i) {
+                Ok(value) => out.push((i, value)),
+                Err(err) => {
+                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                    return Err(err);
+                }
+            }
+        }
+        Ok(out)
+    };
+    let results: Vec<Result<Vec<(u32, T)>, TrafficError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (1..threads)
+            .map(|t| {
+                let worker = &worker;
+                scope.spawn(move || worker(t))
+            })
+            .collect();
+        let mut results = vec![worker(0)];
+        for handle in handles {
+            match handle.join() {
+                Ok(result) => results.push(result),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        results
+    });
+    let mut all = Vec::with_capacity(total as usize);
+    for result in results {
+        all.extend(result?);
+    }
+    cancel.check()?;
+    all.sort_by_key(|(i, _)| *i);
+    Ok(all.into_iter().map(|(_, value)| value).collect())
+}
+
+/// A map request as the service receives it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapQuery {
+    /// RFC 3339 time with offset; picks the hour-of-week bin.
+    pub time: String,
+    /// Defaults to the whole coverage.
+    pub bbox: Option<BoundingBox>,
+    pub cell_m: f64,
+    pub scale_m: f64,
+    pub params: PredictParams,
+}
+
+impl AccuracyService {
+    /// Validates a map query, refuses it when its cost (cells × K × N_bound, see
+    /// [`super::cost`]) is over the budget, then evaluates it on the service's threads.
+    pub fn map(&self, query: &MapQuery, cancel: &CancelToken) -> Result<AccuracyMap, TrafficError> {
+        let time_bin = self.time_bin(&query.time)?;
+        query.params.validate(self.limits())?;
+        let bbox = query.bbox.unwrap_or(self.distribution().metadata.coverage);
+        let grid = map_grid(self, &bbox, query.cell_m)?;
+        let table = &self.distribution().hour_of_week[usize::from(time_bin.hour_of_week)];
+        let n = n_bound(table, None, query.params.penetration, self.limits().max_n);
+        let per_cell = prediction_cost(&query.params, n);
+        admit(
+            RequestShape::Map {
+                cells: grid.cells(),
+                cell_m: grid.cell_m,
+            },
+            per_cell.saturating_mul(grid.cells()),
+            per_cell,
+            query.params.k,
+            self.limits().max_cost,
+        )?;
+        // Checked before the draws so a bad scale costs nothing.
+        AccuracyMap::check_scale(query.scale_m)?;
+        evaluate_map(
+            self,
+            table,
+            Some(time_bin),
+            &grid,
+            &query.params,
+            self.threads(),
+            cancel,
+        )?
+        .with_scale(query.scale_m)
+    }
 }
 
 /// Height of the legend strip under a PNG map, pixels.
@@ -366,14 +507,20 @@ pub fn colour(x: f64) -> [u8; 3] {
 }
 
 impl AccuracyMap {
-    /// Sets the top of the colour scale (metres, > 0).
-    pub fn with_scale(mut self, scale_m: f64) -> Result<Self, TrafficError> {
+    /// Checks a top of the colour scale (metres, finite and > 0).
+    pub fn check_scale(scale_m: f64) -> Result<(), TrafficError> {
         if !(scale_m.is_finite() && scale_m > 0.0) {
             return Err(TrafficError::InvalidParameter {
                 name: "scale_m",
                 message: format!("must be > 0 m, got {scale_m}"),
             });
         }
+        Ok(())
+    }
+
+    /// Sets the top of the colour scale (metres, > 0).
+    pub fn with_scale(mut self, scale_m: f64) -> Result<Self, TrafficError> {
+        Self::check_scale(scale_m)?;
         self.scale_m = scale_m;
         Ok(self)
     }
@@ -401,10 +548,7 @@ impl AccuracyMap {
         }
         draw_legend(&mut canvas, map_height, self.scale_m);
         let mut out = Vec::new();
-        let err = |e: png::EncodingError| TrafficError::InvalidParameter {
-            name: "format",
-            message: format!("PNG encoding failed: {e}"),
-        };
+        let err = |e: png::EncodingError| TrafficError::Serialise(format!("PNG encoding: {e}"));
         {
             let mut encoder = png::Encoder::new(&mut out, canvas.width, canvas.height);
             encoder.set_color(png::ColorType::Rgb);
@@ -541,6 +685,42 @@ mod tests {
             assert!(ink_in(label_top, label_top + 5 * GLYPH_SCALE));
             assert!(!ink_in(label_top + 5 * GLYPH_SCALE, h));
         }
+    }
+
+    #[test]
+    fn a_worker_panic_is_a_panic_not_a_client_error() {
+        // Before: the panicking worker's cells were dropped and the map answered
+        // `invalid_parameter` "map computation failed" (a 400).
+        for threads in [1, 3] {
+            let outcome = std::panic::catch_unwind(|| {
+                evaluate_parallel(40, threads, &CancelToken::never(), |i| {
+                    if i == 37 {
+                        panic!("cell 37 exploded");
+                    }
+                    Ok(i)
+                })
+            });
+            let panic = outcome.expect_err("the panic must propagate");
+            let text = panic.downcast_ref::<&str>().copied().unwrap_or_default();
+            assert_eq!(text, "cell 37 exploded");
+        }
+    }
+
+    #[test]
+    fn evaluation_keeps_order_and_stops_when_cancelled() {
+        let squares = evaluate_parallel(50, 4, &CancelToken::never(), |i| Ok(i * i)).unwrap();
+        assert_eq!(squares, (0..50).map(|i| i * i).collect::<Vec<_>>());
+        let cancel = CancelToken::new();
+        let evaluated = std::sync::atomic::AtomicU32::new(0);
+        let result = evaluate_parallel(1_000, 2, &cancel, |i| {
+            evaluated.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if i == 10 {
+                cancel.cancel();
+            }
+            Ok(i)
+        });
+        assert!(matches!(result, Err(TrafficError::Cancelled)));
+        assert!(evaluated.into_inner() < 20);
     }
 
     #[test]

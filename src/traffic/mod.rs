@@ -5,8 +5,10 @@
 //! - [`synthetic`]: the embedded default `synthetic-ann-arbor-v1`.
 //! - [`predict`]: K draws of road angles evaluated with eq. 24 on exact geometry.
 //! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps.
+//! - [`cost`]: admission control, the cost of a request in vehicle-draws before it runs.
 
 pub mod bsmp1;
+pub mod cost;
 mod csv_fields;
 pub mod distribution;
 mod error;

@@ -36,6 +36,7 @@ use serde::Serialize;
 
 use super::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
 use super::TrafficError;
+use crate::cancel::{CancelToken, Cancelled};
 
 /// The paper's radio range: 1 mile, metres.
 pub const DEFAULT_RADIUS_M: f64 = 1609.344;
@@ -107,6 +108,8 @@ pub struct PredictLimits {
     pub max_batch: usize,
     /// Most cells in one `/accuracy/map`.
     pub max_map_cells: u64,
+    /// Admission budget of one request, vehicle-draws (see [`super::cost`]).
+    pub max_cost: u64,
 }
 
 impl Default for PredictLimits {
@@ -116,6 +119,7 @@ impl Default for PredictLimits {
             max_k: 5_000,
             max_batch: 10_000,
             max_map_cells: 20_000,
+            max_cost: super::cost::DEFAULT_MAX_COST,
         }
     }
 }
@@ -282,22 +286,25 @@ fn one_draw(
 }
 
 /// Evaluates K draws of N road angles from `heading_pmf`, on up to `threads` threads.
+/// `cancel` is checked before every draw; once it is cancelled the draws stop and the result
+/// is `Err(Cancelled)`.
 pub fn draw_errors(
     heading_pmf: &[f64; HEADING_BINS],
     n: usize,
     params: &PredictParams,
     threads: usize,
-) -> DrawStats {
+    cancel: &CancelToken,
+) -> Result<DrawStats, Cancelled> {
     let k = params.k as usize;
     if n < 3 {
-        return DrawStats {
+        return Ok(DrawStats {
             rms_m: None,
             std_m: None,
             p50_m: None,
             p95_m: None,
             unobservable_fraction: 1.0,
             observable_draws: 0,
-        };
+        });
     }
     let mut cdf = [0.0; HEADING_BINS];
     let mut acc = 0.0;
@@ -311,33 +318,30 @@ pub fn draw_errors(
         .clamp(1, k.max(1))
         .min(if n * k > 20_000 { threads } else { 1 });
     let mut errors: Vec<Option<f64>> = vec![None; k];
-    if threads <= 1 {
+    // Draws `first..` of `slice`, stopping at the first cancelled check.
+    let run = |first: usize, slice: &mut [Option<f64>]| {
         let mut normals = Vec::with_capacity(n);
-        for (i, e) in errors.iter_mut().enumerate() {
-            *e = one_draw(
-                &cdf,
-                n,
-                params,
-                draw_seed(params.seed, i as u64),
-                &mut normals,
-            );
+        for (j, e) in slice.iter_mut().enumerate() {
+            if cancel.is_cancelled() {
+                return;
+            }
+            let seed = draw_seed(params.seed, (first + j) as u64);
+            *e = one_draw(&cdf, n, params, seed, &mut normals);
         }
+    };
+    if threads <= 1 {
+        run(0, &mut errors);
     } else {
         let chunk = k.div_ceil(threads);
         std::thread::scope(|scope| {
             for (c, slice) in errors.chunks_mut(chunk).enumerate() {
-                let cdf = &cdf;
-                scope.spawn(move || {
-                    let mut normals = Vec::with_capacity(n);
-                    for (j, e) in slice.iter_mut().enumerate() {
-                        let i = (c * chunk + j) as u64;
-                        *e = one_draw(cdf, n, params, draw_seed(params.seed, i), &mut normals);
-                    }
-                });
+                let run = &run;
+                scope.spawn(move || run(c * chunk, slice));
             }
         });
     }
-    summarise(&errors, params.cap_m)
+    cancel.check()?;
+    Ok(summarise(&errors, params.cap_m))
 }
 
 /// Statistics of per-draw errors; `None` or above `cap_m` is unobservable.
@@ -413,7 +417,7 @@ mod tests {
             ..Default::default()
         };
         let n = 12;
-        let stats = draw_errors(&p, n, &params, 2);
+        let stats = draw_errors(&p, n, &params, 2, &CancelToken::never()).unwrap();
         let expected_unobs = 1.0 - all_present(&probs, n as i32);
         let se = (expected_unobs * (1.0 - expected_unobs) / 4000.0).sqrt();
         assert!(
@@ -438,7 +442,7 @@ mod tests {
             sigma2_m2: 0.8,
             ..Default::default()
         };
-        let stats = draw_errors(&p, 9, &params, 1);
+        let stats = draw_errors(&p, 9, &params, 1, &CancelToken::never()).unwrap();
         let expected_unobs = 1.0 - all_present(&[1.0 / 3.0; 3], 9);
         assert!((stats.unobservable_fraction - expected_unobs).abs() < 0.1);
         assert!((stats.rms_m.unwrap() - (4.0 * 0.8f64 / 3.0).sqrt()).abs() < 1e-9);
@@ -453,8 +457,8 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(
-            draw_errors(&p, 400, &params, 1),
-            draw_errors(&p, 400, &params, 2)
+            draw_errors(&p, 400, &params, 1, &CancelToken::never()).unwrap(),
+            draw_errors(&p, 400, &params, 2, &CancelToken::never()).unwrap()
         );
     }
 
@@ -467,7 +471,10 @@ mod tests {
                 seed,
                 ..Default::default()
             };
-            draw_errors(&p, n, &params, 2).rms_m.unwrap()
+            draw_errors(&p, n, &params, 2, &CancelToken::never())
+                .unwrap()
+                .rms_m
+                .unwrap()
         };
         let at_50: Vec<f64> = (1..=4).map(|s| rms(s, 50)).collect();
         let mean = at_50.iter().sum::<f64>() / 4.0;
@@ -480,7 +487,7 @@ mod tests {
     #[test]
     fn fewer_than_three_vehicles_is_unobservable() {
         let p = [1.0 / HEADING_BINS as f64; HEADING_BINS];
-        let s = draw_errors(&p, 2, &PredictParams::default(), 1);
+        let s = draw_errors(&p, 2, &PredictParams::default(), 1, &CancelToken::never()).unwrap();
         assert_eq!(s.unobservable_fraction, 1.0);
         assert_eq!(s.rms_m, None);
     }

@@ -122,6 +122,7 @@ pub fn area_average(
         spacing_m,
         params,
         threads,
+        &crate::cancel::CancelToken::never(),
     )?;
     let rms: Vec<f64> = map.cells.iter().filter_map(|c| c.rms_m).collect();
     let count = map.cells.len().max(1) as f64;

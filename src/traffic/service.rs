@@ -8,9 +8,11 @@ use chrono::{DateTime, FixedOffset, Timelike};
 use dashmap::DashMap;
 use serde::Serialize;
 
+use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams};
 use super::{synthetic, TrafficError};
+use crate::cancel::CancelToken;
 
 /// One accuracy query. `time` must be RFC 3339 with an offset.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,10 +72,16 @@ pub struct Answer {
 }
 
 impl Answer {
-    fn new(result: AccuracyResult) -> Self {
-        let json = serde_json::to_vec(&result).unwrap_or_default();
-        Self { result, json }
+    fn new(result: AccuracyResult) -> Result<Self, TrafficError> {
+        let json = encode(&result)?;
+        Ok(Self { result, json })
     }
+}
+
+/// `serde_json::to_vec`, with a failure as [`TrafficError::Serialise`] (a 500), never an
+/// empty body.
+pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>, TrafficError> {
+    serde_json::to_vec(value).map_err(|e| TrafficError::Serialise(e.to_string()))
 }
 
 /// Hit and miss counters of the result cache.
@@ -243,6 +251,11 @@ impl AccuracyService {
         self
     }
 
+    /// Threads used per prediction or map.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
     pub fn distribution(&self) -> &TrafficDistribution {
         &self.distribution
     }
@@ -333,8 +346,34 @@ impl AccuracyService {
         Ok(self.cache.lookup(&key))
     }
 
-    /// Answers a query, from the cache when the quantised inputs were seen before.
-    pub fn predict(&self, query: &AccuracyQuery) -> Result<Arc<Answer>, TrafficError> {
+    /// The admission cost of an uncached query, vehicle-draws (see [`super::cost`]).
+    fn query_cost(&self, query: &AccuracyQuery, bin: &TimeBinInfo) -> u64 {
+        let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
+        let n = n_bound(table, query.n, query.params.penetration, self.limits.max_n);
+        prediction_cost(&query.params, n)
+    }
+
+    /// Validates a query and refuses it with [`TrafficError::TooExpensive`] when its cost is
+    /// over the budget. Cheap: one pass over the time bin's cells, no draw.
+    pub fn admit(&self, query: &AccuracyQuery) -> Result<(), TrafficError> {
+        let bin = self.validate(query)?;
+        let cost = self.query_cost(query, &bin);
+        admit(
+            RequestShape::Single,
+            cost,
+            cost,
+            query.params.k,
+            self.limits.max_cost,
+        )
+    }
+
+    /// Answers a query, from the cache when the quantised inputs were seen before. `cancel`
+    /// is checked between draws. Admission ([`AccuracyService::admit`]) is the caller's.
+    pub fn predict(
+        &self,
+        query: &AccuracyQuery,
+        cancel: &CancelToken,
+    ) -> Result<Arc<Answer>, TrafficError> {
         let (key, bin) = self.cache_key(query)?;
         if let Some(hit) = self.cache.get(&key) {
             return Ok(hit);
@@ -348,9 +387,61 @@ impl AccuracyService {
             &query.params,
             bin,
             self.threads,
-        )?));
+            cancel,
+        )?)?);
         self.cache.insert(key, Arc::clone(&result));
         Ok(result)
+    }
+
+    /// A batch: every query is validated and its cost estimated first (cached ones cost
+    /// nothing); a batch over the budget is refused whole with
+    /// [`TrafficError::TooExpensive`]. Then each query is answered in order, or gets its
+    /// own error. Cancellation stops the whole batch with `Err(Cancelled)`.
+    pub fn predict_batch(
+        &self,
+        queries: Vec<Result<AccuracyQuery, TrafficError>>,
+        cancel: &CancelToken,
+    ) -> Result<Vec<Result<Arc<Answer>, TrafficError>>, TrafficError> {
+        if queries.len() > self.limits.max_batch {
+            return Err(TrafficError::BatchTooLarge {
+                count: queries.len(),
+                limit: self.limits.max_batch,
+            });
+        }
+        let (mut cost, mut uncached, mut max_k, mut per_query) = (0u64, 0u64, 1u32, 0u64);
+        for query in queries.iter().flatten() {
+            if let Ok((key, bin)) = self.cache_key(query) {
+                if self.cache.map.contains_key(&key) {
+                    continue;
+                }
+                let c = self.query_cost(query, &bin);
+                cost = cost.saturating_add(c);
+                uncached += 1;
+                if c > per_query {
+                    (per_query, max_k) = (c, query.params.k);
+                }
+            }
+        }
+        admit(
+            RequestShape::Batch { queries: uncached },
+            cost,
+            per_query,
+            max_k,
+            self.limits.max_cost,
+        )?;
+        let mut answers = Vec::with_capacity(queries.len());
+        for query in queries {
+            cancel.check()?;
+            let answer = match query {
+                Ok(query) => self.predict(&query, cancel),
+                Err(err) => Err(err),
+            };
+            if let Err(TrafficError::Cancelled) = answer {
+                return Err(TrafficError::Cancelled);
+            }
+            answers.push(answer);
+        }
+        Ok(answers)
     }
 
     /// Uncached prediction in any time bin (hour-of-week or month-hour table).
@@ -364,6 +455,7 @@ impl AccuracyService {
         params: &PredictParams,
         time_bin: TimeBinInfo,
         threads: usize,
+        cancel: &CancelToken,
     ) -> Result<AccuracyResult, TrafficError> {
         let (east, north) = self.distribution.grid.to_local(lat, lon);
         let hood = neighbourhood(&self.distribution, table, east, north, params.radius_m);
@@ -378,7 +470,13 @@ impl AccuracyService {
                 }
             }
         };
-        let stats = draw_errors(&hood.heading_pmf, n_vehicles as usize, params, threads);
+        let stats = draw_errors(
+            &hood.heading_pmf,
+            n_vehicles as usize,
+            params,
+            threads,
+            cancel,
+        )?;
         Ok(AccuracyResult {
             rms_m: stats.rms_m,
             std_m: stats.std_m,
@@ -410,6 +508,10 @@ pub const WEEKDAYS: [&str; 7] = [
 mod tests {
     use super::*;
 
+    fn never() -> CancelToken {
+        CancelToken::never()
+    }
+
     fn query(n: Option<u64>, seed: u64, k: u32) -> AccuracyQuery {
         AccuracyQuery {
             lat: 42.2808,
@@ -430,7 +532,7 @@ mod tests {
             .unwrap()
             .with_cache_capacity(8);
         for seed in 0..20 {
-            service.predict(&query(Some(5), seed, 4)).unwrap();
+            service.predict(&query(Some(5), seed, 4), &never()).unwrap();
         }
         let stats = service.cache_stats();
         assert!(stats.entries <= 8, "{stats:?}");
@@ -440,7 +542,7 @@ mod tests {
         let mut q = query(Some(5), 19, 4);
         q.lat += 1e-6;
         let hit_before = service.cache_stats().hits;
-        service.predict(&q).unwrap();
+        service.predict(&q, &never()).unwrap();
         assert_eq!(service.cache_stats().hits, hit_before + 1);
     }
 
@@ -451,21 +553,21 @@ mod tests {
             .with_cache_capacity(8);
         let hot: Vec<AccuracyQuery> = (0..4).map(|seed| query(Some(5), seed, 4)).collect();
         for seed in 0..8 {
-            service.predict(&query(Some(5), seed, 4)).unwrap();
+            service.predict(&query(Some(5), seed, 4), &never()).unwrap();
         }
         // Twelve one-off queries, the hot four used between each: only older entries go.
         for seed in 100..112 {
             for q in &hot {
                 assert!(service.cached(q).unwrap().is_some(), "hot entry evicted");
             }
-            service.predict(&query(Some(5), seed, 4)).unwrap();
+            service.predict(&query(Some(5), seed, 4), &never()).unwrap();
         }
         let stats = service.cache_stats();
         assert!(stats.entries <= 8, "{stats:?}");
         assert_eq!(stats.evictions, 12, "{stats:?}");
         // Unused, the old hot set ages like the rest: a new stream evicts it.
         for seed in 200..216 {
-            service.predict(&query(Some(5), seed, 4)).unwrap();
+            service.predict(&query(Some(5), seed, 4), &never()).unwrap();
         }
         assert!(hot.iter().all(|q| service.cached(q).unwrap().is_none()));
     }
@@ -476,7 +578,11 @@ mod tests {
         // the unobservable fraction stable from seed to seed.
         let service = AccuracyService::embedded_default().unwrap();
         let runs: Vec<Arc<Answer>> = (1..=4)
-            .map(|seed| service.predict(&query(Some(8), seed, 1500)).unwrap())
+            .map(|seed| {
+                service
+                    .predict(&query(Some(8), seed, 1500), &never())
+                    .unwrap()
+            })
             .collect();
         let rms: Vec<f64> = runs.iter().map(|a| a.result.rms_m.unwrap()).collect();
         let unobs: Vec<f64> = runs

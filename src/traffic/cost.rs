@@ -1,0 +1,200 @@
+//! Admission control for `/accuracy`: the cost of a request, estimated before it runs.
+//!
+//! **Unit: vehicle-draws.** One prediction makes K draws of N road angles and evaluates each
+//! draw with the per-draw estimator (today eq. 24 with exact geometry, through
+//! [`crate::estimator::linearized_error`]), whose cost grows about linearly in N (the exact
+//! half-plane intersection is O(N log N); over N from 10² to 2·10⁴ the time per vehicle-draw
+//! varies by about 2×, measured with `cargo bench --bench ingest`). So
+//!
+//! ```text
+//! cost = predictions × K × N_bound × weight(estimator)
+//! ```
+//!
+//! - `predictions`: 1 for `GET /accuracy`, the number of uncached queries of a batch, the
+//!   number of cells of a map;
+//! - `N_bound`: the query's `n` when given; otherwise an upper bound of the derived
+//!   `N = round(E / penetration)` capped at `max_n`, where `E` is the expected number of
+//!   equipped vehicles within range. The bound replaces the in-range sum by the sum over the
+//!   whole time bin ([`bin_vehicle_bound`]), which costs one pass over the bin's cells instead
+//!   of one neighbourhood per cell. It is loose by the share of the city's vehicles that lie
+//!   within one radio range (for the embedded distribution's downtown at 08:30, about 5×);
+//! - `weight`: the relative cost of one vehicle in one draw for the estimator the draws run,
+//!   1 for the linearised eq. 24 ([`vehicle_draw_weight`]).
+//!
+//! A request whose cost is over the budget (`serve --accuracy-max-cost`, default
+//! [`DEFAULT_MAX_COST`]) is refused before any draw runs, with a message that says what would
+//! fit (the largest `k`, the smallest `cell_m`, or the largest batch).
+
+use super::distribution::TimeBin;
+use super::predict::PredictParams;
+use super::TrafficError;
+
+/// Default budget, vehicle-draws per request.
+///
+/// Chosen from a measurement (README, "Reliability"): the release build evaluates about
+/// 3·10⁷ vehicle-draws per second per core on this 2-core machine, so the default budget is
+/// about 40 CPU-seconds, 20 s of wall time on 2 cores: within the default 30 s request timeout.
+/// It admits every default query (K = 200, at most 4·10⁶) and the default whole-coverage map
+/// (400 m cells, K = 64) of the paper's Ann Arbor box in every hour, even when `N_bound` hits
+/// `max_n` (870 cells × 64 × 20 000 = 1.11·10⁹), and refuses the hostile map of issue 10
+/// (`penetration=1e-12&cell_m=100&k=5000`: 13 700 cells × 5 000 × 20 000 ≈ 1.4·10¹²) by a
+/// factor of about 1 000.
+pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
+
+/// Relative cost of one vehicle in one draw for the estimator the draws run. The linearised
+/// eq. 24 on exact geometry (the only per-draw estimator today) is 1; an estimator that runs
+/// per draw at `c` times its cost adds a match arm here returning `c`.
+pub fn vehicle_draw_weight(_params: &PredictParams) -> u64 {
+    1
+}
+
+/// `E_bin`: the expected equipped vehicles over the whole time bin, an upper bound of the
+/// in-range sum of any location (every in-range cell is a cell of the bin).
+pub fn bin_vehicle_bound(table: &TimeBin) -> f64 {
+    table.cells.iter().map(|c| c.mean_vehicles.max(0.0)).sum()
+}
+
+/// `N_bound`: `n` when given, else `min(max_n, round(E_bin / penetration))`.
+pub fn n_bound(table: &TimeBin, n: Option<u64>, penetration: f64, max_n: u64) -> u64 {
+    match n {
+        Some(n) => n,
+        None => {
+            let derived = (bin_vehicle_bound(table) / penetration).round();
+            if derived.is_finite() && derived < max_n as f64 {
+                derived as u64
+            } else {
+                max_n
+            }
+        }
+    }
+}
+
+/// The cost of one prediction: `K × N_bound × weight`, vehicle-draws.
+pub fn prediction_cost(params: &PredictParams, n_bound: u64) -> u64 {
+    u64::from(params.k)
+        .saturating_mul(n_bound)
+        .saturating_mul(vehicle_draw_weight(params))
+}
+
+/// What a request is, for the hint of [`TrafficError::TooExpensive`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RequestShape {
+    /// One `GET /accuracy` query.
+    Single,
+    /// A `POST /accuracy` batch of `queries` uncached queries.
+    Batch { queries: u64 },
+    /// A map of `cells` cells of side `cell_m` metres.
+    Map { cells: u64, cell_m: f64 },
+}
+
+/// Refuses `cost` over `budget` with [`TrafficError::TooExpensive`], naming what would fit.
+/// `per_prediction` is the cost of one prediction (for the hints).
+pub fn admit(
+    shape: RequestShape,
+    cost: u64,
+    per_prediction: u64,
+    k: u32,
+    budget: u64,
+) -> Result<(), TrafficError> {
+    if cost <= budget {
+        return Ok(());
+    }
+    let per_draw = (per_prediction / u64::from(k.max(1))).max(1);
+    let fits = match shape {
+        RequestShape::Single => {
+            let k_max = budget / per_draw;
+            if k_max >= 1 {
+                format!("k <= {k_max} would fit")
+            } else {
+                format!(
+                    "even k = 1 does not fit; give n <= {} or a larger penetration",
+                    budget.max(1)
+                )
+            }
+        }
+        RequestShape::Batch { queries } => {
+            let average = (cost / queries.max(1)).max(1);
+            let fit = budget / average;
+            if fit >= 1 {
+                format!(
+                    "split the batch: about {fit} of these {queries} queries fit in one request"
+                )
+            } else {
+                "even one of these queries does not fit; lower their k".to_string()
+            }
+        }
+        RequestShape::Map { cells, cell_m } => {
+            let k_max = budget / per_draw.saturating_mul(cells.max(1));
+            // Cells scale as 1 / cell_m² (up to the rounding of the box to whole cells).
+            let cell_m_min = (cell_m * (cost as f64 / budget.max(1) as f64).sqrt()).ceil();
+            let mut options = Vec::new();
+            if k_max >= 1 {
+                options.push(format!("k <= {k_max}"));
+            }
+            options.push(format!("cell_m >= {cell_m_min}"));
+            options.push("a smaller bbox".to_string());
+            format!("{} would fit", options.join(", or "))
+        }
+    };
+    Err(TrafficError::TooExpensive { cost, budget, fits })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(k: u32) -> PredictParams {
+        PredictParams {
+            k,
+            ..PredictParams::default()
+        }
+    }
+
+    #[test]
+    fn cost_is_k_times_n_and_saturates() {
+        assert_eq!(prediction_cost(&params(200), 1_000), 200_000);
+        assert_eq!(prediction_cost(&params(u32::MAX), u64::MAX), u64::MAX);
+        let empty = TimeBin::default();
+        assert_eq!(n_bound(&empty, Some(42), 0.03, 20_000), 42);
+        assert_eq!(n_bound(&empty, None, 0.03, 20_000), 0);
+    }
+
+    #[test]
+    fn the_hints_fit_the_budget() {
+        let budget = 1_000_000;
+        // A map: 100 cells, K = 50, N = 1 000: 5e6, five times the budget.
+        let per = prediction_cost(&params(50), 1_000);
+        let err = admit(
+            RequestShape::Map {
+                cells: 100,
+                cell_m: 400.0,
+            },
+            100 * per,
+            per,
+            50,
+            budget,
+        )
+        .unwrap_err();
+        let text = err.to_string();
+        // k <= 10: 100 × 10 × 1 000 = 1e6 fits; cell_m >= 400·√5 = 894.4 → 895.
+        assert!(text.contains("k <= 10,"), "{text}");
+        assert!(text.contains("cell_m >= 895"), "{text}");
+        assert_eq!(err.code(), "too_expensive");
+        // At the budget exactly: admitted.
+        admit(RequestShape::Single, budget, budget, 1, budget).unwrap();
+        let single = admit(RequestShape::Single, 2 * budget, 2 * budget, 1000, budget)
+            .unwrap_err()
+            .to_string();
+        assert!(single.contains("k <= 500 would fit"), "{single}");
+        let batch = admit(
+            RequestShape::Batch { queries: 40 },
+            4 * budget,
+            budget / 10,
+            200,
+            budget,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(batch.contains("about 10 of these 40 queries"), "{batch}");
+    }
+}
