@@ -219,17 +219,20 @@ impl ComputePool {
             id,
         };
         let job_token = token.clone();
+        let counters = Arc::clone(&self.counters);
         let handle = tokio::task::spawn_blocking(move || {
             let _permit = permit;
             registration.started();
             let _registration = registration;
-            job(&job_token)
+            let output = job(&job_token);
+            // Counted here: when the request future was dropped nobody awaits the handle.
+            if job_token.is_cancelled() {
+                bump(&counters.cancelled_jobs);
+            }
+            output
         });
         let joined = handle.await;
         cancel_on_drop.disarm();
-        if token.is_cancelled() {
-            bump(&self.counters.cancelled_jobs);
-        }
         match joined {
             Ok(_) if token.is_cancelled() && self.jobs.closed.load(Ordering::Relaxed) => {
                 Err(ApiError::shutting_down())

@@ -83,9 +83,28 @@ pub enum RequestShape {
     Single,
     /// A `POST /accuracy` batch of `queries` uncached queries.
     Batch { queries: u64 },
-    /// A map of `cells` cells of side `cell_m` metres.
-    Map { cells: u64, cell_m: f64 },
+    /// A map of `cells` cells of side `cell_m` metres over a box of `extent_m` (east, north)
+    /// metres.
+    Map {
+        cells: u64,
+        cell_m: f64,
+        extent_m: (f64, f64),
+    },
 }
+
+/// Cells of a map of `extent_m` (east, north) metres at `cell_m`, rounded up to whole cells
+/// as [`super::map::map_grid`] does.
+pub fn map_cells(extent_m: (f64, f64), cell_m: f64) -> u64 {
+    map_side(extent_m.0, cell_m).saturating_mul(map_side(extent_m.1, cell_m))
+}
+
+/// Cells along one side of `length` metres: `max(1, ceil(length / cell_m))`.
+pub fn map_side(length: f64, cell_m: f64) -> u64 {
+    (length / cell_m).ceil().max(1.0) as u64
+}
+
+/// Largest accepted map cell side, metres.
+pub const MAX_CELL_M: f64 = 10_000.0;
 
 /// Refuses `cost` over `budget` with [`TrafficError::TooExpensive`], naming what would fit.
 /// `per_prediction` is the cost of one prediction (for the hints).
@@ -123,15 +142,30 @@ pub fn admit(
                 "even one of these queries does not fit; lower their k".to_string()
             }
         }
-        RequestShape::Map { cells, cell_m } => {
+        RequestShape::Map {
+            cells,
+            cell_m,
+            extent_m,
+        } => {
             let k_max = budget / per_draw.saturating_mul(cells.max(1));
-            // Cells scale as 1 / cell_m² (up to the rounding of the box to whole cells).
-            let cell_m_min = (cell_m * (cost as f64 / budget.max(1) as f64).sqrt()).ceil();
+            let fits_at = |c: f64| map_cells(extent_m, c).saturating_mul(per_prediction) <= budget;
             let mut options = Vec::new();
             if k_max >= 1 {
                 options.push(format!("k <= {k_max}"));
             }
-            options.push(format!("cell_m >= {cell_m_min}"));
+            // The smallest whole-metre cell side that fits (cells never grow with cell_m).
+            if fits_at(MAX_CELL_M) {
+                let (mut lo, mut hi) = (cell_m.ceil() as u64, MAX_CELL_M as u64);
+                while lo < hi {
+                    let mid = lo + (hi - lo) / 2;
+                    if fits_at(mid as f64) {
+                        hi = mid;
+                    } else {
+                        lo = mid + 1;
+                    }
+                }
+                options.push(format!("cell_m >= {lo}"));
+            }
             options.push("a smaller bbox".to_string());
             format!("{} would fit", options.join(", or "))
         }
@@ -162,12 +196,16 @@ mod tests {
     #[test]
     fn the_hints_fit_the_budget() {
         let budget = 1_000_000;
-        // A map: 100 cells, K = 50, N = 1 000: 5e6, five times the budget.
+        // A map of 4 km × 4 km at 400 m: 100 cells, K = 50, N = 1 000: 5e6, five times the
+        // budget.
         let per = prediction_cost(&params(50), 1_000);
+        let extent_m = (4_000.0, 4_000.0);
+        assert_eq!(map_cells(extent_m, 400.0), 100);
         let err = admit(
             RequestShape::Map {
                 cells: 100,
                 cell_m: 400.0,
+                extent_m,
             },
             100 * per,
             per,
@@ -176,9 +214,11 @@ mod tests {
         )
         .unwrap_err();
         let text = err.to_string();
-        // k <= 10: 100 × 10 × 1 000 = 1e6 fits; cell_m >= 400·√5 = 894.4 → 895.
+        // k <= 10: 100 × 10 × 1 000 = 1e6 fits. 20 cells fit: ceil(4000/c)² <= 20 needs
+        // ceil(4000/c) <= 4, so c >= 1000 m exactly (999 m gives 5 × 5 = 25 cells).
         assert!(text.contains("k <= 10,"), "{text}");
-        assert!(text.contains("cell_m >= 895"), "{text}");
+        assert!(text.contains("cell_m >= 1000,"), "{text}");
+        assert!(map_cells(extent_m, 999.0) * per > budget);
         assert_eq!(err.code(), "too_expensive");
         // At the budget exactly: admitted.
         admit(RequestShape::Single, budget, budget, 1, budget).unwrap();

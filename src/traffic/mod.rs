@@ -13,6 +13,7 @@ mod csv_fields;
 pub mod distribution;
 mod error;
 pub mod map;
+mod map_png;
 pub mod predict;
 pub mod report;
 pub mod service;
