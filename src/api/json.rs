@@ -78,11 +78,7 @@ impl<S: Send + Sync> FromRequest<S> for JsonBytes {
         match Bytes::from_request(req, state).await {
             Ok(bytes) => Ok(JsonBytes(bytes)),
             Err(rejection) if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE => {
-                Err(ApiError::new(
-                    StatusCode::PAYLOAD_TOO_LARGE,
-                    "payload_too_large",
-                    "the request body exceeds the configured limit (serve --max-body-bytes)",
-                ))
+                Err(payload_too_large())
             }
             Err(rejection) => Err(ApiError::bad_request(
                 "body_read_failed",
@@ -90,6 +86,15 @@ impl<S: Send + Sync> FromRequest<S> for JsonBytes {
             )),
         }
     }
+}
+
+/// 413 `payload_too_large`.
+pub fn payload_too_large() -> ApiError {
+    ApiError::new(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "payload_too_large",
+        "the request body exceeds the configured limit (serve --max-body-bytes)",
+    )
 }
 
 impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {

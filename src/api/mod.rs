@@ -36,6 +36,7 @@ use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetReques
 use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 use error::{ApiError, ErrorCode};
+use json::payload_too_large;
 use state::AppState;
 use stats::bump;
 
@@ -170,6 +171,19 @@ impl HttpBody for TrackedBody {
 /// rather than drain an unbounded body, and the header tells the client so. Also counts the
 /// responses whose code the counters track (`too_expensive`).
 async fn connection_hygiene(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    if declared.is_some_and(|length| length > state.limits.max_body_bytes as u64) {
+        // Refused before a byte of the body is read, not after the limit has been read.
+        let mut response = payload_too_large().into_response();
+        response
+            .headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+        return response;
+    }
     let (parts, body) = req.into_parts();
     let finished = Arc::new(AtomicBool::new(body.is_end_stream()));
     let tracked = Body::new(TrackedBody {

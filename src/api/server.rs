@@ -44,7 +44,8 @@ use tokio::sync::{watch, Notify};
 use super::state::AppState;
 use super::stats::{bump, Counters};
 
-/// Largest request head (request line plus headers), bytes; larger gets 431.
+/// Largest request head (request line plus headers), bytes; larger gets 431. hyper checks
+/// it between reads, so a head that arrives in one read may exceed it by up to one read.
 pub const MAX_HEADER_BYTES: usize = 64 * 1024;
 /// After the cut at the end of the grace period, how long connections get to write their
 /// 503 before [`serve`] returns.
@@ -225,11 +226,12 @@ impl Registry {
 }
 
 /// Decrements the live count when a connection task ends.
-struct Live(Arc<Registry>);
+struct Live(Arc<Registry>, Arc<Counters>);
 
 impl Drop for Live {
     fn drop(&mut self) {
         self.0.count.fetch_sub(1, Ordering::Relaxed);
+        self.1.connections_open.fetch_sub(1, Ordering::Relaxed);
     }
 }
 
@@ -298,7 +300,8 @@ pub async fn serve(
         let _ = stream.set_nodelay(true);
         let conn = Arc::new(Conn::new(epoch));
         registry.add(&conn);
-        let live = Live(Arc::clone(&registry));
+        counters.connections_open.fetch_add(1, Ordering::Relaxed);
+        let live = Live(Arc::clone(&registry), Arc::clone(&counters));
         tokio::spawn(run_connection(
             stream,
             app.clone(),
@@ -361,6 +364,7 @@ async fn run_connection(
         inner: stream,
         conn: Arc::clone(&conn),
         replacement: None,
+        replaced: false,
     });
     let service_conn = Arc::clone(&conn);
     let service = hyper::service::service_fn(move |request: hyper::Request<Incoming>| {
@@ -431,6 +435,8 @@ struct TrackedIo {
     conn: Arc<Conn>,
     /// A rewritten reply still being written, and how much of it is written.
     replacement: Option<(Vec<u8>, usize)>,
+    /// Whether a reply was rewritten (the connection then ends).
+    replaced: bool,
 }
 
 impl TrackedIo {
@@ -485,6 +491,7 @@ impl AsyncWrite for TrackedIo {
             if let Some(reply) = json_for_hyper_error(buf) {
                 // Taken whole; written by poll_replacement (here, on flush and on shutdown).
                 self.replacement = Some((reply, 0));
+                self.replaced = true;
                 return match self.poll_replacement(cx) {
                     Poll::Ready(Err(err)) => Poll::Ready(Err(err)),
                     _ => Poll::Ready(Ok(buf.len())),
@@ -511,6 +518,18 @@ impl AsyncWrite for TrackedIo {
 
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
         std::task::ready!(self.poll_replacement(cx))?;
+        if self.replaced {
+            // Discard what the client already sent (the rest of an oversized head), so that
+            // closing sends FIN rather than RST, which could destroy the reply in flight.
+            let mut scratch = [0u8; 16 * 1024];
+            let mut budget = 1 << 20;
+            while budget > 0 {
+                match self.inner.try_read(&mut scratch) {
+                    Ok(n) if n > 0 => budget -= n.min(budget),
+                    _ => break,
+                }
+            }
+        }
         Pin::new(&mut self.inner).poll_shutdown(cx)
     }
 }
@@ -545,7 +564,7 @@ fn json_for_hyper_error(buf: &[u8]) -> Option<Vec<u8>> {
         "431" => (
             "431 Request Header Fields Too Large",
             "header_too_large",
-            "the request head is over 64 KiB or has more than 100 headers",
+            "the request head is too large (the limit is about 64 KiB) or has more than 100 headers",
         ),
         _ => return None,
     };

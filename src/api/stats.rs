@@ -74,7 +74,7 @@ impl RateLimitedCounter {
     }
 }
 
-/// Every counter of the service. Shared (`Arc`) between the router, the compute pool and the
+/// Every counter of the service (and one gauge, `connections_open`). Shared (`Arc`) between the router, the compute pool and the
 /// connection loop.
 #[derive(Debug)]
 pub struct Counters {
@@ -90,6 +90,8 @@ pub struct Counters {
     pub panicked_jobs: AtomicU64,
     /// Connections accepted.
     pub connections_accepted: AtomicU64,
+    /// Connections open right now (a gauge, not a counter).
+    pub connections_open: AtomicU64,
     /// Connections refused at the cap (503 `too_many_connections`) because no idle one could
     /// be closed to make room.
     pub connections_refused: RateLimitedCounter,
@@ -112,6 +114,7 @@ impl Default for Counters {
             cancelled_jobs: AtomicU64::new(0),
             panicked_jobs: AtomicU64::new(0),
             connections_accepted: AtomicU64::new(0),
+            connections_open: AtomicU64::new(0),
             connections_refused: RateLimitedCounter::new(
                 "refusing connections: the connection cap is reached",
             ),
@@ -146,6 +149,8 @@ pub struct CounterSnapshot {
     /// Pool jobs that panicked (500).
     pub panicked_jobs: u64,
     pub connections_accepted: u64,
+    /// Connections open now.
+    pub connections_open: u64,
     /// Connections refused with 503 `too_many_connections`.
     pub connections_refused: u64,
     /// Idle connections closed to make room at the cap.
@@ -169,6 +174,7 @@ impl Counters {
             cancelled_jobs: get(&self.cancelled_jobs),
             panicked_jobs: get(&self.panicked_jobs),
             connections_accepted: get(&self.connections_accepted),
+            connections_open: get(&self.connections_open),
             connections_refused: self.connections_refused.total(),
             connections_evicted: self.connections_evicted.total(),
             header_timeouts: self.header_timeouts.total(),
