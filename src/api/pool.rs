@@ -283,6 +283,21 @@ mod tests {
         assert_eq!(pool.run(|| 7).await.unwrap(), 7);
     }
 
+    /// Before: the panic text ("task N panicked with message ...") was sent to the client.
+    #[tokio::test]
+    async fn a_panicking_job_is_a_generic_500_and_the_pool_survives() {
+        let pool = ComputePool::new(1, 1);
+        let err = pool
+            .run(|| -> u8 { panic!("secret detail of the bug") })
+            .await
+            .unwrap_err();
+        assert_eq!((err.status.as_u16(), err.code), (500, "internal"));
+        assert_eq!(err.message, super::super::error::INTERNAL_MESSAGE);
+        assert!(!err.message.contains("secret"));
+        assert_eq!(pool.counters.panicked_jobs.load(Ordering::Relaxed), 1);
+        assert_eq!(pool.run(|| 1).await.unwrap(), 1);
+    }
+
     #[tokio::test]
     async fn close_refuses_new_jobs_and_cancels_live_ones() {
         let pool = ComputePool::new(2, 1);

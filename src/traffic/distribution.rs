@@ -403,7 +403,14 @@ impl TrafficDistribution {
             )));
         }
         let payload = &rest[header_end + 1..];
-        if payload.len() as u64 != header.payload_bytes {
+        if payload.len() as u64 > header.payload_bytes {
+            return Err(malformed(format!(
+                "{} bytes after the payload of {} bytes that the header announces",
+                payload.len() as u64 - header.payload_bytes,
+                header.payload_bytes
+            )));
+        }
+        if (payload.len() as u64) < header.payload_bytes {
             return Err(TrafficError::Truncated {
                 detail: format!(
                     "payload of {} bytes, the header says {}",
@@ -536,6 +543,15 @@ mod tests {
             TrafficDistribution::from_bytes(b""),
             Err(TrafficError::BadMagic)
         ));
+        // Before: bytes after the payload were reported as "truncated".
+        let mut trailing = bytes.clone();
+        trailing.extend_from_slice(b"junk");
+        match TrafficDistribution::from_bytes(&trailing) {
+            Err(TrafficError::Malformed(message)) => {
+                assert!(message.contains("4 bytes after the payload"), "{message}")
+            }
+            other => panic!("{other:?}"),
+        }
         let header_cut = &bytes[..MAGIC.len() + 20];
         assert!(matches!(
             TrafficDistribution::from_bytes(header_cut),

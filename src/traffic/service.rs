@@ -526,6 +526,18 @@ mod tests {
         }
     }
 
+    /// Before: a failed serialisation became an empty 200 body (`unwrap_or_default`).
+    #[test]
+    fn a_failed_serialisation_is_an_error_not_an_empty_body() {
+        // JSON object keys must be strings: a map keyed by pairs cannot be serialised.
+        let unserialisable: std::collections::BTreeMap<(u8, u8), u8> = [((1, 2), 3)].into();
+        let err = encode(&unserialisable).unwrap_err();
+        assert_eq!(err.code(), "internal");
+        assert!(matches!(err, TrafficError::Serialise(_)));
+        assert!(!err.is_client_error());
+        assert!(!encode(&[1, 2]).unwrap().is_empty());
+    }
+
     #[test]
     fn cache_is_bounded_and_evicts() {
         let service = AccuracyService::embedded_default()
