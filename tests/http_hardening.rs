@@ -107,6 +107,7 @@ async fn estimate_like(app: &axum::Router, uri: &str, body: String) -> Reply {
 #[test]
 fn the_default_budget_admits_every_default_query_and_map() {
     let service = AccuracyService::embedded_default().unwrap();
+    let mut largest = (0, String::new());
     for hour in 0..168u32 {
         let time = format!("2013-04-{:02}T{:02}:30:00-04:00", 15 + hour / 24, hour % 24);
         let plan = service
@@ -123,6 +124,9 @@ fn the_default_budget_admits_every_default_query_and_map() {
             .unwrap();
         assert_eq!(plan.time_bin.weekday, WEEKDAYS[(hour / 24) as usize]);
         assert!(plan.cost <= DEFAULT_MAX_COST, "{time}: {}", plan.cost);
+        if plan.cost > largest.0 {
+            largest = (plan.cost, time.clone());
+        }
         let query = cmm_accuracy::traffic::AccuracyQuery {
             lat: 42.2808,
             lon: -83.7430,
@@ -132,6 +136,10 @@ fn the_default_budget_admits_every_default_query_and_map() {
         };
         service.admit(&query).unwrap();
     }
+    eprintln!(
+        "largest default-map cost: {} vehicle-draws at {} (budget {DEFAULT_MAX_COST})",
+        largest.0, largest.1
+    );
     // Even when N is capped everywhere (penetration far below the fleet's), the default map
     // fits.
     let capped = service

@@ -78,7 +78,7 @@ pub struct AccuracyParams {
     pub time: Option<String>,
     /// Connected vehicles within range, 0 to `--accuracy-max-n` (default 20 000); default:
     /// derived from the distribution as `round(equipped in range / penetration)`.
-    #[param(value_type = Option<u64>, minimum = 0, maximum = 20000)]
+    #[param(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 20000)]
     pub n: Option<String>,
 }
 
@@ -108,29 +108,39 @@ pub struct PredictionParams {
     #[param(value_type = Option<f64>, exclusive_minimum = 0)]
     pub cap_m: Option<String>,
     /// Seed of the draws, 0 to 2⁶⁴ − 1 (default 0); equal seeds give equal answers.
-    #[param(value_type = Option<u64>, minimum = 0)]
+    #[param(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<String>,
 }
 
+/// Parses a number; an integer parameter may be written with a zero fraction (`7.0`), as
+/// JSON Schema's `integer` allows.
 fn parse_num<T: std::str::FromStr>(
     name: &'static str,
     value: &Option<String>,
 ) -> Result<Option<T>, TrafficError> {
+    let integral = |text: &str| {
+        let x: f64 = text.parse().ok()?;
+        (x.is_finite() && x.fract() == 0.0 && x.abs() < 1.8e19)
+            .then(|| format!("{x:.0}").parse::<T>().ok())
+            .flatten()
+    };
     match value {
         None => Ok(None),
-        Some(text) => {
-            text.trim()
-                .parse::<T>()
-                .map(Some)
-                .map_err(|_| TrafficError::InvalidParameter {
-                    name,
-                    message: if text.trim().is_empty() {
-                        "is empty; give a number or leave the parameter out".to_string()
-                    } else {
-                        format!("{text:?} is not a valid number")
-                    },
-                })
-        }
+        Some(text) => text
+            .trim()
+            .parse::<T>()
+            .ok()
+            .or_else(|| integral(text.trim()))
+            .ok_or(())
+            .map(Some)
+            .map_err(|_| TrafficError::InvalidParameter {
+                name,
+                message: if text.trim().is_empty() {
+                    "is empty; give a number or leave the parameter out".to_string()
+                } else {
+                    format!("{text:?} is not a valid number")
+                },
+            }),
     }
 }
 
@@ -280,42 +290,39 @@ pub async fn get_accuracy(
         .into_response())
 }
 
-/// One query of a batch (the GET parameters as JSON; units and ranges as there).
+/// One query of a batch: the GET parameters as JSON, with their units and defaults. A value
+/// out of its range is not a request error: that item's answer is its own `error` (the
+/// others are answered).
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BatchQuery {
-    /// Latitude, degrees north (WGS84).
-    #[schema(minimum = -90, maximum = 90)]
+    /// Latitude, degrees north (WGS84), in [-90, 90] and inside the coverage.
     pub lat: f64,
-    /// Longitude, degrees east (WGS84).
-    #[schema(minimum = -180, maximum = 180)]
+    /// Longitude, degrees east (WGS84), in [-180, 180] and inside the coverage.
     pub lon: f64,
-    /// RFC 3339 time with offset.
-    #[schema(format = DateTime)]
+    /// RFC 3339 time with offset, e.g. `2013-04-15T08:30:00-04:00`.
     pub time: String,
     /// Connected vehicles within range (default: from the distribution).
-    #[schema(minimum = 0, maximum = 20000)]
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub n: Option<u64>,
     /// Radio range, metres (default 1609.344).
-    #[schema(exclusive_minimum = 0, maximum = 20000)]
     pub radius_m: Option<f64>,
     /// Non-common error variance along the lane normal, m² (default 0.5).
-    #[schema(minimum = 0, maximum = 10000)]
     pub sigma2_m2: Option<f64>,
     /// Lane half-width, metres (default 2).
-    #[schema(exclusive_minimum = 0, maximum = 100)]
     pub half_width_m: Option<f64>,
-    /// Fleet penetration (default 0.03).
-    #[schema(exclusive_minimum = 0, maximum = 1)]
+    /// Fleet penetration, a share in (0, 1] (default 0.03).
     pub penetration: Option<f64>,
     /// Draws K (default 200).
-    #[schema(minimum = 1, maximum = 5000)]
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub k: Option<u64>,
     /// Unobservable above this RMS, metres (default 3).
-    #[schema(exclusive_minimum = 0)]
     pub cap_m: Option<f64>,
-    /// Seed (default 0).
-    #[schema(value_type = Option<u64>, minimum = 0)]
+    /// Seed, 0 to 2⁶⁴ − 1 (default 0).
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<u64>,
 }
 
@@ -415,8 +422,9 @@ pub struct MapParams {
     /// RFC 3339 time with offset; picks the hour-of-week bin (`+` written as `%2B`).
     #[param(value_type = String, format = DateTime, required = true)]
     pub time: Option<String>,
-    /// `minlon,minlat,maxlon,maxlat`, degrees WGS84 (default: the whole coverage; clipped
-    /// to it).
+    /// `minlon,minlat,maxlon,maxlat`, degrees WGS84, min below max (default: the whole
+    /// coverage; clipped to it).
+    #[param(pattern = r"^\s*-?[0-9]+(\.[0-9]+)?\s*(,\s*-?[0-9]+(\.[0-9]+)?\s*){3}$")]
     pub bbox: Option<String>,
     /// `png` (default) or `geojson`.
     #[param(value_type = Option<MapFormat>)]

@@ -106,6 +106,29 @@ impl CoordinateFrame {
     }
 }
 
+/// One coordinate of a position, |value| ≤ 10⁷: metres in the local east/north frame
+/// (`enu`), or degrees (`wgs84`: latitude, longitude).
+pub struct CoordinateM;
+
+impl utoipa::PartialSchema for CoordinateM {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        let limit = VehicleLimits::default().max_abs_coordinate_m;
+        utoipa::openapi::ObjectBuilder::new()
+            .schema_type(utoipa::openapi::schema::Type::Number)
+            .format(Some(utoipa::openapi::SchemaFormat::KnownFormat(
+                utoipa::openapi::KnownFormat::Double,
+            )))
+            .minimum(Some(-limit))
+            .maximum(Some(limit))
+            .description(Some(
+                "Metres in the local east/north frame (`enu`), or degrees (`wgs84`)",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for CoordinateM {}
+
 /// Outcome of the estimate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -151,10 +174,12 @@ pub struct EstimateRequest {
     /// otherwise.
     pub origin: Option<Origin>,
     /// The reporting vehicles, 1 to the configured maximum (default 100 000).
+    #[schema(min_items = 1, max_items = 100000)]
     pub vehicles: Vec<VehicleReport>,
     /// `weighted` only: Gaussian prior on the common error (default mean `[0, 0]`, `std_m` 10).
     pub prior: Option<PriorInput>,
     /// `weighted` only: request-wide outlier probability ε in [0, 1) (default 0.01).
+    #[schema(minimum = 0, exclusive_maximum = 1)]
     pub outlier_probability: Option<f64>,
     /// `particle` only: the particle settings (defaults: 1000 particles, box centre `[0, 0]`,
     /// box half-width 10 m, seed 0).
@@ -166,14 +191,21 @@ pub struct EstimateRequest {
 #[serde(deny_unknown_fields)]
 pub struct ParticleInput {
     /// Number of particles, 1 to 100 000 (default 1000; particles × vehicles at most 5e7).
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(minimum = 1, maximum = 100000)]
     pub particles: Option<usize>,
     /// Centre of the square sampling box of the common error, `[east, north]` metres
     /// (default `[0, 0]`).
     #[serde(default, deserialize_with = "optional_pair")]
+    #[schema(min_items = 2, max_items = 2, value_type = Option<[CoordinateM; 2]>)]
     pub center: Option<[f64; 2]>,
-    /// Half-width of the sampling box, metres, > 0 (default 10).
+    /// Half-width of the sampling box, metres, in (0, 10⁴] (default 10).
+    #[schema(exclusive_minimum = 0, maximum = 10000)]
     pub half_width_m: Option<f64>,
-    /// Seed of the ChaCha8 generator (default 0): equal requests give equal answers.
+    /// Seed of the ChaCha8 generator, 0 to 2⁶⁴ − 1 (default 0): equal requests give equal
+    /// answers.
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<u64>,
 }
 
@@ -181,11 +213,15 @@ pub struct ParticleInput {
 #[derive(Debug, Clone, Copy, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Origin {
-    /// Latitude, degrees north, in [-90, 90].
+    /// Latitude, degrees north (WGS84), in [-90, 90].
+    #[schema(minimum = -90, maximum = 90)]
     pub lat: f64,
-    /// Longitude, degrees east, in [-180, 180].
+    /// Longitude, degrees east (WGS84), in [-180, 180].
+    #[schema(minimum = -180, maximum = 180)]
     pub lon: f64,
-    /// Ellipsoidal height, metres (default 0). Vehicle positions are taken at this height.
+    /// Ellipsoidal height above the WGS84 ellipsoid, metres, |height| ≤ 10⁵ (default 0).
+    /// Vehicle positions are taken at this height.
+    #[schema(minimum = -100000, maximum = 100000)]
     pub height_m: Option<f64>,
 }
 
@@ -198,22 +234,23 @@ pub struct VehicleReport {
     /// GNSS fix `x_i`: `[east, north]` metres (frame `enu`) or `[latitude, longitude]` degrees
     /// (frame `wgs84`).
     #[serde(deserialize_with = "pair")]
-    #[schema(min_items = 2, max_items = 2)]
+    #[schema(min_items = 2, max_items = 2, value_type = [CoordinateM; 2])]
     pub fix: [f64; 2],
     /// A point `p_i` on the lane centre line, in the same frame as `fix`.
     #[serde(deserialize_with = "pair")]
-    #[schema(min_items = 2, max_items = 2)]
+    #[schema(min_items = 2, max_items = 2, value_type = [CoordinateM; 2])]
     pub lane_point: [f64; 2],
     /// The lane's outward normal `n_i` as `[east, north]` components (always in the local
     /// east/north plane, also for `wgs84`). Any non-zero length; it is normalised.
     #[serde(deserialize_with = "pair")]
     #[schema(min_items = 2, max_items = 2)]
     pub normal: [f64; 2],
-    /// Lane half-width `w_i`, metres, > 0.
+    /// Lane half-width `w_i`, metres, in (0, 10⁴].
+    #[schema(exclusive_minimum = 0, maximum = 10000)]
     pub half_width: f64,
     /// Standard deviation of the non-common error along the normal, metres, >= 0
     /// (default √0.5 ≈ 0.7071: the paper's σ² = 0.5 m²).
-    #[schema(default = json!(DEFAULT_SIGMA_M))]
+    #[schema(default = json!(DEFAULT_SIGMA_M), minimum = 0, maximum = 10000)]
     pub sigma: Option<f64>,
     /// When true the lane is a strip: both `±(x_i − τ − p_i)·n_i < w_i` (default false: only
     /// the outer boundary, paper eq. 2).
@@ -221,6 +258,7 @@ pub struct VehicleReport {
     pub two_sided: Option<bool>,
     /// `weighted` only: this vehicle's outlier probability ε_i in [0, 1), overriding the
     /// request-wide value.
+    #[schema(minimum = 0, exclusive_maximum = 1)]
     pub outlier_probability: Option<f64>,
 }
 
@@ -228,10 +266,12 @@ pub struct VehicleReport {
 #[derive(Debug, Clone, Copy, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PriorInput {
-    /// Prior mean `[east, north]`, metres (default `[0, 0]`).
+    /// Prior mean `[east, north]`, metres, local east/north frame (default `[0, 0]`).
     #[serde(default, deserialize_with = "optional_pair")]
+    #[schema(min_items = 2, max_items = 2, value_type = Option<[CoordinateM; 2]>)]
     pub mean: Option<[f64; 2]>,
-    /// Prior standard deviation per axis, metres, > 0 (default 10).
+    /// Prior standard deviation per axis, metres, in (0, 10⁷] (default 10).
+    #[schema(exclusive_minimum = 0, maximum = 10000000)]
     pub std_m: Option<f64>,
 }
 

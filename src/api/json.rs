@@ -164,3 +164,82 @@ fn classify(path: String, err: serde_json::Error) -> ApiError {
         ),
     }
 }
+
+/// `#[serde(default, deserialize_with = "json::optional_integer")]` for `Option<integer>`
+/// fields: accepts JSON integers and numbers with a zero fraction (`4338.0`), which JSON
+/// Schema's `integer` type includes; anything else (a fraction, out of the type's range) is
+/// an `invalid_type` error.
+pub fn optional_integer<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: TryFrom<i128>,
+{
+    struct Integer<T>(std::marker::PhantomData<T>);
+    impl<'de, T: TryFrom<i128>> serde::de::Visitor<'de> for Integer<T> {
+        type Value = Option<T>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an integer in range")
+        }
+        fn visit_none<E: serde::de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_unit<E: serde::de::Error>(self) -> Result<Self::Value, E> {
+            Ok(None)
+        }
+        fn visit_some<D2: serde::Deserializer<'de>>(self, d: D2) -> Result<Self::Value, D2::Error> {
+            d.deserialize_any(self)
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Self::Value, E> {
+            self.visit_i128(i128::from(v))
+        }
+        fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Self::Value, E> {
+            self.visit_i128(i128::from(v))
+        }
+        fn visit_i128<E: serde::de::Error>(self, v: i128) -> Result<Self::Value, E> {
+            T::try_from(v).map(Some).map_err(|_| {
+                E::invalid_value(
+                    serde::de::Unexpected::Other("an out-of-range integer"),
+                    &self,
+                )
+            })
+        }
+        fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Self::Value, E> {
+            // 2^127 bounds i128; the type's own range is checked by try_from.
+            if v.is_finite() && v.fract() == 0.0 && v.abs() < 1.7e38 {
+                self.visit_i128(v as i128)
+            } else {
+                Err(E::invalid_type(serde::de::Unexpected::Float(v), &self))
+            }
+        }
+    }
+    deserializer.deserialize_option(Integer(std::marker::PhantomData))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, serde::Deserialize)]
+    struct Seeded {
+        #[serde(default, deserialize_with = "optional_integer")]
+        seed: Option<u64>,
+    }
+
+    #[test]
+    fn integers_may_have_a_zero_fraction() {
+        let parse = |text: &str| serde_json::from_str::<Seeded>(text).map(|s| s.seed);
+        assert_eq!(parse(r#"{"seed": 4338}"#).unwrap(), Some(4338));
+        assert_eq!(parse(r#"{"seed": 4338.0}"#).unwrap(), Some(4338));
+        assert_eq!(
+            parse(r#"{"seed": 18446744073709551615}"#).unwrap(),
+            Some(u64::MAX)
+        );
+        assert_eq!(parse(r#"{"seed": null}"#).unwrap(), None);
+        assert_eq!(parse("{}").unwrap(), None);
+        assert!(parse(r#"{"seed": 1.5}"#).is_err());
+        assert!(parse(r#"{"seed": -1}"#).is_err());
+        assert!(parse(r#"{"seed": "7"}"#).is_err());
+        let err = parse_json::<Seeded>(br#"{"seed": 0.5}"#).unwrap_err();
+        assert_eq!(err.code, "invalid_type");
+    }
+}

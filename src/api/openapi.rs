@@ -24,7 +24,7 @@ use super::{estimate, health};
                        error is `{\"error\": {\"code\", \"message\"}}`."
     ),
     paths(estimate::estimate, health::healthz, health::readyz, health::stats),
-    components(schemas(ErrorBody, ErrorDetail)),
+    components(schemas(ErrorBody, ErrorDetail, estimate::CoordinateM)),
     tags(
         (name = "cmm", description = "Common-error estimation"),
         (name = "ops", description = "Probes and counters"),

@@ -30,9 +30,19 @@ pub enum RoadsInput {
     /// N iid uniform normal angles (paper §3.2).
     Uniform,
     /// N iid von Mises normal angles; `kappa = 0` is uniform.
-    VonMises { mean_deg: f64, kappa: f64 },
+    VonMises {
+        /// Mean normal direction, degrees clockwise from north.
+        mean_deg: f64,
+        /// Concentration, dimensionless, in [0, 100].
+        #[schema(minimum = 0, maximum = 100)]
+        kappa: f64,
+    },
     /// Fixed normals (degrees clockwise from north); only the noise is random.
-    Angles { normals_deg: Vec<f64> },
+    Angles {
+        /// Normal directions, degrees clockwise from north, 1 to 10 000 of them.
+        #[schema(min_items = 1, max_items = 10000)]
+        normals_deg: Vec<f64>,
+    },
 }
 
 /// Request body of `POST /theory/expected-error`.
@@ -42,15 +52,24 @@ pub struct ExpectedErrorInput {
     pub roads: RoadsInput,
     /// Vehicles per draw, 1..=10 000 (≥ 4 for orthogonal). Optional for `angles` (then the
     /// number of angles; if given it must match).
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(minimum = 1, maximum = 10000)]
     pub n: Option<i64>,
     /// Standard deviation of each vehicle's composite non-common error projected on its normal,
     /// metres, in [0, 10⁴].
+    #[schema(minimum = 0, maximum = 10000)]
     pub sigma: f64,
-    /// Lane half-width w, metres (default 2).
+    /// Lane half-width w, metres, in (0, 10⁴] (default 2).
+    #[schema(exclusive_minimum = 0, maximum = 10000)]
     pub half_width: Option<f64>,
     /// Monte Carlo draws, 1..=100 000 and `samples × n ≤ 2·10⁷` (default 4000).
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(minimum = 1, maximum = 100000)]
     pub samples: Option<i64>,
-    /// Seed; the same seed gives the same answer whatever the thread count (default 0).
+    /// Seed, 0 to 2⁶⁴ − 1; the same seed gives the same answer whatever the thread count
+    /// (default 0).
+    #[serde(default, deserialize_with = "super::json::optional_integer")]
+    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<u64>,
 }
 

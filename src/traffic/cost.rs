@@ -31,14 +31,16 @@ use super::TrafficError;
 
 /// Default budget, vehicle-draws per request.
 ///
-/// Chosen from a measurement (README, "Reliability"): the release build evaluates about
-/// 3·10⁷ vehicle-draws per second per core on this 2-core machine, so the default budget is
-/// about 40 CPU-seconds, 20 s of wall time on 2 cores: within the default 30 s request timeout.
-/// It admits every default query (K = 200, at most 4·10⁶) and the default whole-coverage map
-/// (400 m cells, K = 64) of the paper's Ann Arbor box in every hour, even when `N_bound` hits
-/// `max_n` (870 cells × 64 × 20 000 = 1.11·10⁹), and refuses the hostile map of issue 10
-/// (`penetration=1e-12&cell_m=100&k=5000`: 13 700 cells × 5 000 × 20 000 ≈ 1.4·10¹²) by a
-/// factor of about 1 000.
+/// Chosen from measurement (README, "Reliability"): the largest default whole-coverage map of
+/// the embedded distribution (400 m cells, K = 64, Monday 16:30) is priced at 6.4·10⁸, and the
+/// same map with `N_bound` at `max_n` in every cell (the worst case of any distribution on the
+/// paper's Ann Arbor box) at 899 × 64 × 20 000 = 1.15·10⁹; the budget admits both, and every
+/// default query (K = 200: at most 4·10⁶). It refuses the hostile map of issue 10
+/// (`penetration=1e-12&cell_m=100&k=5000`: 13 794 cells × 5 000 × 20 000 = 1.38·10¹²) by a
+/// factor of about 1 000. The bound is loose (the real cost of the 16:30 map is about 20×
+/// lower), so an admitted request is not guaranteed to finish within the request timeout:
+/// the release build evaluates about 10⁷ vehicle-draws per second on 2 idle cores at N ≈ 200
+/// and about 3× fewer at N = 20 000; the timeout and cancellation bound such requests.
 pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 
 /// Relative cost of one vehicle in one draw for the estimator the draws run. The linearised
