@@ -23,11 +23,7 @@ server=$!
 trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -f "$log"' EXIT
 addr=""
 for _ in $(seq 1 100); do
-    addr=$(python3 -c 'import json,sys
-for line in open(sys.argv[1]):
-    try: e = json.loads(line)
-    except ValueError: continue
-    if e.get("message") == "listening": print(e["addr"]); break' "$log")
+    addr=$(python3 .ci/listen_addr.py "$log")
     [[ -n "$addr" ]] && break
     sleep 0.1
 done
