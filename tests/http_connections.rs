@@ -159,17 +159,20 @@ async fn a_slow_head_is_closed_at_the_header_read_timeout() {
 async fn an_idle_keep_alive_connection_is_closed_after_the_idle_timeout() {
     let server = start(config(5_000, 400, 100), test_state(30_000, u64::MAX)).await;
     let mut stream = connect(server.addr).await;
-    for _ in 0..3 {
+    for i in 0..3 {
+        if i > 0 {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
         let (head, _) = request(&mut stream, "/healthz").await;
         assert!(head.starts_with("HTTP/1.1 200"), "{head}");
-        tokio::time::sleep(Duration::from_millis(100)).await;
     }
+    // The idle time counts from the last byte written, just before the response was read.
     let idle_from = Instant::now();
     let (bytes, closed) = read_to_close(&mut stream).await;
     assert!(bytes.is_empty(), "{bytes}");
     let idle = closed - idle_from;
     assert!(
-        idle >= Duration::from_millis(300) && idle < Duration::from_secs(3),
+        idle >= Duration::from_millis(350) && idle < Duration::from_secs(3),
         "{idle:?}"
     );
     assert_eq!(server.state.counters.snapshot().idle_closed, 1);

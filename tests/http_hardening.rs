@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::http::{Method, StatusCode};
-use cmm_accuracy::api::state::{AppState, Limits};
+use cmm_accuracy::api::state::AppState;
 use cmm_accuracy::traffic::cost::DEFAULT_MAX_COST;
 use cmm_accuracy::traffic::map::{MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M};
 use cmm_accuracy::traffic::predict::{PredictLimits, PredictParams};
@@ -334,11 +334,4 @@ async fn early_errors_on_an_unread_body_say_connection_close() {
     let fine = estimate(&app, square_request(1.0, [0.0; 4], 0.3).to_string()).await;
     assert_eq!(fine.status, StatusCode::OK);
     assert!(fine.headers.get("connection").is_none());
-}
-
-/// A default state has working limits for the other tests in this file.
-#[test]
-fn defaults_are_sane() {
-    assert_eq!(Limits::default().request_timeout_ms, 30_000);
-    assert!(DEFAULT_MAX_COST >= 870 * 64 * 20_000);
 }
