@@ -7,14 +7,11 @@
 
 mod http_support;
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::http::{Method, Request, StatusCode};
 use cmm_accuracy::api::state::AppState;
-use cmm_accuracy::traffic::predict::PredictLimits;
-use cmm_accuracy::traffic::AccuracyService;
 use http_support::*;
 use serde_json::json;
 
@@ -27,21 +24,7 @@ static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(())
 /// State with `pool_capacity` permits, the given request timeout and no admission budget
 /// (so the hostile requests run until they are cancelled).
 fn unbudgeted(timeout_ms: u64, pool_capacity: usize) -> AppState {
-    let traffic = AccuracyService::embedded_default()
-        .unwrap()
-        .with_limits(PredictLimits {
-            max_cost: u64::MAX,
-            ..PredictLimits::default()
-        });
-    AppState::new(
-        limits(100_000, 32 * 1024 * 1024, timeout_ms),
-        pool_capacity,
-        Some(Arc::new(traffic)),
-    )
-}
-
-async fn get(app: &axum::Router, uri: &str) -> Reply {
-    send(app, Method::GET, uri, None, Body::empty()).await
+    budgeted_state(timeout_ms, 32 * 1024 * 1024, pool_capacity, u64::MAX)
 }
 
 /// Waits until every pool permit is free again; returns how long that took.

@@ -6,14 +6,11 @@
 mod http_support;
 
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use cmm_accuracy::api::server::{serve, ServerConfig, FLUSH_AFTER_CUT};
 use cmm_accuracy::api::state::AppState;
-use cmm_accuracy::traffic::predict::PredictLimits;
-use cmm_accuracy::traffic::AccuracyService;
-use http_support::limits;
+use http_support::budgeted_state;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
@@ -25,17 +22,7 @@ struct TestServer {
 }
 
 fn test_state(request_timeout_ms: u64, max_cost: u64) -> AppState {
-    let traffic = AccuracyService::embedded_default()
-        .unwrap()
-        .with_limits(PredictLimits {
-            max_cost,
-            ..PredictLimits::default()
-        });
-    AppState::new(
-        limits(100_000, 1024 * 1024, request_timeout_ms),
-        4,
-        Some(Arc::new(traffic)),
-    )
+    budgeted_state(request_timeout_ms, 1024 * 1024, 4, max_cost)
 }
 
 async fn start(config: ServerConfig, state: AppState) -> TestServer {

@@ -8,12 +8,11 @@ mod http_support;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use axum::body::Body;
 use axum::http::{Method, StatusCode};
 use cmm_accuracy::api::state::AppState;
 use cmm_accuracy::traffic::cost::DEFAULT_MAX_COST;
 use cmm_accuracy::traffic::map::{MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M};
-use cmm_accuracy::traffic::predict::{PredictLimits, PredictParams};
+use cmm_accuracy::traffic::predict::PredictParams;
 use cmm_accuracy::traffic::service::WEEKDAYS;
 use cmm_accuracy::traffic::AccuracyService;
 use http_support::*;
@@ -26,21 +25,7 @@ const HOSTILE_MAP: &str =
 /// State with the embedded distribution, `pool_capacity` permits, the given request timeout
 /// and admission budget.
 fn hardened(timeout_ms: u64, pool_capacity: usize, max_cost: u64) -> AppState {
-    let traffic = AccuracyService::embedded_default()
-        .unwrap()
-        .with_limits(PredictLimits {
-            max_cost,
-            ..PredictLimits::default()
-        });
-    AppState::new(
-        limits(100_000, 32 * 1024 * 1024, timeout_ms),
-        pool_capacity,
-        Some(Arc::new(traffic)),
-    )
-}
-
-async fn get(app: &axum::Router, uri: &str) -> Reply {
-    send(app, Method::GET, uri, None, Body::empty()).await
+    budgeted_state(timeout_ms, 32 * 1024 * 1024, pool_capacity, max_cost)
 }
 
 /// Before: the hostile map passed every limit. Now it is refused before any draw, and the

@@ -8,6 +8,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use super::error::{ApiError, ErrorBody};
+use super::pool::PoolSnapshot;
 use super::state::AppState;
 use super::stats::CounterSnapshot;
 
@@ -86,28 +87,11 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Readiness>, Ap
 /// Body of `/stats`.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Stats {
-    pub pool: PoolStats,
+    pub pool: PoolSnapshot,
+    /// A running job older than this counts as stuck, milliseconds.
+    pub stuck_after_ms: u64,
     /// Counters since start-up.
     pub counters: CounterSnapshot,
-}
-
-/// The compute pool right now.
-#[derive(Debug, Serialize, ToSchema)]
-pub struct PoolStats {
-    /// Jobs admitted at once at most (threads plus queue).
-    pub capacity: usize,
-    /// Blocking threads.
-    pub threads: usize,
-    /// Jobs that may still be admitted.
-    pub available: usize,
-    /// Jobs running on a thread.
-    pub running: usize,
-    /// Jobs admitted and waiting for a thread.
-    pub queued: usize,
-    /// Running jobs older than the stuck threshold.
-    pub stuck: usize,
-    /// The stuck threshold, milliseconds.
-    pub stuck_after_ms: u64,
 }
 
 /// Pool occupancy and the service's counters (shed, timed-out, refused and cut requests,
@@ -115,17 +99,9 @@ pub struct PoolStats {
 #[utoipa::path(get, path = "/stats", tag = "ops",
     responses((status = 200, description = "Pool occupancy and counters", body = Stats)))]
 pub async fn stats(State(state): State<AppState>) -> Json<Stats> {
-    let pool = state.pool.snapshot(state.stuck_after);
     Json(Stats {
-        pool: PoolStats {
-            capacity: pool.capacity,
-            threads: pool.threads,
-            available: pool.available,
-            running: pool.running,
-            queued: pool.queued,
-            stuck: pool.stuck,
-            stuck_after_ms: u64::try_from(state.stuck_after.as_millis()).unwrap_or(u64::MAX),
-        },
+        pool: state.pool.snapshot(state.stuck_after),
+        stuck_after_ms: u64::try_from(state.stuck_after.as_millis()).unwrap_or(u64::MAX),
         counters: state.counters.snapshot(),
     })
 }

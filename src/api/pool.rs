@@ -82,8 +82,8 @@ impl Drop for Registration {
     }
 }
 
-/// What the pool is doing right now.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What the pool is doing right now (also the `pool` object of `/stats`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, utoipa::ToSchema)]
 pub struct PoolSnapshot {
     /// Jobs admitted at once at most (threads plus queue).
     pub capacity: usize,

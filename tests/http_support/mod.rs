@@ -38,6 +38,32 @@ pub fn state(limits: Limits, pool_capacity: usize) -> AppState {
     AppState::new(limits, pool_capacity, Some(traffic()))
 }
 
+/// State with a fresh embedded traffic service whose admission budget is `max_cost`, a pool
+/// of `pool_capacity` permits, the given request timeout and body limit.
+pub fn budgeted_state(
+    request_timeout_ms: u64,
+    max_body_bytes: usize,
+    pool_capacity: usize,
+    max_cost: u64,
+) -> AppState {
+    let traffic = AccuracyService::embedded_default()
+        .expect("embedded traffic distribution")
+        .with_limits(cmm_accuracy::traffic::predict::PredictLimits {
+            max_cost,
+            ..Default::default()
+        });
+    AppState::new(
+        limits(100_000, max_body_bytes, request_timeout_ms),
+        pool_capacity,
+        Some(Arc::new(traffic)),
+    )
+}
+
+/// A GET through a clone of `app`.
+pub async fn get(app: &Router, uri: &str) -> Reply {
+    send(app, Method::GET, uri, None, Body::empty()).await
+}
+
 /// The router with default limits.
 pub fn app() -> Router {
     cmm_accuracy::api::router(state(Limits::default(), 8))
