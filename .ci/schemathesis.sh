@@ -14,24 +14,10 @@ if [[ ! -x "$venv/bin/st" ]] || ! "$venv/bin/pip" show schemathesis 2>/dev/null 
 fi
 
 cargo build --quiet --bin cmm-accuracy
-log=$(mktemp)
 # The debug build is ~10× slower than release: a small admission budget keeps every admitted
 # request well inside the request timeout (larger ones get 422 too_expensive).
-RUST_LOG=warn,cmm_accuracy=info ./target/debug/cmm-accuracy serve --addr 127.0.0.1:0 \
-    --log-format json --accuracy-max-cost 10000000 --request-timeout-ms 120000 >"$log" 2>&1 &
-server=$!
-trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -f "$log"' EXIT
-addr=""
-for _ in $(seq 1 100); do
-    addr=$(python3 .ci/listen_addr.py "$log")
-    [[ -n "$addr" ]] && break
-    sleep 0.1
-done
-if [[ -z "$addr" ]]; then
-    echo "the service did not start:" >&2
-    cat "$log" >&2
-    exit 1
-fi
+source .ci/start_service.sh
+start_service ./target/debug/cmm-accuracy --accuracy-max-cost 10000000 --request-timeout-ms 120000
 echo "schemathesis ${SCHEMATHESIS_VERSION} against http://${addr} for ${SECONDS_BUDGET} s"
 # pipefail: the run fails when schemathesis does; only its summary is printed.
 "$venv/bin/st" --no-color --config-file .ci/schemathesis.toml run "http://${addr}/openapi.json" \

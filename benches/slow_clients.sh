@@ -6,17 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet --bin cmm-accuracy
-log=$(mktemp)
-RUST_LOG=warn,cmm_accuracy=info ./target/release/cmm-accuracy serve --addr 127.0.0.1:0 \
-    --log-format json >"$log" 2>&1 &
-server=$!
-trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -f "$log"' EXIT
-addr=""
-for _ in $(seq 1 100); do
-    addr=$(python3 .ci/listen_addr.py "$log")
-    [[ -n "$addr" ]] && break
-    sleep 0.1
-done
+source .ci/start_service.sh
+start_service ./target/release/cmm-accuracy
 port=${addr##*:}
 echo "server pid $server on 127.0.0.1:$port"
 python3 benches/slow_clients.py "127.0.0.1:$port" "$server" 2000 slow 1 15
