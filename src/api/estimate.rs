@@ -420,7 +420,7 @@ pub fn estimate_json_with(
     let validated = ValidatedRequest::new(request, limits)?;
     cancel.check()?;
     let t2 = Instant::now();
-    let response = validated.estimate()?;
+    let response = validated.estimate_with(cancel)?;
     cancel.check()?;
     let t3 = Instant::now();
     let bytes = serde_json::to_vec(&response)
@@ -684,9 +684,16 @@ impl ValidatedRequest {
 
     /// Runs the selected estimator and builds the response.
     pub fn estimate(self) -> Result<EstimateResponse, ApiError> {
+        self.estimate_with(&CancelToken::never())
+    }
+
+    /// [`ValidatedRequest::estimate`] with the request's cancellation token, for the
+    /// estimators whose cost is not bounded by the input size alone (the weighted
+    /// posterior's adaptive cells).
+    pub fn estimate_with(self, cancel: &CancelToken) -> Result<EstimateResponse, ApiError> {
         match self.method {
             EstimateMethod::Centroid => Ok(self.centroid()),
-            EstimateMethod::Weighted => self.weighted(),
+            EstimateMethod::Weighted => self.weighted(cancel),
             EstimateMethod::Particle => self.particle(),
         }
     }
@@ -730,7 +737,8 @@ impl ValidatedRequest {
         }
     }
 
-    fn weighted(self) -> Result<EstimateResponse, ApiError> {
+    fn weighted(self, _cancel: &CancelToken) -> Result<EstimateResponse, ApiError> {
+        // The token goes to `estimate_weighted_with` once the estimator takes one.
         let params = self.weighted.clone().unwrap_or_default();
         let estimate = estimate_weighted(&self.vehicles, &params)?;
         Ok(self.point_estimate(
