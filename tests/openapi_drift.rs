@@ -55,3 +55,55 @@ fn generated_document_has_the_service_paths() {
         .unwrap()
         .contains("metres"));
 }
+
+/// Before: schemathesis found `lat`, `lon` and `time` declared optional though required,
+/// missing minimums (`half_width > 0`, `n ≥ 1`) and u64 seeds declared as int64.
+#[test]
+fn the_document_states_what_the_service_accepts() {
+    let doc: serde_json::Value =
+        serde_json::from_str(&cmm_accuracy::api::openapi::openapi_json()).unwrap();
+    let params = |path: &str| {
+        doc["paths"][path]["get"]["parameters"]
+            .as_array()
+            .unwrap()
+            .clone()
+    };
+    for (path, required) in [
+        ("/accuracy", vec!["lat", "lon", "time"]),
+        ("/accuracy/map", vec!["time"]),
+    ] {
+        for p in params(path) {
+            let name = p["name"].as_str().unwrap();
+            assert_eq!(p["required"], required.contains(&name), "{path} {name}");
+            assert!(
+                !p["description"].as_str().unwrap_or("").is_empty(),
+                "{path} {name}"
+            );
+        }
+    }
+    let schemas = &doc["components"]["schemas"];
+    let vehicle = &schemas["VehicleReport"]["properties"];
+    assert_eq!(vehicle["half_width"]["exclusiveMinimum"], 0);
+    assert_eq!(vehicle["sigma"]["minimum"], 0);
+    assert_eq!(
+        schemas["ExpectedErrorInput"]["properties"]["n"]["minimum"],
+        1
+    );
+    assert_eq!(
+        schemas["ExpectedErrorInput"]["properties"]["half_width"]["exclusiveMinimum"],
+        0
+    );
+    for seed in [
+        &schemas["ExpectedErrorInput"]["properties"]["seed"],
+        &schemas["ParticleInput"]["properties"]["seed"],
+        &schemas["BatchQuery"]["properties"]["seed"],
+    ] {
+        assert_eq!(seed["format"], "uint64", "{seed}");
+        assert_eq!(seed["maximum"].as_u64(), Some(u64::MAX), "{seed}");
+    }
+    let accuracy_seed = params("/accuracy")
+        .into_iter()
+        .find(|p| p["name"] == "seed")
+        .unwrap();
+    assert_eq!(accuracy_seed["schema"]["format"], "uint64");
+}
