@@ -3,8 +3,8 @@
 //! **Unit: vehicle-draws.** One prediction makes K draws of N road angles and evaluates each
 //! draw with the per-draw estimator (today eq. 24 with exact geometry, through
 //! [`crate::estimator::linearized_error`]), whose cost grows about linearly in N (the exact
-//! half-plane intersection is O(N log N); over N from 10² to 2·10⁴ the time per vehicle-draw
-//! varies by about 2×, measured with `cargo bench --bench ingest`). So
+//! half-plane intersection is O(N log N); from N = 200 to 20 000 the time per vehicle-draw
+//! grows by about 1.5×, measured through `GET /accuracy`, README "Reliability"). So
 //!
 //! ```text
 //! cost = predictions × K × N_bound × weight(estimator)
@@ -17,7 +17,8 @@
 //!   equipped vehicles within range. The bound replaces the in-range sum by the sum over the
 //!   whole time bin ([`bin_vehicle_bound`]), which costs one pass over the bin's cells instead
 //!   of one neighbourhood per cell. It is loose by the share of the city's vehicles that lie
-//!   within one radio range (for the embedded distribution's downtown at 08:30, about 5×);
+//!   within one radio range (the embedded city has 336 equipped vehicles present at its
+//!   busiest hour, downtown has about 65 within range: about 5×);
 //! - `weight`: the relative cost of one vehicle in one draw for the estimator the draws run,
 //!   1 for the linearised eq. 24 ([`vehicle_draw_weight`]).
 //!
@@ -40,7 +41,7 @@ use super::TrafficError;
 /// factor of about 1 000. The bound is loose (the real cost of the 16:30 map is about 20×
 /// lower), so an admitted request is not guaranteed to finish within the request timeout:
 /// the release build evaluates about 10⁷ vehicle-draws per second on 2 idle cores at N ≈ 200
-/// and about 3× fewer at N = 20 000; the timeout and cancellation bound such requests.
+/// and about 1.5× fewer at N = 20 000; the timeout and cancellation bound such requests.
 pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 
 /// Relative cost of one vehicle in one draw for the estimator the draws run. The linearised
