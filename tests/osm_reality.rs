@@ -405,13 +405,16 @@ fn accuracy_from_osm_headings_against_bsm_alone() {
                 .iter()
                 .map(|&s| {
                     service
-                        .predict(&AccuracyQuery {
-                            lat: 42.2808,
-                            lon: -83.7430,
-                            time: time.into(),
-                            n: None,
-                            params: params(s),
-                        })
+                        .predict(
+                            &AccuracyQuery {
+                                lat: 42.2808,
+                                lon: -83.7430,
+                                time: time.into(),
+                                n: None,
+                                params: params(s),
+                            },
+                            &cmm_accuracy::cancel::CancelToken::never(),
+                        )
                         .unwrap()
                         .result
                         .clone()
@@ -421,13 +424,16 @@ fn accuracy_from_osm_headings_against_bsm_alone() {
         let (a, b) = (run(&bsm), run(&osm));
         // OSM alone has N in the thousands: one seed of 50 draws is enough to show it.
         let c = [model
-            .predict(&AccuracyQuery {
-                lat: 42.2808,
-                lon: -83.7430,
-                time: time.into(),
-                n: None,
-                params: PredictParams { k: 50, ..params(1) },
-            })
+            .predict(
+                &AccuracyQuery {
+                    lat: 42.2808,
+                    lon: -83.7430,
+                    time: time.into(),
+                    n: None,
+                    params: PredictParams { k: 50, ..params(1) },
+                },
+                &cmm_accuracy::cancel::CancelToken::never(),
+            )
             .unwrap()
             .result
             .clone()];

@@ -167,11 +167,10 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
     let k = 4000;
     for n in [5u64, 6, 9] {
         let a = service
-            .predict(&centre_query(
-                &map,
-                Some(n),
-                eq24_params(k, 3, WithinBin::Centre),
-            ))
+            .predict(
+                &centre_query(&map, Some(n), eq24_params(k, 3, WithinBin::Centre)),
+                &cmm_accuracy::cancel::CancelToken::never(),
+            )
             .unwrap();
         let r = &a.result;
         assert!(
@@ -188,11 +187,10 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
     }
     // With N from the presence model, every draw sees all four directions.
     let a = service
-        .predict(&centre_query(
-            &map,
-            None,
-            eq24_params(200, 3, WithinBin::Centre),
-        ))
+        .predict(
+            &centre_query(&map, None, eq24_params(200, 3, WithinBin::Centre)),
+            &cmm_accuracy::cancel::CancelToken::never(),
+        )
         .unwrap();
     assert_eq!(a.result.n_source, "distribution");
     assert!(a.result.n_vehicles > 100, "{:?}", a.result);
@@ -201,11 +199,10 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
     // The service's default places headings uniformly inside their 10° bins, so a perfect grid
     // reads as four 10° fans, which eq. 24 scores differently; print it for the README.
     let fan = service
-        .predict(&centre_query(
-            &map,
-            Some(40),
-            eq24_params(2000, 3, WithinBin::Uniform),
-        ))
+        .predict(
+            &centre_query(&map, Some(40), eq24_params(2000, 3, WithinBin::Uniform)),
+            &cmm_accuracy::cancel::CancelToken::never(),
+        )
         .unwrap();
     println!(
         "perfect grid, N = 40: rms {:.4} m at bin centres (σ = {:.4}), {:.4} m with uniform placement in 10° bins",
@@ -243,11 +240,14 @@ fn radial_city_gives_the_uniform_road_value() {
     let k = 3000usize;
     for n in [12usize, 30, 80] {
         let a = service
-            .predict(&centre_query(
-                &map,
-                Some(n as u64),
-                eq24_params(k as u32, 5, WithinBin::Uniform),
-            ))
+            .predict(
+                &centre_query(
+                    &map,
+                    Some(n as u64),
+                    eq24_params(k as u32, 5, WithinBin::Uniform),
+                ),
+                &cmm_accuracy::cancel::CancelToken::never(),
+            )
             .unwrap();
         let r = &a.result;
         // The same statistic on the theory's own uniform draws (eq. 24, exact geometry, same

@@ -31,9 +31,14 @@ pub fn row(rx: u32, file: u64, t: u64, lat: f64, lon: f64, speed: f64, heading: 
     )
 }
 
-/// Writes `lines` to a file in the temp dir, unique to this process.
+/// Writes `lines` to a file in the temp dir, unique to this call: tests of one binary run in
+/// parallel threads of one process, and two of them may ask for the same `name` (one would
+/// remove or rewrite the file while the other reads it).
 pub fn write_temp(name: &str, lines: &[String]) -> PathBuf {
-    let path = std::env::temp_dir().join(format!("cmm-traffic-{}-{name}", std::process::id()));
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let path =
+        std::env::temp_dir().join(format!("cmm-traffic-{}-{call}-{name}", std::process::id()));
     let mut f = std::fs::File::create(&path).unwrap();
     for l in lines {
         f.write_all(l.as_bytes()).unwrap();
