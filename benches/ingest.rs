@@ -268,7 +268,15 @@ fn ratios() {
         threads,
     )
     .unwrap();
-    let png = map.to_png().unwrap();
+    let png = cmm_accuracy::render::png::map_png(
+        &map,
+        &cmm_accuracy::render::png::MapPngOptions {
+            px_per_cell: None,
+            scale: cmm_accuracy::render::ColourScale::auto(&map),
+            estimator: None,
+        },
+    )
+    .unwrap();
     println!(
         "map: Ann Arbor, Monday 08:00, {}×{} cells of 400 m, K = 64: {:.2} s ({} PNG bytes)",
         map.cols,

@@ -12,7 +12,8 @@
 //! - [`traffic`]: BSM ingest, traffic distributions and accuracy prediction.
 //!
 //! [`cancel`] holds the cancellation token that long domain computations check between units
-//! of work. The HTTP service lives in [`api`] only; [`cli`] holds the command-line front end.
+//! of work. [`render`] turns domain results into PNG, GeoJSON and SVG. The HTTP service lives
+//! in [`api`] only; [`cli`] holds the command-line front end.
 
 // `!(x > 0.0)` is the deliberate NaN-rejecting form throughout the numeric code.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -23,5 +24,6 @@ pub mod cli;
 pub mod estimator;
 pub mod geodesy;
 pub mod geometry;
+pub mod render;
 pub mod theory;
 pub mod traffic;

@@ -16,9 +16,9 @@ use utoipa::{IntoParams, ToSchema};
 use super::error::{ApiError, ErrorBody};
 use super::json::{parse_json, JsonBytes};
 use super::state::AppState;
-use crate::traffic::map::{
-    compute_map, parse_bbox, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M,
-};
+use crate::render::png::{check_px_per_cell, map_png, MapPngOptions};
+use crate::render::{geojson, ColourScale};
+use crate::traffic::map::{compute_map, parse_bbox, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K};
 use crate::traffic::predict::PredictParams;
 use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
 
@@ -330,8 +330,12 @@ pub struct MapParams {
     pub cell_m: Option<String>,
     /// Draws per cell (default 64).
     pub k: Option<String>,
-    /// RMS drawn red in the PNG, m (default 1).
+    /// Fixes the PNG colour scale to 0 (blue) .. `scale_m` m (red). Default: automatic, from
+    /// the 5th to the 95th percentile of the map's observable cells, rounded outward.
     pub scale_m: Option<String>,
+    /// PNG pixels per cell side, 1 to 64 (default: the map's longer side about 720 px, at
+    /// most 48 px per cell).
+    pub px_per_cell: Option<String>,
     pub radius_m: Option<String>,
     pub sigma2_m2: Option<String>,
     pub half_width_m: Option<String>,
@@ -346,7 +350,7 @@ pub struct MapParams {
     path = "/accuracy/map",
     params(MapParams),
     responses(
-        (status = 200, description = "PNG image (`image/png`: the map, north up, and a legend strip under it) or GeoJSON FeatureCollection"),
+        (status = 200, description = "PNG image (`image/png`: a title with the distribution and local time, the map north up with its edge coordinates, a scale bar and a colour legend in metres) or GeoJSON FeatureCollection"),
         (status = 400, description = "`invalid_time`, `invalid_bbox`, `invalid_parameter`", body = ErrorBody),
         (status = 422, description = "`bbox_too_large`, `outside_coverage`, `k_too_large`", body = ErrorBody),
         (status = 503, description = "`not_ready` or `overloaded`", body = ErrorBody),
@@ -378,7 +382,20 @@ pub async fn get_map(
         }
     };
     let cell_m = parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M);
-    let scale_m = parse_num("scale_m", &p.scale_m)?.unwrap_or(DEFAULT_SCALE_M);
+    let scale_m: Option<f64> = parse_num("scale_m", &p.scale_m)?;
+    if let Some(scale_m) = scale_m {
+        if !(scale_m.is_finite() && scale_m > 0.0) {
+            return Err(TrafficError::InvalidParameter {
+                name: "scale_m",
+                message: format!("must be > 0 m, got {scale_m}"),
+            }
+            .into());
+        }
+    }
+    let px_per_cell: Option<u32> = parse_num("px_per_cell", &p.px_per_cell)?;
+    if let Some(px) = px_per_cell {
+        check_px_per_cell(px, 1, 1)?;
+    }
     let params = params_from(
         parse_num("radius_m", &p.radius_m)?,
         parse_num("sigma2_m2", &p.sigma2_m2)?,
@@ -392,7 +409,7 @@ pub async fn get_map(
     params.validate(service.limits())?;
     let body = state
         .pool
-        .run(move || -> Result<Response, TrafficError> {
+        .run(move || -> Result<Response, ApiError> {
             let table = &service.distribution().hour_of_week[usize::from(time_bin.hour_of_week)];
             let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
             let map = compute_map(
@@ -403,8 +420,11 @@ pub async fn get_map(
                 cell_m,
                 &params,
                 threads,
-            )?
-            .with_scale(scale_m)?;
+            )?;
+            let scale = match scale_m {
+                Some(scale_m) => ColourScale::fixed(scale_m, &map)?,
+                None => ColourScale::auto(&map),
+            };
             let name = axum::http::HeaderValue::from_str(&map.distribution)
                 .unwrap_or(axum::http::HeaderValue::from_static("unnamed"));
             let headers = [(header::HeaderName::from_static("x-distribution"), name)];
@@ -412,14 +432,21 @@ pub async fn get_map(
                 (
                     headers,
                     [(header::CONTENT_TYPE, "application/geo+json")],
-                    Json(map.to_geojson()),
+                    Json(geojson::feature_collection(&map, &scale)),
                 )
                     .into_response()
             } else {
                 (
                     headers,
                     [(header::CONTENT_TYPE, "image/png")],
-                    map.to_png()?,
+                    map_png(
+                        &map,
+                        &MapPngOptions {
+                            px_per_cell,
+                            scale,
+                            estimator: None,
+                        },
+                    )?,
                 )
                     .into_response()
             })

@@ -105,6 +105,19 @@ impl From<crate::theory::TheoryError> for ApiError {
     }
 }
 
+impl From<crate::render::RenderError> for ApiError {
+    fn from(err: crate::render::RenderError) -> Self {
+        use crate::render::RenderError as R;
+        match &err {
+            R::InvalidOption { .. } => ApiError::bad_request(err.code(), err.to_string()),
+            R::Encoding { .. } => {
+                tracing::error!(error = %err, "rendering failed");
+                ApiError::internal("the response could not be rendered")
+            }
+        }
+    }
+}
+
 impl From<crate::traffic::TrafficError> for ApiError {
     fn from(err: crate::traffic::TrafficError) -> Self {
         use crate::traffic::TrafficError as T;
