@@ -38,7 +38,7 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Ingest BSM records into a traffic distribution file.
     Ingest(ingest::IngestArgs),
-    /// Write accuracy reports and maps.
+    /// Write the paper's appendix table (markdown, CSV, SVG plots) and two PNG maps.
     Report(report::ReportArgs),
     /// Print the OpenAPI document (the checked-in openapi/openapi.json) to stdout.
     Openapi,

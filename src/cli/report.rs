@@ -1,17 +1,22 @@
 //! `cmm-accuracy report [--traffic FILE] --out DIR`: the paper's appendix table (hour 1–24,
 //! Monday–Sunday, January–December; mean and std of the area-averaged RMS) as markdown, CSV
-//! and SVG plots, next to the paper's values. Definitions in [`crate::traffic::report`].
+//! and SVG plots, next to the paper's values, and PNG maps of the coverage box at Monday
+//! 03:00 and 08:00 local time. Definitions in [`crate::traffic::report`].
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use plotters::prelude::*;
-
 use super::CliError;
+use crate::render::chart::{self, LineChart, Series};
+use crate::render::png::{map_png, MapPngOptions};
+use crate::render::ColourScale;
+use crate::traffic::map::{compute_map, AccuracyMap, DEFAULT_MAP_CELL_M};
 use crate::traffic::predict::PredictParams;
 use crate::traffic::report::{appendix_table, ReportConfig, Row};
+use crate::traffic::service::WEEKDAYS;
 use crate::traffic::AccuracyService;
+use crate::traffic::TimeBinInfo;
 
 /// Arguments of `cmm-accuracy report`.
 #[derive(Debug, clap::Args)]
@@ -34,9 +39,58 @@ pub struct ReportArgs {
     /// Threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Cell side of the two maps (Monday 03:00 and 08:00 local, as in the paper's Fig. 9),
+    /// metres; 0 writes no maps.
+    #[arg(long, default_value_t = DEFAULT_MAP_CELL_M)]
+    pub map_cell_m: f64,
     /// No progress on stderr.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// The hour-of-week bins drawn as maps: night and morning rush of a Monday.
+const MAP_BINS: [(u16, &str); 2] = [(3, "map_monday_03.png"), (8, "map_monday_08.png")];
+
+/// Writes the [`MAP_BINS`] maps of the coverage box with one colour scale (automatic over
+/// both maps, so night and day compare); returns the file names.
+fn write_maps(
+    service: &AccuracyService,
+    config: &ReportConfig,
+    cell_m: f64,
+    out: &Path,
+) -> Result<Vec<&'static str>, CliError> {
+    let d = service.distribution();
+    let mut maps = Vec::new();
+    for (bin, name) in MAP_BINS {
+        let info = TimeBinInfo {
+            hour_of_week: bin,
+            weekday: WEEKDAYS[usize::from(bin / 24)].to_string(),
+            local_hour: (bin % 24) as u8,
+            time_zone: d.metadata.time_zone.clone(),
+        };
+        let map = compute_map(
+            service,
+            &d.hour_of_week[usize::from(bin)],
+            Some(info),
+            &d.metadata.coverage,
+            cell_m,
+            &config.params,
+            config.threads,
+        )?;
+        maps.push((map, name));
+    }
+    let all: Vec<&AccuracyMap> = maps.iter().map(|(m, _)| m).collect();
+    let scale = ColourScale::auto_over(&all);
+    for (map, name) in &maps {
+        let options = MapPngOptions {
+            px_per_cell: None,
+            scale,
+            estimator: None,
+        };
+        let png = map_png(map, &options).map_err(|e| CliError::Failed(e.to_string()))?;
+        std::fs::write(out.join(name), png)?;
+    }
+    Ok(maps.into_iter().map(|(_, name)| name).collect())
 }
 
 fn fmt(value: Option<f64>) -> String {
@@ -93,93 +147,61 @@ pub fn csv(rows: &[Row]) -> String {
     out
 }
 
-/// One SVG plot: ours (blue, ±1σ bars) and the paper's (red, ±1σ bars).
+/// One SVG plot of a table (`hour`, `weekday` or `month`): ours and the paper's, each with
+/// ±1 std bars (ours left of the tick, the paper's right of it). A bin without an observable
+/// point breaks our line instead of being bridged.
 fn plot(rows: &[Row], table: &str, title: &str, path: &Path) -> Result<(), CliError> {
     let rows: Vec<&Row> = rows.iter().filter(|r| r.table == table).collect();
-    let failed = |e: String| CliError::Failed(format!("plot {}: {e}", path.display()));
-    let ymax = rows
-        .iter()
-        .flat_map(|r| {
-            [
-                r.mean_m.unwrap_or(0.0) + r.std_m.unwrap_or(0.0),
-                r.paper_mean_m + r.paper_std_m,
-            ]
-        })
-        .fold(0.0f64, f64::max)
-        * 1.15;
-    let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| failed(e.to_string()))?;
-    let n = rows.len() as f64;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.5f64..n + 0.5, 0.0f64..ymax.max(0.1))
-        .map_err(|e| failed(e.to_string()))?;
-    let labels: Vec<String> = rows.iter().map(|r| r.label.clone()).collect();
-    chart
-        .configure_mesh()
-        .x_labels(rows.len())
-        .x_label_formatter(&|x| {
-            let i = x.round() as usize;
-            if (x - x.round()).abs() < 1e-6 && i >= 1 && i <= labels.len() {
-                labels[i - 1].clone()
-            } else {
-                String::new()
-            }
-        })
-        .y_desc("area-averaged RMS (m)")
-        .draw()
-        .map_err(|e| failed(e.to_string()))?;
-    let ours: Vec<(f64, f64)> = rows
-        .iter()
-        .enumerate()
-        .filter_map(|(i, r)| r.mean_m.map(|m| (i as f64 + 1.0, m)))
-        .collect();
-    let paper: Vec<(f64, f64)> = rows
-        .iter()
-        .enumerate()
-        .map(|(i, r)| (i as f64 + 1.0, r.paper_mean_m))
-        .collect();
-    chart
-        .draw_series(LineSeries::new(ours.clone(), BLUE.stroke_width(2)))
-        .map_err(|e| failed(e.to_string()))?
-        .label("this distribution")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
-    chart
-        .draw_series(LineSeries::new(paper, RED.stroke_width(2)))
-        .map_err(|e| failed(e.to_string()))?
-        .label("paper (appendix)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
-    for (i, r) in rows.iter().enumerate() {
-        let x = i as f64 + 1.0;
-        if let (Some(m), Some(s)) = (r.mean_m, r.std_m) {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(x - 0.08, m - s), (x - 0.08, m + s)],
-                    BLUE,
-                )))
-                .map_err(|e| failed(e.to_string()))?;
-        }
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                vec![
-                    (x + 0.08, r.paper_mean_m - r.paper_std_m),
-                    (x + 0.08, r.paper_mean_m + r.paper_std_m),
-                ],
-                RED,
-            )))
-            .map_err(|e| failed(e.to_string()))?;
+    let x = |i: usize| i as f64 + 1.0;
+    let ours = Series::new(
+        "this distribution (mean ± std)",
+        0,
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| (x(i), r.mean_m))
+            .collect(),
+    )
+    .with_bars(
+        rows.iter()
+            .enumerate()
+            .filter_map(|(i, r)| Some((x(i) - 0.08, r.mean_m?, r.std_m?)))
+            .map(|(x, m, s)| (x, m - s, m + s))
+            .collect(),
+    );
+    let paper = Series::new(
+        "paper, appendix (mean ± std)",
+        3,
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| (x(i), Some(r.paper_mean_m)))
+            .collect(),
+    )
+    .with_bars(
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| {
+                (
+                    x(i) + 0.08,
+                    r.paper_mean_m - r.paper_std_m,
+                    r.paper_mean_m + r.paper_std_m,
+                )
+            })
+            .collect(),
+    );
+    let mut chart = LineChart::new(title, table_axis_label(table), "area-averaged RMS (m)");
+    chart.y_from_zero = true;
+    chart.x_categories = Some(rows.iter().map(|r| r.label.clone()).collect());
+    chart.series = vec![ours, paper];
+    chart.size = (900, 440);
+    chart::write_svg(path, &chart).map_err(CliError::Failed)
+}
+
+fn table_axis_label(table: &str) -> &'static str {
+    match table {
+        "hour" => "hour h (local time h-1 to h)",
+        "weekday" => "weekday",
+        _ => "month",
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| failed(e.to_string()))?;
-    root.present().map_err(|e| failed(e.to_string()))?;
-    Ok(())
 }
 
 /// Runs `cmm-accuracy report`.
@@ -246,9 +268,15 @@ pub fn run(args: ReportArgs) -> Result<(), CliError> {
         &format!("{name}: RMS by month"),
         &args.out.join("month.svg"),
     )?;
+    let maps = if args.map_cell_m > 0.0 {
+        write_maps(&service, &config, args.map_cell_m, &args.out)?
+    } else {
+        Vec::new()
+    };
     print!("{md}");
     println!(
-        "wrote report.md, report.csv, hour.svg, weekday.svg, month.svg to {}",
+        "wrote report.md, report.csv, hour.svg, weekday.svg, month.svg{} to {}",
+        maps.iter().map(|m| format!(", {m}")).collect::<String>(),
         args.out.display()
     );
     Ok(())

@@ -2,18 +2,18 @@
 //! optimality check of section 5) as CSV plus SVG, each with the paper's formula, the exact
 //! result and the paper's MC-integration baseline side by side. Progress goes to stderr.
 //!
-//! Outputs in `--out`: `fig3_orthogonal.{csv,svg}`, `fig3_large_n.csv` (quadrature only), `fig4_uniform.{csv,svg}`,
-//! `fig6_histogram.csv`, `fig6_summary.csv`, `fig6_histogram.svg`,
-//! `optimality_von_mises.{csv,svg}`.
+//! Outputs in `--out`: `fig3_orthogonal.{csv,svg}`, `fig3_large_n.csv` (quadrature only),
+//! `fig4_uniform.{csv,svg}`, `fig5_weighted.{csv,svg}`, `fig6_histogram.csv`,
+//! `fig6_summary.csv`, `fig6_histogram.svg`, `optimality_von_mises.{csv,svg}`. The charts are
+//! drawn by [`crate::render::chart`].
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use plotters::prelude::*;
-
 use super::CliError;
 use crate::estimator::study::{fig5, Fig5Config, RoadLayout};
+use crate::render::chart::{self, Axis, LegendPosition, LineChart, Series, Vertical};
 use crate::theory::exact::{
     corrected_noise_term, orthogonal_counts, orthogonal_expected_square_error,
 };
@@ -30,7 +30,7 @@ pub enum Figure {
     Fig3,
     #[value(name = "4")]
     Fig4,
-    /// Fig. 5: the weighted posterior (issue 4) at σ = 1 m.
+    /// Fig. 5: the weighted posterior (`method: "weighted"`) at σ = 1 m.
     #[value(name = "5")]
     Fig5,
     #[value(name = "6")]
@@ -166,63 +166,22 @@ fn write(path: &Path, text: &str) -> Result<(), CliError> {
     Ok(())
 }
 
-/// One line chart: named series of (x, y), y on a log axis.
-fn line_chart(
+/// Writes a chart of `series` (N or κ on x, a mean square error on a log y axis).
+fn log_chart(
     path: &Path,
     title: &str,
     x_label: &str,
     y_label: &str,
-    series: &[(&str, Vec<(f64, f64)>)],
+    series: Vec<Series>,
 ) -> Result<(), CliError> {
-    let points = series
-        .iter()
-        .flat_map(|(_, s)| s.iter())
-        .filter(|p| p.1 > 0.0);
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in points {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if x0 > x1 {
-        return Err(failed(format!("{title}: nothing to plot")));
-    }
-    let root = SVGBackend::new(path, (900, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(failed)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(80)
-        .build_cartesian_2d(x0..x1, ((y0 * 0.8)..(y1 * 1.25)).log_scale())
-        .map_err(failed)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_label)
-        .y_desc(y_label)
-        .draw()
-        .map_err(failed)?;
-    let palette = [BLUE, RED, BLACK, GREEN, MAGENTA, CYAN];
-    for (k, (name, data)) in series.iter().enumerate() {
-        let color = palette[k % palette.len()];
-        let data: Vec<(f64, f64)> = data.iter().copied().filter(|p| p.1 > 0.0).collect();
-        chart
-            .draw_series(LineSeries::new(data.clone(), color.stroke_width(2)))
-            .map_err(failed)?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        chart
-            .draw_series(data.into_iter().map(|p| Circle::new(p, 3, color.filled())))
-            .map_err(failed)?;
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(failed)?;
-    root.present().map_err(failed)?;
+    let mut chart = LineChart::new(title, x_label, y_label);
+    chart.y_axis = Axis::Log;
+    chart.series = series;
+    write_chart(path, &chart)
+}
+
+fn write_chart(path: &Path, chart: &LineChart) -> Result<(), CliError> {
+    chart::write_svg(path, chart).map_err(failed)?;
     eprintln!("wrote {}", path.display());
     Ok(())
 }
@@ -273,16 +232,16 @@ fn figure3(r: &Runner) -> Result<(), CliError> {
     write(&out.join("fig3_orthogonal.csv"), &csv)?;
     write(&out.join("fig3_large_n.csv"), &orthogonal_large_n_table()?)?;
     let [a, b, c, d] = series;
-    line_chart(
+    log_chart(
         &out.join("fig3_orthogonal.svg"),
-        "Fig. 3: orthogonal roads, sigma = 0.3 m",
+        "Fig. 3: orthogonal roads, σ = 0.3 m",
         "N (vehicles)",
-        "E[e^2] (m^2)",
-        &[
-            ("paper eq. 17", a),
-            ("exact (quadrature of eq. 12)", b),
-            ("exact estimator (simulation)", c),
-            ("paper's MC integration", d),
+        "E[e²] (m²)",
+        vec![
+            Series::from_points("paper eq. 17", 3, &a),
+            Series::from_points("exact (quadrature of eq. 12)", 0, &b),
+            Series::from_points("exact estimator (simulation)", 2, &c).dashed(),
+            Series::from_points("paper's MC integration", 1, &d),
         ],
     )
 }
@@ -365,19 +324,20 @@ fn figure4(r: &Runner) -> Result<(), CliError> {
     let out = &r.args.out;
     write(&out.join("fig4_uniform.csv"), &csv)?;
     let [a, b, c, d, e, f, g] = series;
-    line_chart(
+    // Medians solid, means dashed in the same colour as their median.
+    log_chart(
         &out.join("fig4_uniform.svg"),
-        "Fig. 4: uniform roads, sigma = 0.3 m, w = 2 m",
+        "Fig. 4: uniform roads, σ = 0.3 m, w = 2 m",
         "N (vehicles)",
-        "e^2 (m^2)",
-        &[
-            ("paper eqs. 25+26", a),
-            ("corrected 6 sigma^2/N", b),
-            ("eq. 24 exact geometry (median)", c),
-            ("exact estimator (median)", d),
-            ("paper's MC integration (median)", e),
-            ("exact estimator (mean, uncapped)", f),
-            ("paper's MC integration (mean)", g),
+        "e² (m²)",
+        vec![
+            Series::from_points("paper eqs. 25+26", 3, &a),
+            Series::from_points("corrected 6σ²/N", 7, &b),
+            Series::from_points("eq. 24 exact geometry (median)", 2, &c),
+            Series::from_points("exact estimator (median)", 0, &d),
+            Series::from_points("paper's MC integration (median)", 1, &e),
+            Series::from_points("exact estimator (mean, uncapped)", 0, &f).dashed(),
+            Series::from_points("paper's MC integration (mean)", 1, &g).dashed(),
         ],
     )
 }
@@ -461,53 +421,36 @@ fn figure6(r: &Runner) -> Result<(), CliError> {
     let out = &r.args.out;
     write(&out.join("fig6_histogram.csv"), &hist)?;
     write(&out.join("fig6_summary.csv"), &summary)?;
-    // Plot: fraction of draws per log bin of the eq.-24 mean square error (log-log axes).
-    let path = out.join("fig6_histogram.svg");
-    let root = SVGBackend::new(&path, (900, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(failed)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Fig. 6: per-draw mean square error (eq. 24, exact geometry), uniform roads, sigma^2 = 0.5",
-            ("sans-serif", 18),
-        )
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(80)
-        .build_cartesian_2d((1e-4f64..1e2).log_scale(), 0f64..0.35)
-        .map_err(failed)?;
-    chart
-        .configure_mesh()
-        .x_desc("E_X[e^2] per road draw (m^2)")
-        .y_desc("fraction of draws per bin")
-        .draw()
-        .map_err(failed)?;
-    let palette = [BLUE, RED, BLACK];
+    // Plot: fraction of draws per log bin of the eq.-24 mean square error (log x axis), with
+    // the paper's mean as a dashed line in the colour of its N.
+    let mut chart = LineChart::new(
+        "Fig. 6: per-draw mean square error (eq. 24, exact geometry), uniform roads, σ² = 0.5 m²",
+        "E_X[e²] per road draw (m²)",
+        "fraction of draws per bin (10 bins per decade)",
+    );
+    chart.x_axis = Axis::Log;
+    chart.y_from_zero = true;
+    // Only the bins from the first to the last non-empty one (of any N), plus one each side.
+    let occupied = |k: usize| series.iter().any(|(_, d)| d[k].1 > 0.0);
+    let bins = edges.len() - 1;
+    let first = (0..bins)
+        .find(|&k| occupied(k))
+        .unwrap_or(0)
+        .saturating_sub(1);
+    let last = (0..bins).rev().find(|&k| occupied(k)).unwrap_or(bins - 1);
+    let last = (last + 1).min(bins - 1);
     for (k, (n, density)) in series.into_iter().enumerate() {
-        let color = palette[k % palette.len()];
+        let density = &density[first..=last];
         chart
-            .draw_series(LineSeries::new(density, color.stroke_width(2)))
-            .map_err(failed)?
-            .label(format!("N = {n}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        let paper_mean = paper::eq25_26_uniform_total(FIG_HALF_WIDTH, sigma, n);
-        chart
-            .draw_series(LineSeries::new(
-                vec![(paper_mean, 0.0), (paper_mean, 0.3)],
-                color.stroke_width(1),
-            ))
-            .map_err(failed)?
-            .label(format!("paper eqs. 25+26, N = {n}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            .series
+            .push(Series::from_points(format!("N = {n}"), k, density));
+        chart.verticals.push(Vertical {
+            name: format!("paper eqs. 25+26, N = {n}"),
+            x: paper::eq25_26_uniform_total(FIG_HALF_WIDTH, sigma, n),
+            colour: k,
+        });
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(failed)?;
-    root.present().map_err(failed)?;
-    eprintln!("wrote {}", path.display());
-    Ok(())
+    write_chart(&out.join("fig6_histogram.svg"), &chart)
 }
 
 /// κ values of the von Mises family checked by the optimality figure.
@@ -564,22 +507,24 @@ fn optimality(r: &Runner) -> Result<(), CliError> {
     let out = &r.args.out;
     write(&out.join("optimality_von_mises.csv"), &csv)?;
     let [a, b, c, d, e] = series;
-    line_chart(
-        &out.join("optimality_von_mises.svg"),
-        "Optimality: von Mises road normals, N = 50, sigma = 0.3 m, w = 2 m",
-        "kappa (0 = uniform)",
-        "mean e^2 over observable draws (m^2)",
-        &[
-            ("paper theorem eq. 35 + eq. 26", a),
-            ("corrected (3 sigma^2/(2 pi^2 N)) int 1/p", b),
-            ("eq. 24 exact geometry (mean)", c),
-            ("exact estimator (mean)", d),
-            ("paper's MC integration (mean)", e),
-        ],
-    )
+    let mut chart = LineChart::new(
+        "Optimality: von Mises road normals, N = 50, σ = 0.3 m, w = 2 m",
+        "κ (0 = uniform)",
+        "mean e² over observable draws (m²)",
+    );
+    chart.y_axis = Axis::Log;
+    chart.legend = LegendPosition::UpperLeft;
+    chart.series = vec![
+        Series::from_points("paper theorem eq. 35 + eq. 26", 3, &a),
+        Series::from_points("corrected (3σ²/(2π²N)) ∫1/p", 7, &b),
+        Series::from_points("eq. 24 exact geometry (mean)", 2, &c),
+        Series::from_points("exact estimator (mean)", 0, &d),
+        Series::from_points("paper's MC integration (mean)", 1, &e),
+    ];
+    write_chart(&out.join("optimality_von_mises.svg"), &chart)
 }
 
-/// Fig. 5: mean square error of the weighted posterior (issue 4, `estimator::study::fig5`)
+/// Fig. 5: mean square error of the weighted posterior (`estimator::study::fig5`)
 /// against N for orthogonal and uniformly random roads, σ = 1 m, w = 2 m, with fitted
 /// log-log slopes. Trials run sequentially with per-trial seeds from (seed, layout, N, trial).
 fn figure5(r: &Runner) -> Result<(), CliError> {
@@ -619,22 +564,26 @@ fn figure5(r: &Runner) -> Result<(), CliError> {
     let out = &r.args.out;
     write(&out.join("fig5_weighted.csv"), &csv)?;
     let [orthogonal, uniform] = series;
-    line_chart(
-        &out.join("fig5_weighted.svg"),
-        "Fig. 5: weighted posterior, sigma = 1 m, w = 2 m",
+    let mut chart = LineChart::new(
+        "Fig. 5: weighted posterior, σ = 1 m, w = 2 m",
         "N (vehicles)",
-        "mean square error (m^2)",
-        &[
-            (
-                &format!("orthogonal roads (slope {:.2})", result.orthogonal_slope),
-                orthogonal,
-            ),
-            (
-                &format!("uniform roads (slope {:.2})", result.uniform_slope),
-                uniform,
-            ),
-        ],
-    )
+        "mean square error (m²)",
+    );
+    chart.x_axis = Axis::Log;
+    chart.y_axis = Axis::Log;
+    chart.series = vec![
+        Series::from_points(
+            format!("orthogonal roads (slope {:.2})", result.orthogonal_slope),
+            0,
+            &orthogonal,
+        ),
+        Series::from_points(
+            format!("uniform roads (slope {:.2})", result.uniform_slope),
+            1,
+            &uniform,
+        ),
+    ];
+    write_chart(&out.join("fig5_weighted.svg"), &chart)
 }
 
 /// Runs `cmm-accuracy simulate`.

@@ -7,6 +7,7 @@
 //! that a daytime map whose cells all lie between 0.3 and 0.5 m is not drawn in one shade.
 
 pub mod canvas;
+pub mod chart;
 pub mod geojson;
 pub mod png;
 
@@ -66,7 +67,7 @@ pub const DEFAULT_SCALE_M: f64 = 1.0;
 pub const AUTO_PERCENTILES: (f64, f64) = (0.05, 0.95);
 
 /// The smallest of 1, 2, 2.5 and 5 × 10^k that is at least `raw` (> 0).
-fn nice_step(raw: f64) -> f64 {
+pub(crate) fn nice_step(raw: f64) -> f64 {
     let magnitude = 10f64.powf(raw.log10().floor());
     [1.0, 2.0, 2.5, 5.0, 10.0]
         .into_iter()
@@ -107,7 +108,13 @@ impl ColourScale {
     /// to multiples of a round tick step (about 4 intervals), at least 0.02 m wide. A map
     /// without observable cells gets `[0, 1]` m.
     pub fn auto(map: &AccuracyMap) -> Self {
-        let mut values: Vec<f64> = observable_rms(map).collect();
+        Self::auto_over(&[map])
+    }
+
+    /// [`ColourScale::auto`] over the observable cells of several maps (one scale for maps
+    /// that are to be compared).
+    pub fn auto_over(maps: &[&AccuracyMap]) -> Self {
+        let mut values: Vec<f64> = maps.iter().flat_map(|m| observable_rms(m)).collect();
         values.sort_by(f64::total_cmp);
         let (lo, hi) = if values.is_empty() {
             (0.0, DEFAULT_SCALE_M)
@@ -136,7 +143,9 @@ impl ColourScale {
             below: false,
             above: false,
         };
-        scale.mark_clipping(map);
+        for map in maps {
+            scale.mark_clipping(map);
+        }
         scale
     }
 
