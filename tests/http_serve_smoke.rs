@@ -120,3 +120,22 @@ fn serve_rejects_bad_flag_values() {
     assert_eq!(output.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&output.stderr).contains("--max-vehicles"));
 }
+
+/// Text logs written to a pipe or a file carry no ANSI colour codes (colour is for
+/// terminals only).
+#[test]
+fn text_logs_to_a_pipe_have_no_colour_codes() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cmm-accuracy"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--log-format", "text"])
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start the server");
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let first = lines.next().expect("a log line").unwrap();
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(first.contains("listening"), "{first}");
+    assert!(!first.contains('\u{1b}'), "ANSI escape in {first:?}");
+}

@@ -84,12 +84,16 @@ fn default_threads() -> usize {
         .unwrap_or(2)
 }
 
-/// Installs the global tracing subscriber (stdout; RUST_LOG filter, default `info`).
+/// Installs the global tracing subscriber (stdout; RUST_LOG filter, default `info`). Text
+/// lines are coloured only when stdout is a terminal, so a log file or a collector gets no
+/// ANSI escape codes.
 pub fn init_logging(format: LogFormat) {
+    use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::stdout().is_terminal())
         .with_target(false);
     // try_init: a second call (tests) keeps the first subscriber.
     let _ = match format {
