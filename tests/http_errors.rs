@@ -358,6 +358,76 @@ async fn wgs84_position_errors() {
     }
 }
 
+/// Latitude and longitude exchanged in a position (or the origin) get a hint in the message.
+#[tokio::test]
+async fn exchanged_latitude_and_longitude_are_named() {
+    let origin = json!({"lat": 42.2808, "lon": -83.7430});
+    // [lon, lat] of a point 28 m from the origin: 11.8e6 m away as given.
+    for (fix, origin, code) in [
+        ([-83.74276, 42.28098], origin.clone(), "too_far_from_origin"),
+        (
+            [42.28098, -83.74276],
+            json!({"lat": -83.7430, "lon": 42.2808}),
+            "too_far_from_origin",
+        ),
+        // A longitude beyond ±90 sent as latitude is not a latitude at all.
+        (
+            [-122.3321, 47.6062],
+            json!({"lat": 47.6062, "lon": -122.3321}),
+            "invalid_latitude",
+        ),
+    ] {
+        let body = wgs84_vehicle(fix, origin);
+        let reply = estimate(&app(), body.to_string()).await;
+        assert_eq!(
+            reply.status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{}",
+            reply.text
+        );
+        assert_eq!(reply.json["error"]["code"], code);
+        let message = reply.json["error"]["message"].as_str().unwrap();
+        assert!(
+            message.contains("read as [longitude, latitude]") && message.contains("exchanged"),
+            "{message}"
+        );
+    }
+    // A position that is simply far away keeps the plain advice.
+    let reply = estimate(
+        &app(),
+        wgs84_vehicle([43.28, -83.74], json!({"lat": 42.28, "lon": -83.74})).to_string(),
+    )
+    .await;
+    let message = reply.json["error"]["message"].as_str().unwrap();
+    assert!(
+        message.ends_with("give an origin near the vehicles"),
+        "{message}"
+    );
+}
+
+/// WGS84 degrees sent without `"frame"` are answered in metres, with a `looks_like_wgs84`
+/// warning; metric requests carry no `warnings` field.
+#[tokio::test]
+async fn degrees_in_the_metric_frame_get_a_warning() {
+    let degrees = json!({"vehicles": [
+        {"fix": [42.28080360, -83.74297697], "lane_point": [42.2808, -83.7430], "normal": [1.0, 0.0], "half_width": 1.75},
+        {"fix": [42.28107008, -83.74301455], "lane_point": [42.2808, -83.74304243], "normal": [-1.0, 0.0], "half_width": 1.75},
+        {"fix": [42.28081980, -83.74348493], "lane_point": [42.2808, -83.7430], "normal": [0.0, 1.0], "half_width": 1.75}
+    ]});
+    let reply = estimate(&app(), degrees.to_string()).await;
+    assert_eq!(reply.status, StatusCode::OK, "{}", reply.text);
+    let warnings = reply.json["warnings"].as_array().unwrap();
+    assert_eq!(warnings.len(), 1);
+    assert_eq!(warnings[0]["code"], "looks_like_wgs84");
+    assert!(warnings[0]["message"]
+        .as_str()
+        .unwrap()
+        .contains("\"frame\": \"wgs84\""));
+    let metric = estimate(&app(), square_request(1.0, [0.0; 4], 0.3).to_string()).await;
+    assert_eq!(metric.status, StatusCode::OK);
+    assert!(metric.json.get("warnings").is_none(), "{}", metric.text);
+}
+
 #[tokio::test]
 async fn weighted_parameters_are_validated() {
     let base = || {

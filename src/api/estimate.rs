@@ -21,6 +21,7 @@ use super::state::{AppState, Limits};
 use crate::estimator::particle::{estimate_particle, ParticleParams};
 use crate::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
 use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
+use crate::geodesy::hints::{looks_like_degrees, swap_hint, DEGREE_SPREAD};
 use crate::geodesy::{Geodetic, LocalTangentPlane};
 
 /// Default `sigma`, metres: σ² = 0.5 m², the non-common error variance of the paper's
@@ -130,11 +131,18 @@ impl From<Status> for EstimateStatus {
 /// Request body of `POST /cmm/estimate`.
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
+// The README's crossroads: four vehicles whose Ω is a bounded rectangle (status `ok`).
 #[schema(example = json!({
     "method": "centroid",
     "vehicles": [
-        {"id": "a", "fix": [12.1, -3.0], "lane_point": [10.0, -5.0], "normal": [0.0, 1.0],
-         "half_width": 2.0, "sigma": 0.3, "two_sided": false}
+        {"id": "east-1", "fix": [1.9, 0.4], "lane_point": [0.0, 0.0], "normal": [1.0, 0.0],
+         "half_width": 1.75, "sigma": 0.3},
+        {"id": "west-1", "fix": [-1.2, 30.0], "lane_point": [-3.5, 0.0], "normal": [-1.0, 0.0],
+         "half_width": 1.75, "sigma": 0.3},
+        {"id": "north-1", "fix": [-40.0, 2.2], "lane_point": [0.0, 0.0], "normal": [0.0, 1.0],
+         "half_width": 1.75},
+        {"id": "south-1", "fix": [25.0, -4.6], "lane_point": [0.0, -3.5], "normal": [0.0, -1.0],
+         "half_width": 1.75, "two_sided": true}
     ]
 }))]
 pub struct EstimateRequest {
@@ -169,6 +177,7 @@ pub struct ParticleInput {
     /// Centre of the square sampling box of the common error, `[east, north]` metres
     /// (default `[0, 0]`).
     #[serde(default, deserialize_with = "optional_pair")]
+    #[schema(min_items = 2, max_items = 2, example = json!([0.0, 0.0]))]
     pub center: Option<[f64; 2]>,
     /// Half-width of the sampling box, metres, > 0 (default 10).
     pub half_width_m: Option<f64>,
@@ -197,16 +206,16 @@ pub struct VehicleReport {
     /// GNSS fix `x_i`: `[east, north]` metres (frame `enu`) or `[latitude, longitude]` degrees
     /// (frame `wgs84`).
     #[serde(deserialize_with = "pair")]
-    #[schema(min_items = 2, max_items = 2)]
+    #[schema(min_items = 2, max_items = 2, example = json!([1.9, 0.4]))]
     pub fix: [f64; 2],
     /// A point `p_i` on the lane centre line, in the same frame as `fix`.
     #[serde(deserialize_with = "pair")]
-    #[schema(min_items = 2, max_items = 2)]
+    #[schema(min_items = 2, max_items = 2, example = json!([0.0, 0.0]))]
     pub lane_point: [f64; 2],
     /// The lane's outward normal `n_i` as `[east, north]` components (always in the local
     /// east/north plane, also for `wgs84`). Any non-zero length; it is normalised.
     #[serde(deserialize_with = "pair")]
-    #[schema(min_items = 2, max_items = 2)]
+    #[schema(min_items = 2, max_items = 2, example = json!([1.0, 0.0]))]
     pub normal: [f64; 2],
     /// Lane half-width `w_i`, metres, > 0.
     pub half_width: f64,
@@ -229,6 +238,7 @@ pub struct VehicleReport {
 pub struct PriorInput {
     /// Prior mean `[east, north]`, metres (default `[0, 0]`).
     #[serde(default, deserialize_with = "optional_pair")]
+    #[schema(min_items = 2, max_items = 2, example = json!([0.0, 0.0]))]
     pub mean: Option<[f64; 2]>,
     /// Prior standard deviation per axis, metres, > 0 (default 10).
     pub std_m: Option<f64>,
@@ -252,10 +262,12 @@ pub struct EstimateResponse {
     pub feasible: bool,
     /// Estimated common error `[east, north]`, metres, always in the local east/north frame;
     /// `null` unless `status` is `ok`.
+    #[schema(min_items = 2, max_items = 2, example = json!([2.1, 0.55]))]
     pub common_error: Option<[f64; 2]>,
     /// Covariance of `common_error`, `[[ee, en], [ne, nn]]`, m²: `Σ σ_i² J_i J_iᵀ` for
     /// `centroid` (paper eqs. 18–22 with exact geometry), the posterior covariance for
     /// `weighted`; `null` unless `status` is `ok`.
+    #[schema(example = json!([[0.045, 0.0], [0.0, 0.25]]))]
     pub covariance: Option<[[f64; 2]; 2]>,
     /// Area of Ω, m² (`centroid` with status `ok`; else `null`).
     pub area_m2: Option<f64>,
@@ -265,11 +277,44 @@ pub struct EstimateResponse {
     pub predicted_rms_m: Option<f64>,
     /// Each fix minus the common error, in request order and in the request's frame
     /// (`[east, north]` m, or `[latitude, longitude]` deg); `null` unless `status` is `ok`.
+    #[schema(example = json!([[-0.2, -0.15], [-3.3, 29.45], [-42.1, 1.65], [22.9, -5.15]]))]
     pub corrected: Option<Vec<Option<[f64; 2]>>>,
     /// `particle` only: Kish effective sample size `(Σw)²/Σw²` of the particle weights.
     pub effective_sample_size: Option<f64>,
     /// Per-vehicle details, in request order.
     pub per_vehicle: Vec<VehicleEstimate>,
+    /// Likely mistakes in the request that did not stop the estimate; omitted when there
+    /// are none. Codes: `looks_like_wgs84` (positions look like latitude/longitude degrees,
+    /// but the frame is `enu`, metres).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<Warning>,
+}
+
+/// A likely mistake in a request that was answered anyway.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct Warning {
+    /// Stable machine-readable code.
+    pub code: &'static str,
+    /// What looks wrong and how to fix it.
+    pub message: String,
+}
+
+/// The warning for degrees sent in the metric frame (see
+/// [`crate::geodesy::hints::looks_like_degrees`]).
+fn degrees_warning(vehicles: &[VehicleReport]) -> Option<Warning> {
+    let points: Vec<[f64; 2]> = vehicles
+        .iter()
+        .flat_map(|v| [v.fix, v.lane_point])
+        .collect();
+    (vehicles.len() >= 2 && looks_like_degrees(&points)).then(|| Warning {
+        code: "looks_like_wgs84",
+        message: format!(
+            "every fix and lane_point looks like [latitude, longitude] in degrees, but the \
+             frame is enu (metres, the default when \"frame\" is absent), so the vehicles were \
+             taken to lie within {DEGREE_SPREAD} m of each other; for WGS84 positions send \
+             \"frame\": \"wgs84\" and an \"origin\""
+        ),
+    })
 }
 
 /// Per-vehicle part of the response.
@@ -282,6 +327,7 @@ pub struct VehicleEstimate {
     /// `centroid`: `J_i = ∂common_error/∂d_i` (metres per metre), where
     /// `d_i = (x_i − p_i)·n_i` is the vehicle's offset along its unit normal; `null` unless
     /// `status` is `ok`, and for `weighted`.
+    #[schema(min_items = 2, max_items = 2, example = json!([0.5, 0.0]))]
     pub jacobian: Option<[f64; 2]>,
     /// `centroid`: whether the vehicle's lane boundary is an edge of Ω (J_i ≠ 0); `null`
     /// unless `status` is `ok`, and for `weighted`.
@@ -388,6 +434,7 @@ pub struct ValidatedRequest {
     ids: Vec<Option<String>>,
     weighted: Option<WeightedParams>,
     particle: Option<ParticleParams>,
+    warnings: Vec<Warning>,
 }
 
 enum ValidatedFrame {
@@ -584,6 +631,10 @@ impl ValidatedRequest {
                 .map_err(ApiError::from)?,
             )),
         };
+        let warnings: Vec<Warning> = match frame {
+            CoordinateFrame::Enu => degrees_warning(&request.vehicles).into_iter().collect(),
+            CoordinateFrame::Wgs84 => Vec::new(),
+        };
         let vehicle_limits = VehicleLimits::default();
         let mut vehicles = Vec::with_capacity(count);
         let mut ids = Vec::with_capacity(count);
@@ -625,6 +676,7 @@ impl ValidatedRequest {
             ids,
             weighted,
             particle,
+            warnings,
         })
     }
 
@@ -673,6 +725,7 @@ impl ValidatedRequest {
             corrected,
             effective_sample_size: None,
             per_vehicle,
+            warnings: self.warnings,
         }
     }
 
@@ -745,6 +798,7 @@ impl ValidatedRequest {
             corrected,
             effective_sample_size: effective_sample_size.and_then(finite),
             per_vehicle,
+            warnings: self.warnings,
         }
     }
 
@@ -786,15 +840,30 @@ fn to_plane(
     lat_lon: [f64; 2],
     what: &str,
 ) -> Result<Vector3<f64>, ApiError> {
-    let position = Geodetic::new(lat_lon[0], lat_lon[1], plane.origin().height_m, what)?;
+    let origin = plane.origin();
+    let hint = || match swap_hint(&origin, lat_lon, MAX_WGS84_DISTANCE_M) {
+        Some(distance_m) => format!(
+            "; read as [longitude, latitude] it would be {distance_m:.0} m from origin, so \
+             latitude and longitude look exchanged in it or in the origin: positions are \
+             [latitude, longitude], the origin is {{\"lat\", \"lon\"}}"
+        ),
+        None => String::new(),
+    };
+    let position = Geodetic::new(lat_lon[0], lat_lon[1], origin.height_m, what).map_err(|e| {
+        let api = ApiError::from(e);
+        ApiError::unprocessable(api.code, format!("{}{}", api.message, hint()))
+    })?;
     let enu = plane.to_enu(&position);
     let distance = enu.norm();
     if distance.is_nan() || distance > MAX_WGS84_DISTANCE_M {
+        let advice = match hint() {
+            h if h.is_empty() => "; give an origin near the vehicles".to_string(),
+            h => h,
+        };
         return Err(ApiError::unprocessable(
             "too_far_from_origin",
             format!(
-                "{what} is {distance:.0} m from origin, more than {MAX_WGS84_DISTANCE_M} m; \
-                 give an origin near the vehicles"
+                "{what} is {distance:.0} m from origin, more than {MAX_WGS84_DISTANCE_M} m{advice}"
             ),
         ));
     }

@@ -13,6 +13,8 @@
 //! coordinates*, J. Geodesy 76, 2002), which is exact up to rounding for every point outside
 //! a small region around the Earth's centre.
 
+pub mod hints;
+
 use nalgebra::{Matrix3, Vector3};
 
 /// WGS84 semi-major axis `a`, metres.
