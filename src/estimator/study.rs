@@ -139,7 +139,9 @@ impl Default for Fig5Config {
             trials: 200,
             sigma_m: 1.0,
             half_width_m: 2.0,
-            seed: 5,
+            // The seed of `cmm-accuracy simulate` (its --seed default), so that the CLI and
+            // the long test print the README's table.
+            seed: 1,
         }
     }
 }
