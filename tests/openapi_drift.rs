@@ -1,7 +1,7 @@
 //! The checked-in `openapi/openapi.json` must equal the document the service generates.
 //!
-//! Regenerate it with `cargo run -- openapi > openapi/openapi.json`, or run this test with
-//! `UPDATE_OPENAPI=1 cargo test --test openapi_drift`.
+//! Regenerate it with `cargo run --release -- openapi > openapi/openapi.json`, or run this
+//! test with `UPDATE_OPENAPI=1 cargo test --release --test openapi_drift`.
 
 use std::path::Path;
 
@@ -24,8 +24,8 @@ fn checked_in_openapi_matches_the_generated_document() {
             .unwrap_or(checked_in.lines().count().min(generated.lines().count()) + 1);
         panic!(
             "openapi/openapi.json is out of date (first difference at line {first_difference}).\n\
-             Regenerate it with:\n    cargo run -- openapi > openapi/openapi.json\n\
-             or:\n    UPDATE_OPENAPI=1 cargo test --test openapi_drift"
+             Regenerate it with:\n    cargo run --release -- openapi > openapi/openapi.json\n\
+             or:\n    UPDATE_OPENAPI=1 cargo test --release --test openapi_drift"
         );
     }
 }

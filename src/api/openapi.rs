@@ -3,7 +3,8 @@
 //! Other modules contribute their own `#[derive(OpenApi)]` struct and are merged in
 //! [`openapi`]. The checked-in copy `openapi/openapi.json` is compared with the generated
 //! document by `tests/openapi_drift.rs`; regenerate it with
-//! `cargo run -- openapi > openapi/openapi.json` (or `UPDATE_OPENAPI=1 cargo test --test openapi_drift`).
+//! `cargo run --release -- openapi > openapi/openapi.json` (or
+//! `UPDATE_OPENAPI=1 cargo test --release --test openapi_drift`).
 
 use axum::Router;
 use utoipa::OpenApi;
