@@ -29,12 +29,9 @@ RUST_LOG="${RUST_LOG:-info}" ./target/release/cmm-accuracy serve --addr 127.0.0.
 server=$!
 trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -f "$log"' EXIT
 
-addr=""
-for _ in $(seq 1 100); do
-    addr="$(grep -m1 '"message":"listening"' "$log" | sed -E 's/.*"addr":"([^"]+)".*/\1/' || true)"
-    [ -n "$addr" ] && break
-    sleep 0.1
-done
+# shellcheck source=benches/wait_listening.sh
+. benches/wait_listening.sh
+addr="$(wait_listening "$log")"
 if [ -z "$addr" ]; then
     echo "server did not start:" >&2
     cat "$log" >&2

@@ -1,18 +1,8 @@
--- wrk script: POST /cmm/estimate with N = 16 vehicles (the normals of a regular 16-gon,
--- fixes inside their lanes), as used by benches/load.sh.
+-- wrk script: POST /cmm/estimate with N = 16 vehicles (benches/estimate_body.lua), as used by
+-- benches/load.sh (run from the repository root).
 wrk.method = "POST"
 wrk.headers["Content-Type"] = "application/json"
-
-local vehicles = {}
-for i = 0, 15 do
-  local angle = 2 * math.pi * i / 16
-  local nx, ny = math.cos(angle), math.sin(angle)
-  local offset = 0.4 * math.sin(3 * i)
-  vehicles[#vehicles + 1] = string.format(
-    '{"id":"v%d","fix":[%.6f,%.6f],"lane_point":[0,0],"normal":[%.6f,%.6f],"half_width":1.75,"sigma":0.5}',
-    i, offset * nx + 0.3, offset * ny - 0.2, nx, ny)
-end
-wrk.body = '{"vehicles":[' .. table.concat(vehicles, ",") .. ']}'
+wrk.body = dofile("benches/estimate_body.lua")
 
 local statuses = {}
 response = function(status, headers, body)

@@ -4,19 +4,7 @@
 -- /cmm/estimate (N = 16), 19 GET /healthz and 1 GET /accuracy/map (GeoJSON, Monday 08:30,
 -- 4 cells of 2 km, K = 8: about 50 ms of compute, done afresh every time).
 
-local estimate_body
-do
-  local vehicles = {}
-  for i = 0, 15 do
-    local angle = 2 * math.pi * i / 16
-    local nx, ny = math.cos(angle), math.sin(angle)
-    local offset = 0.4 * math.sin(3 * i)
-    vehicles[#vehicles + 1] = string.format(
-      '{"id":"v%d","fix":[%.6f,%.6f],"lane_point":[0,0],"normal":[%.6f,%.6f],"half_width":1.75,"sigma":0.5}',
-      i, offset * nx + 0.3, offset * ny - 0.2, nx, ny)
-  end
-  estimate_body = '{"vehicles":[' .. table.concat(vehicles, ",") .. ']}'
-end
+local estimate_body = dofile("benches/estimate_body.lua")
 
 local rotation = {}
 

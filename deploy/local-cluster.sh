@@ -73,14 +73,10 @@ for i in $(seq 1 "$REPLICAS"); do
     pids+=("$!")
     replica_pids[i]=$!
 done
+# shellcheck source=benches/wait_listening.sh
+. benches/wait_listening.sh
 for i in $(seq 1 "$REPLICAS"); do
-    addr=""
-    for _ in $(seq 1 100); do
-        addr="$(grep -m1 '"message":"listening"' "$work/replica$i.log" \
-            | sed -E 's/.*"addr":"([^"]+)".*/\1/' || true)"
-        [ -n "$addr" ] && break
-        sleep 0.1
-    done
+    addr="$(wait_listening "$work/replica$i.log")"
     if [ -z "$addr" ]; then
         echo "replica $i did not start:" >&2
         cat "$work/replica$i.log" >&2

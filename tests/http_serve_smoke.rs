@@ -17,20 +17,35 @@ fn http(addr: &str, request: &str) -> String {
     response
 }
 
-#[cfg(unix)]
-#[test]
-fn serve_starts_answers_and_stops_on_sigterm() {
+/// Starts the binary with `args` and `env` (plus `RUST_LOG=info`), stdout piped; returns the
+/// child and its stdout lines.
+fn spawn_serve(
+    args: &[&str],
+    env: &[(&str, &str)],
+) -> (
+    std::process::Child,
+    std::io::Lines<BufReader<std::process::ChildStdout>>,
+) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_cmm-accuracy"))
-        .args(["serve", "--pool-threads", "1"])
-        // Address and log format by environment variable, the rest by flag.
-        .env("CMM_ADDR", "127.0.0.1:0")
-        .env("CMM_LOG_FORMAT", "json")
+        .args(args)
+        .envs(env.iter().copied())
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
         .expect("start the server");
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    (child, lines)
+}
+
+#[cfg(unix)]
+#[test]
+fn serve_starts_answers_and_stops_on_sigterm() {
+    // Address and log format by environment variable, the rest by flag.
+    let (mut child, mut lines) = spawn_serve(
+        &["serve", "--pool-threads", "1"],
+        &[("CMM_ADDR", "127.0.0.1:0"), ("CMM_LOG_FORMAT", "json")],
+    );
     let addr = loop {
         let line = lines
             .next()
@@ -125,14 +140,10 @@ fn serve_rejects_bad_flag_values() {
 /// terminals only).
 #[test]
 fn text_logs_to_a_pipe_have_no_colour_codes() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cmm-accuracy"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--log-format", "text"])
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start the server");
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let (mut child, mut lines) = spawn_serve(
+        &["serve", "--addr", "127.0.0.1:0", "--log-format", "text"],
+        &[],
+    );
     let first = lines.next().expect("a log line").unwrap();
     let _ = child.kill();
     let _ = child.wait();
