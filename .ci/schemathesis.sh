@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# A bounded schemathesis run (all checks, about 2 minutes) against the service built by
-# `cargo test`. Installs the pinned schemathesis into target/ and starts and stops the
+# A bounded schemathesis run (all checks, about 2 minutes) against the release service
+# (the build `cargo test --release` already made). Installs the pinned schemathesis into target/ and starts and stops the
 # service itself. Usage: .ci/schemathesis.sh [seconds]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,11 +13,11 @@ if [[ ! -x "$venv/bin/st" ]] || ! "$venv/bin/pip" show schemathesis 2>/dev/null 
     "$venv/bin/pip" install --quiet --disable-pip-version-check "schemathesis==${SCHEMATHESIS_VERSION}"
 fi
 
-cargo build --quiet --bin cmm-accuracy
-# The debug build is ~10× slower than release: a small admission budget keeps every admitted
-# request well inside the request timeout (larger ones get 422 too_expensive).
+cargo build --release --quiet --bin cmm-accuracy
+# A small admission budget keeps every admitted request well inside the request timeout on
+# a loaded CI machine (larger ones get 422 too_expensive, which the schema documents).
 source .ci/start_service.sh
-start_service ./target/debug/cmm-accuracy --accuracy-max-cost 10000000 --request-timeout-ms 120000
+start_service ./target/release/cmm-accuracy --accuracy-max-cost 10000000 --request-timeout-ms 120000
 echo "schemathesis ${SCHEMATHESIS_VERSION} against http://${addr} for ${SECONDS_BUDGET} s"
 # pipefail: the run fails when schemathesis does; only its summary is printed.
 "$venv/bin/st" --no-color --config-file .ci/schemathesis.toml run "http://${addr}/openapi.json" \

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use axum::http::{Method, StatusCode};
 use cmm_accuracy::api::state::AppState;
 use cmm_accuracy::traffic::cost::DEFAULT_MAX_COST;
-use cmm_accuracy::traffic::map::{MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M};
+use cmm_accuracy::traffic::map::{MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K};
 use cmm_accuracy::traffic::predict::PredictParams;
 use cmm_accuracy::traffic::service::WEEKDAYS;
 use cmm_accuracy::traffic::AccuracyService;
@@ -58,7 +58,6 @@ async fn the_hostile_map_is_refused_with_what_would_fit() {
                 time: "2013-04-15T08:30:00Z".into(),
                 bbox: None,
                 cell_m,
-                scale_m: DEFAULT_SCALE_M,
                 params: PredictParams {
                     k: k as u32,
                     penetration: 1e-12,
@@ -100,7 +99,6 @@ fn the_default_budget_admits_every_default_query_and_map() {
                 time: time.clone(),
                 bbox: None,
                 cell_m: DEFAULT_MAP_CELL_M,
-                scale_m: DEFAULT_SCALE_M,
                 params: PredictParams {
                     k: DEFAULT_MAP_K,
                     ..PredictParams::default()
@@ -132,7 +130,6 @@ fn the_default_budget_admits_every_default_query_and_map() {
             time: "2013-04-15T08:30:00Z".into(),
             bbox: None,
             cell_m: DEFAULT_MAP_CELL_M,
-            scale_m: DEFAULT_SCALE_M,
             params: PredictParams {
                 k: DEFAULT_MAP_K,
                 penetration: 1e-9,

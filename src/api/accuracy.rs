@@ -17,9 +17,9 @@ use super::error::{ApiError, ErrorBody};
 use super::json::{parse_json, JsonBytes};
 use super::query::ApiQuery;
 use super::state::AppState;
-use crate::traffic::map::{
-    parse_bbox, MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K, DEFAULT_SCALE_M,
-};
+use crate::render::png::{check_px_per_cell, map_png, MapPngOptions};
+use crate::render::{geojson, ColourScale};
+use crate::traffic::map::{parse_bbox, MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K};
 use crate::traffic::predict::PredictParams;
 use crate::traffic::service::encode;
 use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
@@ -432,9 +432,15 @@ pub struct MapParams {
     /// Map cell side, metres, in [50, 10 000] (default 400).
     #[param(value_type = Option<f64>, minimum = 50, maximum = 10000)]
     pub cell_m: Option<String>,
-    /// RMS error drawn red in the PNG, metres, > 0 (default 1).
+    /// Fixes the PNG colour scale to 0 (blue) .. `scale_m` metres (red), > 0. Default:
+    /// automatic, from the 5th to the 95th percentile of the map's observable cells, rounded
+    /// outward.
     #[param(value_type = Option<f64>, exclusive_minimum = 0)]
     pub scale_m: Option<String>,
+    /// PNG pixels per cell side, 1 to 64 (default: the map's longer side about 720 px, at
+    /// most 48 px per cell).
+    #[param(value_type = Option<u32>, minimum = 1, maximum = 64)]
+    pub px_per_cell: Option<String>,
 }
 
 /// Output format of `/accuracy/map`.
@@ -451,7 +457,7 @@ pub enum MapFormat {
     path = "/accuracy/map",
     params(MapParams, PredictionParams),
     responses(
-        (status = 200, description = "PNG image (`image/png`: the map, north up, and a legend strip under it) or GeoJSON FeatureCollection (`application/geo+json`)",
+        (status = 200, description = "PNG image (`image/png`: a title with the distribution, local time and estimator, the map north up with its edge coordinates, a scale bar and a colour legend in metres) or GeoJSON FeatureCollection (`application/geo+json`)",
          content(("image/png"), ("application/geo+json"))),
         (status = 400, description = "`invalid_time`, `invalid_bbox`, `invalid_latitude`, `invalid_longitude`, `invalid_format`, `invalid_parameter`, `unknown_parameter`, `duplicate_parameter`", body = ErrorBody),
         (status = 422, description = "`bbox_too_large`, `outside_coverage`, `k_too_large`, `too_expensive`", body = ErrorBody),
@@ -468,7 +474,6 @@ pub async fn get_map(
         time: required_time(&p.time)?,
         bbox: p.bbox.as_deref().map(parse_bbox).transpose()?,
         cell_m: parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M),
-        scale_m: parse_num("scale_m", &p.scale_m)?.unwrap_or(DEFAULT_SCALE_M),
         params: predict_params(&prediction, DEFAULT_MAP_K)?,
     };
     let format = match p.format.as_deref().unwrap_or("png") {
@@ -481,13 +486,32 @@ pub async fn get_map(
             ))
         }
     };
+    let scale_m: Option<f64> = parse_num("scale_m", &p.scale_m)?;
+    if let Some(scale_m) = scale_m {
+        ColourScale::check_top(scale_m)?;
+    }
+    let px_per_cell: Option<u32> = parse_num("px_per_cell", &p.px_per_cell)?;
+    if let Some(px) = px_per_cell {
+        check_px_per_cell(px, 1, 1)?;
+    }
     let (bytes, distribution) = state
         .pool
-        .run_cancellable(move |cancel| -> Result<(Vec<u8>, String), TrafficError> {
+        .run_cancellable(move |cancel| -> Result<(Vec<u8>, String), ApiError> {
             let map = service.map(&query, cancel)?;
+            let scale = match scale_m {
+                Some(scale_m) => ColourScale::fixed(scale_m, &map)?,
+                None => ColourScale::auto(&map),
+            };
             let bytes = match format {
-                MapFormat::Png => map.to_png()?,
-                MapFormat::Geojson => encode(&map.to_geojson())?,
+                MapFormat::Png => map_png(
+                    &map,
+                    &MapPngOptions {
+                        px_per_cell,
+                        scale,
+                        estimator: None,
+                    },
+                )?,
+                MapFormat::Geojson => encode(&geojson::feature_collection(&map, &scale))?,
             };
             Ok((bytes, map.distribution))
         })

@@ -44,7 +44,7 @@ pub enum Command {
     Ingest(ingest::IngestArgs),
     /// Merge distribution files ingested in pieces (days, months) into one.
     Merge(merge::MergeArgs),
-    /// Write accuracy reports and maps.
+    /// Write the paper's appendix table (markdown, CSV, SVG plots) and two PNG maps.
     Report(report::ReportArgs),
     /// Print the OpenAPI document (the checked-in openapi/openapi.json) to stdout.
     Openapi,

@@ -1,12 +1,10 @@
-//! The RMS field over a box, as in the paper's Fig. 9: one prediction per map cell, rendered
-//! as PNG (colour scale, black where unobservable) or GeoJSON.
+//! The RMS field over a box, as in the paper's Fig. 9: one prediction per map cell.
 //!
 //! Map cells are squares of `cell_m` metres (default [`DEFAULT_MAP_CELL_M`]) on the
 //! distribution's local plane, starting at the box's south-west corner; each is evaluated at
-//! its centre. A cell is drawn black when it has no observable draw or more than half of its
-//! draws are unobservable. Colour: `rms_m / scale_m` from 0 (blue) through green and yellow
-//! to red (1 and above); `scale_m` defaults to [`DEFAULT_SCALE_M`]. The PNG carries its own
-//! legend (see [`AccuracyMap::to_png`]).
+//! its centre. A cell is `observable` when it has an observable draw and at most half of its
+//! draws are unobservable. This module computes the field only; `crate::render` draws it
+//! (PNG) or encodes it (GeoJSON).
 
 use serde::Serialize;
 
@@ -17,16 +15,10 @@ use super::service::{AccuracyResult, AccuracyService, TimeBinInfo};
 use super::TrafficError;
 use crate::cancel::CancelToken;
 
-pub use super::map_png::{colour, LEGEND_HEIGHT, MIN_PNG_WIDTH};
-
 /// Default map cell side, metres.
 pub const DEFAULT_MAP_CELL_M: f64 = 400.0;
 /// Default draws per map cell (a map has hundreds of cells).
 pub const DEFAULT_MAP_K: u32 = 64;
-/// Default top of the colour scale, metres (red at and above).
-pub const DEFAULT_SCALE_M: f64 = 1.0;
-/// Pixels per map cell side in PNG output.
-pub const PNG_PIXELS_PER_CELL: u32 = 8;
 
 /// One map cell.
 #[derive(Debug, Clone, Serialize)]
@@ -44,15 +36,20 @@ pub struct MapCell {
     pub observable: bool,
 }
 
-/// A computed map.
+/// A computed map: `cols × rows` cells, row 0 in the south, column 0 in the west.
 #[derive(Debug, Clone, Serialize)]
 pub struct AccuracyMap {
     pub cols: u32,
     pub rows: u32,
+    /// Cell side, metres on the distribution's local plane.
     pub cell_m: f64,
     pub cap_m: f64,
-    /// RMS drawn red, metres.
-    pub scale_m: f64,
+    /// Extent of the cells, degrees: the south-west corner of the first cell to the
+    /// north-east corner of the last (the requested box clipped to coverage, rounded up to
+    /// whole cells).
+    pub extent: BoundingBox,
+    /// The prediction parameters of every cell.
+    pub params: PredictParams,
     pub cells: Vec<MapCell>,
     pub time_bin: Option<TimeBinInfo>,
     pub distribution: String,
@@ -232,12 +229,21 @@ fn evaluate_map(
         })
     };
     let cells = evaluate_parallel(cols * rows, threads, cancel, evaluate)?;
+    let (min_lat, min_lon) = grid.to_geodetic(x0, y0);
+    let (max_lat, max_lon) =
+        grid.to_geodetic(x0 + f64::from(cols) * cell_m, y0 + f64::from(rows) * cell_m);
     Ok(AccuracyMap {
         cols,
         rows,
         cell_m,
         cap_m: params.cap_m,
-        scale_m: DEFAULT_SCALE_M,
+        extent: BoundingBox {
+            min_lat,
+            min_lon,
+            max_lat,
+            max_lon,
+        },
+        params: *params,
         cells,
         time_bin,
         distribution: distribution.metadata.name.clone(),
@@ -310,7 +316,6 @@ pub struct MapQuery {
     /// Defaults to the whole coverage.
     pub bbox: Option<BoundingBox>,
     pub cell_m: f64,
-    pub scale_m: f64,
     pub params: PredictParams,
 }
 
@@ -330,7 +335,6 @@ impl AccuracyService {
     pub fn plan_map(&self, query: &MapQuery) -> Result<MapPlan, TrafficError> {
         let time_bin = self.time_bin(&query.time)?;
         query.params.validate(self.limits())?;
-        AccuracyMap::check_scale(query.scale_m)?;
         let bbox = query.bbox.unwrap_or(self.distribution().metadata.coverage);
         let grid = map_grid(self, &bbox, query.cell_m)?;
         let table = &self.distribution().hour_of_week[usize::from(time_bin.hour_of_week)];
@@ -368,68 +372,7 @@ impl AccuracyService {
             &query.params,
             self.threads(),
             cancel,
-        )?
-        .with_scale(query.scale_m)
-    }
-}
-
-impl AccuracyMap {
-    /// Checks a top of the colour scale (metres, finite and > 0).
-    pub fn check_scale(scale_m: f64) -> Result<(), TrafficError> {
-        if !(scale_m.is_finite() && scale_m > 0.0) {
-            return Err(TrafficError::InvalidParameter {
-                name: "scale_m",
-                message: format!("must be > 0 m, got {scale_m}"),
-            });
-        }
-        Ok(())
-    }
-
-    /// Sets the top of the colour scale (metres, > 0).
-    pub fn with_scale(mut self, scale_m: f64) -> Result<Self, TrafficError> {
-        Self::check_scale(scale_m)?;
-        self.scale_m = scale_m;
-        Ok(self)
-    }
-
-    /// GeoJSON FeatureCollection, one polygon per cell with its statistics.
-    pub fn to_geojson(&self) -> serde_json::Value {
-        let features: Vec<serde_json::Value> = self
-            .cells
-            .iter()
-            .map(|c| {
-                serde_json::json!({
-                    "type": "Feature",
-                    "geometry": {
-                        "type": "Polygon",
-                        "coordinates": [[
-                            [c.min_lon, c.min_lat], [c.max_lon, c.min_lat],
-                            [c.max_lon, c.max_lat], [c.min_lon, c.max_lat],
-                            [c.min_lon, c.min_lat]
-                        ]]
-                    },
-                    "properties": {
-                        "rms_m": c.rms_m,
-                        "unobservable_fraction": c.unobservable_fraction,
-                        "n_vehicles": c.n_vehicles,
-                        "observable": c.observable,
-                    }
-                })
-            })
-            .collect();
-        serde_json::json!({
-            "type": "FeatureCollection",
-            "features": features,
-            "properties": {
-                "distribution": self.distribution,
-                "time_bin": self.time_bin,
-                "cell_m": self.cell_m,
-                "cap_m": self.cap_m,
-                "scale_m": self.scale_m,
-                "cols": self.cols,
-                "rows": self.rows,
-            }
-        })
+        )
     }
 }
 

@@ -14,7 +14,6 @@ mod csv_fields;
 pub mod distribution;
 mod error;
 pub mod map;
-mod map_png;
 pub mod merge;
 pub mod predict;
 pub mod report;
