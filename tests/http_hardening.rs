@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use axum::http::{Method, StatusCode};
 use cmm_accuracy::api::state::AppState;
 use cmm_accuracy::traffic::cost::DEFAULT_MAX_COST;
-use cmm_accuracy::traffic::map::{MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K};
+use cmm_accuracy::traffic::map::{default_map_params, MapQuery, DEFAULT_MAP_CELL_M};
 use cmm_accuracy::traffic::predict::PredictParams;
 use cmm_accuracy::traffic::service::WEEKDAYS;
 use cmm_accuracy::traffic::AccuracyService;
@@ -61,7 +61,7 @@ async fn the_hostile_map_is_refused_with_what_would_fit() {
                 params: PredictParams {
                     k: k as u32,
                     penetration: 1e-12,
-                    ..PredictParams::default()
+                    ..default_map_params()
                 },
             })
             .unwrap()
@@ -99,10 +99,7 @@ fn the_default_budget_admits_every_default_query_and_map() {
                 time: time.clone(),
                 bbox: None,
                 cell_m: DEFAULT_MAP_CELL_M,
-                params: PredictParams {
-                    k: DEFAULT_MAP_K,
-                    ..PredictParams::default()
-                },
+                params: default_map_params(),
             })
             .unwrap();
         assert_eq!(plan.time_bin.weekday, WEEKDAYS[(hour / 24) as usize]);
@@ -131,9 +128,8 @@ fn the_default_budget_admits_every_default_query_and_map() {
             bbox: None,
             cell_m: DEFAULT_MAP_CELL_M,
             params: PredictParams {
-                k: DEFAULT_MAP_K,
                 penetration: 1e-9,
-                ..PredictParams::default()
+                ..default_map_params()
             },
         })
         .unwrap();

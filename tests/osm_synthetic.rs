@@ -12,6 +12,7 @@ use cmm_accuracy::osm::{ingest, ClassWeights, OsmIngestConfig, OsmIngestOutcome,
 use cmm_accuracy::theory::simulate::simulate_draws;
 use cmm_accuracy::theory::{expected_error, ExpectedErrorRequest, RoadModel, SimulationLimits};
 use cmm_accuracy::traffic::predict::{neighbourhood, PredictParams, WithinBin};
+use cmm_accuracy::traffic::realised::Estimator;
 use cmm_accuracy::traffic::{AccuracyQuery, AccuracyService};
 use osm_support::{manhattan, metres_per_degree, radial, tags, OsmMap};
 
@@ -81,6 +82,8 @@ fn eq24_params(k: u32, seed: u64, within_bin: WithinBin) -> PredictParams {
         cap_m: 3.0,
         seed,
         within_bin,
+        estimator: Estimator::Linearized,
+        target_rel_stderr: 0.0,
         ..PredictParams::default()
     }
 }

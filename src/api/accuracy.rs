@@ -19,8 +19,9 @@ use super::query::ApiQuery;
 use super::state::AppState;
 use crate::render::png::{check_px_per_cell, map_png, MapPngOptions};
 use crate::render::{geojson, ColourScale};
-use crate::traffic::map::{parse_bbox, MapQuery, DEFAULT_MAP_CELL_M, DEFAULT_MAP_K};
-use crate::traffic::predict::PredictParams;
+use crate::traffic::map::{default_map_params, parse_bbox, MapQuery, DEFAULT_MAP_CELL_M};
+use crate::traffic::predict::{PredictParams, Unobservable};
+use crate::traffic::realised::Estimator;
 use crate::traffic::service::encode;
 use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
 
@@ -44,6 +45,8 @@ pub fn routes() -> Router<AppState> {
         BatchItem,
         CacheStats,
         PredictParams,
+        Estimator,
+        Unobservable,
         MapFormat,
         crate::traffic::TimeBinInfo
     ))
@@ -110,6 +113,24 @@ pub struct PredictionParams {
     /// Seed of the draws, 0 to 2⁶⁴ − 1 (default 0); equal seeds give equal answers.
     #[param(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<String>,
+    /// The estimator whose error is predicted: `weighted` (default of `/accuracy`; the weighted posterior of
+    /// `POST /cmm/estimate`, run on every draw), `centroid` (the exact centroid, run on every
+    /// draw; empty-Ω draws are counted in `infeasible_fraction`) or `linearized` (the paper's
+    /// eq. 24 on the noise-free polygon; reproduces the paper's tables, describes no
+    /// estimator that runs; the default of `/accuracy/map`, where a realised whole-city map
+    /// is over the cost budget).
+    #[param(value_type = Option<Estimator>)]
+    pub estimator: Option<String>,
+    /// Standard deviation of each vehicle's lateral offset from its lane centre, metres, in
+    /// [0, 100], truncated to the lane (default 0: vehicles on their lane centres).
+    /// `weighted` and `centroid` only.
+    #[param(value_type = Option<f64>, minimum = 0, maximum = 100)]
+    pub lateral_std_m: Option<String>,
+    /// Adaptive K: draws stop once `rms_stderr_m ≤ target_rel_stderr · rms_m` (checked every
+    /// 32 draws, after at least 64 observable ones), in [0, 1]; 0 runs all `k` draws.
+    /// Default 0.05 for `/accuracy`, 0.1 for `/accuracy/map`.
+    #[param(value_type = Option<f64>, minimum = 0, maximum = 1)]
+    pub target_rel_stderr: Option<String>,
 }
 
 /// Parses a number; an integer parameter may be written with a zero fraction (`7.0`), as
@@ -192,24 +213,21 @@ fn required_time(value: &Option<String>) -> Result<String, TrafficError> {
     Ok(text)
 }
 
-/// [`PredictParams`] from the shared query parameters, with the paper's defaults and
-/// `default_k` draws.
-fn predict_params(p: &PredictionParams, default_k: u32) -> Result<PredictParams, TrafficError> {
-    batch_params(
-        parse_num("radius_m", &p.radius_m)?,
-        parse_num("sigma2_m2", &p.sigma2_m2)?,
-        parse_num("half_width_m", &p.half_width_m)?,
-        parse_num("penetration", &p.penetration)?,
-        parse_num("k", &p.k)?,
-        parse_num("cap_m", &p.cap_m)?,
-        parse_num("seed", &p.seed)?,
-        default_k,
-    )
+/// The estimator named in a query.
+fn parse_estimator(value: Option<&str>) -> Result<Option<Estimator>, TrafficError> {
+    value
+        .map(|text| {
+            Estimator::parse(text.trim()).ok_or_else(|| TrafficError::InvalidParameter {
+                name: "estimator",
+                message: format!("must be weighted, centroid or linearized, got {text:?}"),
+            })
+        })
+        .transpose()
 }
 
-/// Parameters shared by GET, POST items and the map, with the paper's defaults.
-#[allow(clippy::too_many_arguments)]
-fn batch_params(
+/// The prediction parameters of one query, each optional (the defaults fill the rest).
+#[derive(Debug, Default, Clone, Copy)]
+struct PredictionInput {
     radius_m: Option<f64>,
     sigma2_m2: Option<f64>,
     half_width_m: Option<f64>,
@@ -217,33 +235,58 @@ fn batch_params(
     k: Option<u64>,
     cap_m: Option<f64>,
     seed: Option<u64>,
-    default_k: u32,
-) -> Result<PredictParams, TrafficError> {
-    let d = PredictParams::default();
-    let k = match k {
-        None => default_k,
-        Some(k) => u32::try_from(k).map_err(|_| TrafficError::KTooLarge {
+    estimator: Option<Estimator>,
+    lateral_std_m: Option<f64>,
+    target_rel_stderr: Option<f64>,
+}
+
+impl PredictionInput {
+    /// From the shared query parameters.
+    fn from_query(p: &PredictionParams) -> Result<Self, TrafficError> {
+        Ok(Self {
+            radius_m: parse_num("radius_m", &p.radius_m)?,
+            sigma2_m2: parse_num("sigma2_m2", &p.sigma2_m2)?,
+            half_width_m: parse_num("half_width_m", &p.half_width_m)?,
+            penetration: parse_num("penetration", &p.penetration)?,
+            k: parse_num("k", &p.k)?,
+            cap_m: parse_num("cap_m", &p.cap_m)?,
+            seed: parse_num("seed", &p.seed)?,
+            estimator: parse_estimator(p.estimator.as_deref())?,
+            lateral_std_m: parse_num("lateral_std_m", &p.lateral_std_m)?,
+            target_rel_stderr: parse_num("target_rel_stderr", &p.target_rel_stderr)?,
+        })
+    }
+
+    /// [`PredictParams`] with `defaults` where a value is not given.
+    fn resolve(self, d: PredictParams) -> Result<PredictParams, TrafficError> {
+        let k = match self.k {
+            None => d.k,
+            Some(k) => u32::try_from(k).map_err(|_| TrafficError::KTooLarge {
+                k,
+                limit: u64::from(u32::MAX),
+            })?,
+        };
+        Ok(PredictParams {
+            radius_m: self.radius_m.unwrap_or(d.radius_m),
+            sigma2_m2: self.sigma2_m2.unwrap_or(d.sigma2_m2),
+            half_width_m: self.half_width_m.unwrap_or(d.half_width_m),
+            penetration: self.penetration.unwrap_or(d.penetration),
             k,
-            limit: u64::from(u32::MAX),
-        })?,
-    };
-    Ok(PredictParams {
-        radius_m: radius_m.unwrap_or(d.radius_m),
-        sigma2_m2: sigma2_m2.unwrap_or(d.sigma2_m2),
-        half_width_m: half_width_m.unwrap_or(d.half_width_m),
-        penetration: penetration.unwrap_or(d.penetration),
-        k,
-        cap_m: cap_m.unwrap_or(d.cap_m),
-        seed: seed.unwrap_or(d.seed),
-        within_bin: d.within_bin,
-    })
+            cap_m: self.cap_m.unwrap_or(d.cap_m),
+            seed: self.seed.unwrap_or(d.seed),
+            estimator: self.estimator.unwrap_or(d.estimator),
+            lateral_std_m: self.lateral_std_m.unwrap_or(d.lateral_std_m),
+            target_rel_stderr: self.target_rel_stderr.unwrap_or(d.target_rel_stderr),
+            within_bin: d.within_bin,
+        })
+    }
 }
 
 fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<AccuracyQuery, ApiError> {
     let lat = required_coordinate("lat", &p.lat, "invalid_latitude", "[-90, 90]")?;
     let lon = required_coordinate("lon", &p.lon, "invalid_longitude", "[-180, 180]")?;
     let time = required_time(&p.time)?;
-    let params = predict_params(q, crate::traffic::predict::DEFAULT_K)?;
+    let params = PredictionInput::from_query(q)?.resolve(PredictParams::default())?;
     Ok(AccuracyQuery {
         lat,
         lon,
@@ -324,6 +367,12 @@ pub struct BatchQuery {
     #[serde(default, deserialize_with = "super::json::optional_integer")]
     #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<u64>,
+    /// `weighted` (default), `centroid` or `linearized` (as for `GET /accuracy`).
+    pub estimator: Option<Estimator>,
+    /// Lateral offset standard deviation inside the lane, metres, in [0, 100] (default 0).
+    pub lateral_std_m: Option<f64>,
+    /// Adaptive-K target relative standard error of `rms_m`, in [0, 1] (default 0.05).
+    pub target_rel_stderr: Option<f64>,
 }
 
 /// Body of `POST /accuracy`.
@@ -350,21 +399,24 @@ pub struct BatchResponse {
 }
 
 fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
+    let input = PredictionInput {
+        radius_m: q.radius_m,
+        sigma2_m2: q.sigma2_m2,
+        half_width_m: q.half_width_m,
+        penetration: q.penetration,
+        k: q.k,
+        cap_m: q.cap_m,
+        seed: q.seed,
+        estimator: q.estimator,
+        lateral_std_m: q.lateral_std_m,
+        target_rel_stderr: q.target_rel_stderr,
+    };
     Ok(AccuracyQuery {
         lat: q.lat,
         lon: q.lon,
         time: q.time.clone(),
         n: q.n,
-        params: batch_params(
-            q.radius_m,
-            q.sigma2_m2,
-            q.half_width_m,
-            q.penetration,
-            q.k,
-            q.cap_m,
-            q.seed,
-            crate::traffic::predict::DEFAULT_K,
-        )?,
+        params: input.resolve(PredictParams::default())?,
     })
 }
 
@@ -474,7 +526,7 @@ pub async fn get_map(
         time: required_time(&p.time)?,
         bbox: p.bbox.as_deref().map(parse_bbox).transpose()?,
         cell_m: parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M),
-        params: predict_params(&prediction, DEFAULT_MAP_K)?,
+        params: PredictionInput::from_query(&prediction)?.resolve(default_map_params())?,
     };
     let format = match p.format.as_deref().unwrap_or("png") {
         "png" => MapFormat::Png,
@@ -508,7 +560,7 @@ pub async fn get_map(
                     &MapPngOptions {
                         px_per_cell,
                         scale,
-                        estimator: None,
+                        estimator: Some(map.params.estimator.name().to_string()),
                     },
                 )?,
                 MapFormat::Geojson => encode(&geojson::feature_collection(&map, &scale))?,

@@ -13,6 +13,7 @@ use crate::render::png::{map_png, MapPngOptions};
 use crate::render::ColourScale;
 use crate::traffic::map::{compute_map, AccuracyMap, DEFAULT_MAP_CELL_M};
 use crate::traffic::predict::PredictParams;
+use crate::traffic::realised::Estimator;
 use crate::traffic::report::{appendix_table, ReportConfig, Row};
 use crate::traffic::service::WEEKDAYS;
 use crate::traffic::AccuracyService;
@@ -36,6 +37,12 @@ pub struct ReportArgs {
     /// Seed of the draws.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Estimator of the main table (`weighted`, `centroid` or `linearized`, the paper's eq. 24).
+    /// Unless it is `linearized`, the eq. 24 table is written beside it (`report_eq24.*`).
+    /// A realised estimator runs once per draw per point: the weighted posterior at the
+    /// defaults takes hours on 2 cores; `--spacing-m 4000 --k 32` takes minutes.
+    #[arg(long, default_value = "weighted", value_parser = parse_estimator)]
+    pub estimator: Estimator,
     /// Threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -86,7 +93,7 @@ fn write_maps(
         let options = MapPngOptions {
             px_per_cell: None,
             scale,
-            estimator: None,
+            estimator: Some(config.params.estimator.name().to_string()),
         };
         let png = map_png(map, &options).map_err(|e| CliError::Failed(e.to_string()))?;
         std::fs::write(out.join(name), png)?;
@@ -205,6 +212,11 @@ fn table_axis_label(table: &str) -> &'static str {
     }
 }
 
+fn parse_estimator(text: &str) -> Result<Estimator, String> {
+    Estimator::parse(text)
+        .ok_or_else(|| format!("unknown estimator {text:?}: give weighted, centroid or linearized"))
+}
+
 /// Runs `cmm-accuracy report`.
 pub fn run(args: ReportArgs) -> Result<(), CliError> {
     let service = match &args.traffic {
@@ -222,16 +234,56 @@ pub fn run(args: ReportArgs) -> Result<(), CliError> {
         params: PredictParams {
             k: args.k,
             seed: args.seed,
+            estimator: args.estimator,
             ..PredictParams::default()
         },
         threads,
     };
     config.params.validate(service.limits())?;
+    let main = write_tables(&service, &config, &args, "report")?;
+    let mut written = vec!["report.md, report.csv, hour.svg, weekday.svg, month.svg".to_string()];
+    if config.params.estimator != Estimator::Linearized {
+        let eq24 = ReportConfig {
+            params: PredictParams {
+                estimator: Estimator::Linearized,
+                ..config.params
+            },
+            ..config.clone()
+        };
+        write_tables(&service, &eq24, &args, "report_eq24")?;
+        written.push("report_eq24.{md,csv,svg}".to_string());
+    }
+    let md = main;
+    let maps = if args.map_cell_m > 0.0 {
+        write_maps(&service, &config, args.map_cell_m, &args.out)?
+    } else {
+        Vec::new()
+    };
+    print!("{md}");
+    println!(
+        "wrote {}{} to {}",
+        written.join(", "),
+        maps.iter().map(|m| format!(", {m}")).collect::<String>(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Computes the appendix table of `config` and writes `{stem}.md`, `{stem}.csv` and the three
+/// figures (`hour.svg` etc. for the main table, `{stem}_hour.svg` etc. otherwise); returns the
+/// markdown.
+fn write_tables(
+    service: &AccuracyService,
+    config: &ReportConfig,
+    args: &ReportArgs,
+    stem: &str,
+) -> Result<String, CliError> {
     let started = Instant::now();
     let quiet = args.quiet;
-    let rows = appendix_table(&service, &config, |done, total| {
+    let estimator = config.params.estimator.name();
+    let rows = appendix_table(service, config, |done, total| {
         if !quiet {
-            eprint!("\rreport: {done}/{total} time bins");
+            eprint!("\rreport ({estimator}): {done}/{total} time bins");
         }
     })?;
     if !quiet {
@@ -239,8 +291,8 @@ pub fn run(args: ReportArgs) -> Result<(), CliError> {
     }
     let name = &service.distribution().metadata.name;
     let title = format!(
-        "Root mean square CMM error (m), distribution `{name}` (radius {} m, σ² {} m², w {} m, \
-         penetration {}, K {}, grid {} m)",
+        "Root mean square CMM error (m) of the {estimator} estimator, distribution `{name}` \
+         (radius {} m, σ² {} m², w {} m, penetration {}, K {}, grid {} m)",
         config.params.radius_m,
         config.params.sigma2_m2,
         config.params.half_width_m,
@@ -249,36 +301,24 @@ pub fn run(args: ReportArgs) -> Result<(), CliError> {
         config.spacing_m
     );
     let md = markdown(&rows, &title);
-    std::fs::write(args.out.join("report.md"), &md)?;
-    std::fs::write(args.out.join("report.csv"), csv(&rows))?;
-    plot(
-        &rows,
-        "hour",
-        &format!("{name}: RMS by hour of day"),
-        &args.out.join("hour.svg"),
-    )?;
-    plot(
-        &rows,
-        "weekday",
-        &format!("{name}: RMS by weekday"),
-        &args.out.join("weekday.svg"),
-    )?;
-    plot(
-        &rows,
-        "month",
-        &format!("{name}: RMS by month"),
-        &args.out.join("month.svg"),
-    )?;
-    let maps = if args.map_cell_m > 0.0 {
-        write_maps(&service, &config, args.map_cell_m, &args.out)?
+    std::fs::write(args.out.join(format!("{stem}.md")), &md)?;
+    std::fs::write(args.out.join(format!("{stem}.csv")), csv(&rows))?;
+    let prefix = if stem == "report" {
+        String::new()
     } else {
-        Vec::new()
+        format!("{stem}_")
     };
-    print!("{md}");
-    println!(
-        "wrote report.md, report.csv, hour.svg, weekday.svg, month.svg{} to {}",
-        maps.iter().map(|m| format!(", {m}")).collect::<String>(),
-        args.out.display()
-    );
-    Ok(())
+    for (table, what) in [
+        ("hour", "hour of day"),
+        ("weekday", "weekday"),
+        ("month", "month"),
+    ] {
+        plot(
+            &rows,
+            table,
+            &format!("{name}: RMS by {what} ({estimator})"),
+            &args.out.join(format!("{prefix}{table}.svg")),
+        )?;
+    }
+    Ok(md)
 }

@@ -7,7 +7,7 @@
 //! grows by about 1.5×, measured through `GET /accuracy`, README "Reliability"). So
 //!
 //! ```text
-//! cost = predictions × K × N_bound × weight(estimator)
+//! cost = predictions × K × (fixed(estimator) + per_vehicle(estimator) × N_bound)
 //! ```
 //!
 //! - `predictions`: 1 for `GET /accuracy`, the number of uncached queries of a batch, the
@@ -19,8 +19,9 @@
 //!   of one neighbourhood per cell. It is loose by the share of the city's vehicles that lie
 //!   within one radio range (the embedded city has 336 equipped vehicles present at its
 //!   busiest hour, downtown has about 65 within range: about 5×);
-//! - `weight`: the relative cost of one vehicle in one draw for the estimator the draws run,
-//!   1 for the linearised eq. 24 ([`vehicle_draw_weight`]).
+//! - the per-draw cost is `fixed + per_vehicle × N` for the estimator the draws run
+//!   ([`draw_cost_model`]): the linearised eq. 24 costs 1 per vehicle, the realised
+//!   centroid about 2, the realised weighted posterior about 11 plus a fixed part.
 //!
 //! A request whose cost is over the budget (`serve --accuracy-max-cost`, default
 //! [`DEFAULT_MAX_COST`]) is refused before any draw runs, with a message that says what would
@@ -28,6 +29,7 @@
 
 use super::distribution::TimeBin;
 use super::predict::PredictParams;
+use super::realised::Estimator;
 use super::TrafficError;
 
 /// Default budget, vehicle-draws per request.
@@ -44,11 +46,31 @@ use super::TrafficError;
 /// and about 1.5× fewer at N = 20 000; the timeout and cancellation bound such requests.
 pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 
-/// Relative cost of one vehicle in one draw for the estimator the draws run. The linearised
-/// eq. 24 on exact geometry (the only per-draw estimator today) is 1; an estimator that runs
-/// per draw at `c` times its cost adds a match arm here returning `c`.
-pub fn vehicle_draw_weight(_params: &PredictParams) -> u64 {
-    1
+/// Cost of one draw of `estimator` with N vehicles, vehicle-draws: `fixed + per_vehicle × N`
+/// ([`draw_cost_model`]).
+///
+/// Measured per draw with `draw_errors` on one thread (uniform headings, σ² = 0.5 m², w = 2 m;
+/// the `tmp` figures in README "Reliability"), in units of one linearised vehicle-draw
+/// (about 0.3 µs): `linearized` 1 per vehicle; `centroid` about 2 per vehicle (exact
+/// intersection plus the realised noise and Jacobians); `weighted` about 11 per vehicle at
+/// N = 2 000 plus a fixed part of up to 62 000 (20 ms at N = 12, where the posterior is far
+/// from Gaussian and the adaptive cubature runs). The model is an upper bound of those
+/// measurements at every N measured (12, 50, 300, 2 000).
+pub fn draw_cost_model(estimator: Estimator) -> (u64, u64) {
+    match estimator {
+        Estimator::Linearized => (0, 1),
+        Estimator::Centroid => (20, 2),
+        Estimator::Weighted => (62_000, 11),
+    }
+}
+
+/// Cost of one draw with N = `n` vehicles, vehicle-draws (see [`draw_cost_model`]).
+pub fn draw_cost(params: &PredictParams, n: u64) -> u64 {
+    let (fixed, per_vehicle) = draw_cost_model(params.estimator);
+    if n < 3 {
+        return 1;
+    }
+    fixed.saturating_add(per_vehicle.saturating_mul(n))
 }
 
 /// `E_bin`: the expected equipped vehicles over the whole time bin, an upper bound of the
@@ -72,11 +94,10 @@ pub fn n_bound(table: &TimeBin, n: Option<u64>, penetration: f64, max_n: u64) ->
     }
 }
 
-/// The cost of one prediction: `K × N_bound × weight`, vehicle-draws.
+/// The cost of one prediction: `K × draw_cost(N_bound)`, vehicle-draws (K is the most
+/// draws: the adaptive K may stop earlier, but admission prices the worst case).
 pub fn prediction_cost(params: &PredictParams, n_bound: u64) -> u64 {
-    u64::from(params.k)
-        .saturating_mul(n_bound)
-        .saturating_mul(vehicle_draw_weight(params))
+    u64::from(params.k).saturating_mul(draw_cost(params, n_bound))
 }
 
 /// What a request is, for the hint of [`TrafficError::TooExpensive`].
@@ -183,6 +204,7 @@ mod tests {
     fn params(k: u32) -> PredictParams {
         PredictParams {
             k,
+            estimator: Estimator::Linearized,
             ..PredictParams::default()
         }
     }
@@ -194,6 +216,12 @@ mod tests {
         let empty = TimeBin::default();
         assert_eq!(n_bound(&empty, Some(42), 0.03, 20_000), 42);
         assert_eq!(n_bound(&empty, None, 0.03, 20_000), 0);
+        let weighted = PredictParams {
+            estimator: Estimator::Weighted,
+            ..params(10)
+        };
+        assert_eq!(prediction_cost(&weighted, 1_000), 10 * (62_000 + 11_000));
+        assert_eq!(prediction_cost(&weighted, 2), 10);
     }
 
     #[test]

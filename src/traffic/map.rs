@@ -11,6 +11,7 @@ use serde::Serialize;
 use super::cost::{admit, map_cells, map_side, n_bound, prediction_cost, RequestShape, MAX_CELL_M};
 use super::distribution::{BoundingBox, TimeBin};
 use super::predict::PredictParams;
+use super::realised::Estimator;
 use super::service::{AccuracyResult, AccuracyService, TimeBinInfo};
 use super::TrafficError;
 use crate::cancel::CancelToken;
@@ -19,6 +20,25 @@ use crate::cancel::CancelToken;
 pub const DEFAULT_MAP_CELL_M: f64 = 400.0;
 /// Default draws per map cell (a map has hundreds of cells).
 pub const DEFAULT_MAP_K: u32 = 64;
+/// Default adaptive-K target of a map cell (coarser than a single query's 0.05: a map shows
+/// a colour per cell).
+pub const DEFAULT_MAP_TARGET_REL_STDERR: f64 = 0.1;
+/// Default estimator of a map: the paper's eq. 24 (`linearized`). A realised map costs one
+/// estimator run per draw per cell: the weighted posterior's whole-coverage map at the
+/// defaults is priced at about 10¹⁰ vehicle-draws (minutes of CPU, over the default budget),
+/// so a map asks for `estimator=weighted` (or `centroid`) explicitly, over a smaller box.
+pub const DEFAULT_MAP_ESTIMATOR: Estimator = Estimator::Linearized;
+
+/// The default parameters of a map cell: [`DEFAULT_MAP_K`] draws, [`DEFAULT_MAP_ESTIMATOR`]
+/// and [`DEFAULT_MAP_TARGET_REL_STDERR`].
+pub fn default_map_params() -> PredictParams {
+    PredictParams {
+        k: DEFAULT_MAP_K,
+        estimator: DEFAULT_MAP_ESTIMATOR,
+        target_rel_stderr: DEFAULT_MAP_TARGET_REL_STDERR,
+        ..PredictParams::default()
+    }
+}
 
 /// One map cell.
 #[derive(Debug, Clone, Serialize)]

@@ -16,6 +16,7 @@ mod error;
 pub mod map;
 pub mod merge;
 pub mod predict;
+pub mod realised;
 pub mod report;
 pub mod service;
 pub mod synthetic;

@@ -1,5 +1,5 @@
-//! Accuracy prediction from a traffic distribution (paper section 6, eq. 24 with exact
-//! geometry).
+//! Accuracy prediction from a traffic distribution (paper section 6), through the estimator
+//! the caller names.
 //!
 //! For a location `x` and a time bin:
 //!
@@ -16,25 +16,30 @@
 //!    whose outward normal points to the right of travel (right-hand traffic; the lane's outer
 //!    edge is the road's right edge): bearing θ + 90°, i.e. `n = (sin(θ+90°), cos(θ+90°))`
 //!    in (east, north). Lanes are one-sided, as in the paper's eq. 4: `n_i·t < w`.
-//! 4. **Error of one draw.** With N normals drawn, `e_k² = E_X[e²] = |c(Ω₀)|² + σ² Σ|J_i|²`
-//!    (eq. 24 evaluated exactly by [`crate::estimator::linearized_error`]), half-width `w`
-//!    (paper: w = 2 m) and `σ² = sigma2_m2` (paper: 0.5 m²).
-//! 5. **Heavy tails.** Nearly unbounded polygons give huge `e_k`; a draw is *unobservable*
-//!    when N < 3, when Ω₀ is unbounded or empty, or when `e_k > cap_m` (default 3 m, the
-//!    paper's map clip). `rms_m = sqrt(mean e_k²)` over observable draws only, which is stable
-//!    across seeds (tested); `unobservable_fraction` reports what was dropped. `std_m`,
-//!    `p50_m` and `p95_m` are the standard deviation and quantiles (nearest rank) of `e_k`
-//!    over observable draws.
+//! 4. **Error of one draw**, by [`Estimator`] (see [`super::realised`]): a realised run of
+//!    the weighted posterior (default) or of the exact centroid, `e_k = |τ̂ − τ|`; or the
+//!    paper's eq. 24 evaluated exactly, `e_k² = |c(Ω₀)|² + σ² Σ|J_i|²` (`linearized`),
+//!    with half-width `w` (paper: w = 2 m) and `σ² = sigma2_m2` (paper: 0.5 m²).
+//! 5. **Unobservable draws.** A draw is *unobservable* when N < 3, when Ω (Ω₀ for
+//!    `linearized`) is unbounded, when the estimator reports an empty Ω (`centroid` only:
+//!    the weighted posterior always answers), when the estimator fails, or when
+//!    `e_k > cap_m` (default 3 m, the paper's map clip); each kind is counted in
+//!    [`Unobservable`]. `rms_m = sqrt(mean e_k²)` over observable draws; `std_m`, `p50_m`
+//!    and `p95_m` are the standard deviation and quantiles (nearest rank) of `e_k` over
+//!    observable draws; `rms_stderr_m = sd(e_k²) / (2 rms_m sqrt(m))` is the delta-method
+//!    standard error of `rms_m` over `m` observable draws.
+//! 6. **Adaptive K.** Draws run in batches of [`BATCH_DRAWS`]. After each batch, once at least
+//!    [`MIN_OBSERVABLE_FOR_STOP`] draws are observable and `rms_stderr_m ≤ target_rel_stderr ·
+//!    rms_m`, no more batches run; `k` is the most draws. `target_rel_stderr = 0` runs all K.
+//!    The decision depends only on whole batches in draw order, so it is deterministic.
 //!
 //! Draw `k` uses its own generator `ChaCha8Rng::seed_from_u64(mix(seed, k))`, so the result
 //! does not depend on how draws are split over threads.
 
-use nalgebra::Vector2;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
+use super::realised::{heading_cdf, one_draw, Estimator, Outcome};
 use super::TrafficError;
 use crate::cancel::{CancelToken, Cancelled};
 
@@ -50,6 +55,14 @@ pub const DEFAULT_PENETRATION: f64 = 0.03;
 pub const DEFAULT_K: u32 = 200;
 /// The paper's clip for its maps, metres RMS.
 pub const DEFAULT_CAP_M: f64 = 3.0;
+/// Default relative standard error of `rms_m` at which the draws stop (adaptive K).
+pub const DEFAULT_TARGET_REL_STDERR: f64 = 0.05;
+/// Draws per batch of the adaptive K.
+pub const BATCH_DRAWS: usize = 32;
+/// Observable draws needed before the adaptive K may stop.
+pub const MIN_OBSERVABLE_FOR_STOP: usize = 64;
+/// Largest accepted `lateral_std_m`, metres.
+pub const MAX_LATERAL_STD_M: f64 = 100.0;
 
 /// How a heading is placed inside its 10° bin.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -72,11 +85,19 @@ pub struct PredictParams {
     pub half_width_m: f64,
     /// Share of all vehicles that the distribution's fleet represents.
     pub penetration: f64,
-    /// Number of draws K.
+    /// Most draws K (fewer run when `target_rel_stderr` is met first).
     pub k: u32,
     /// A draw with e_k above this, metres, counts as unobservable.
     pub cap_m: f64,
     pub seed: u64,
+    /// The estimator the prediction describes (default `weighted`).
+    pub estimator: Estimator,
+    /// Standard deviation of each vehicle's lateral offset from its lane centre, metres
+    /// (truncated to the lane; default 0: vehicles on their lane centres). Realised
+    /// estimators only.
+    pub lateral_std_m: f64,
+    /// Stop drawing once `rms_stderr_m ≤ target_rel_stderr · rms_m` (0 = run all K).
+    pub target_rel_stderr: f64,
     #[serde(skip)]
     #[schema(ignore)]
     pub within_bin: WithinBin,
@@ -92,6 +113,9 @@ impl Default for PredictParams {
             k: DEFAULT_K,
             cap_m: DEFAULT_CAP_M,
             seed: 0,
+            estimator: Estimator::default(),
+            lateral_std_m: 0.0,
+            target_rel_stderr: DEFAULT_TARGET_REL_STDERR,
             within_bin: WithinBin::Uniform,
         }
     }
@@ -158,6 +182,27 @@ impl PredictParams {
         if !(self.cap_m.is_finite() && self.cap_m > 0.0) {
             return bad("cap_m", format!("must be > 0 m, got {}", self.cap_m));
         }
+        if !(self.lateral_std_m.is_finite()
+            && self.lateral_std_m >= 0.0
+            && self.lateral_std_m <= MAX_LATERAL_STD_M)
+        {
+            return bad(
+                "lateral_std_m",
+                format!(
+                    "must be in [0, {MAX_LATERAL_STD_M}] m, got {}",
+                    self.lateral_std_m
+                ),
+            );
+        }
+        if !(self.target_rel_stderr.is_finite()
+            && self.target_rel_stderr >= 0.0
+            && self.target_rel_stderr <= 1.0)
+        {
+            return bad(
+                "target_rel_stderr",
+                format!("must be in [0, 1], got {}", self.target_rel_stderr),
+            );
+        }
         if self.k == 0 {
             return bad("k", "must be at least 1".into());
         }
@@ -171,7 +216,22 @@ impl PredictParams {
     }
 }
 
-/// Statistics over K draws.
+/// Shares of the draws that gave no error, by cause (they sum to `unobservable_fraction`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, utoipa::ToSchema)]
+pub struct Unobservable {
+    /// N < 3: every draw.
+    pub under_three_vehicles: f64,
+    /// Ω (Ω₀ for `linearized`) had infinite area.
+    pub unbounded: f64,
+    /// The estimator reported an empty Ω (`centroid` only).
+    pub infeasible: f64,
+    /// The estimator failed (never expected).
+    pub failed: f64,
+    /// `e_k > cap_m`.
+    pub above_cap: f64,
+}
+
+/// Statistics over the draws that ran.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DrawStats {
     /// `sqrt(mean e_k²)` over observable draws; `None` when none is observable.
@@ -179,7 +239,14 @@ pub struct DrawStats {
     pub std_m: Option<f64>,
     pub p50_m: Option<f64>,
     pub p95_m: Option<f64>,
+    /// Delta-method standard error of `rms_m`, metres (module documentation).
+    pub rms_stderr_m: Option<f64>,
     pub unobservable_fraction: f64,
+    /// Share of draws where the estimator reported an empty Ω.
+    pub infeasible_fraction: f64,
+    pub unobservable: Unobservable,
+    /// Draws that ran (at most K; fewer when the adaptive K stopped early).
+    pub draws: u32,
     pub observable_draws: u32,
 }
 
@@ -258,36 +325,10 @@ pub fn draw_seed(seed: u64, k: u64) -> u64 {
     mix(mix(seed) ^ k)
 }
 
-/// `e_k` of one draw: `Some(sqrt(E_X[e²]))`, or `None` when Ω₀ is unbounded or empty.
-fn one_draw(
-    cdf: &[f64; HEADING_BINS],
-    n: usize,
-    params: &PredictParams,
-    seed: u64,
-    normals: &mut Vec<Vector2<f64>>,
-) -> Option<f64> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    normals.clear();
-    let bin_width = 360.0 / HEADING_BINS as f64;
-    for _ in 0..n {
-        let u: f64 = rng.random();
-        let bin = cdf.partition_point(|&c| c <= u).min(HEADING_BINS - 1);
-        let within = match params.within_bin {
-            WithinBin::Uniform => rng.random::<f64>(),
-            WithinBin::Centre => 0.5,
-        };
-        let heading = (bin as f64 + within) * bin_width;
-        let normal_bearing = (heading + 90.0).to_radians();
-        normals.push(Vector2::new(normal_bearing.sin(), normal_bearing.cos()));
-    }
-    crate::estimator::linearized_error(normals, params.half_width_m, params.sigma2_m2.sqrt(), false)
-        .map(|e| e.mean_square_m2().sqrt())
-        .filter(|e| e.is_finite())
-}
-
-/// Evaluates K draws of N road angles from `heading_pmf`, on up to `threads` threads.
-/// `cancel` is checked before every draw; once it is cancelled the draws stop and the result
-/// is `Err(Cancelled)`.
+/// Evaluates up to K draws of N road angles from `heading_pmf` with `params.estimator`, in
+/// batches of [`BATCH_DRAWS`] on up to `threads` threads, stopping early per the adaptive K
+/// (module documentation). `cancel` is checked before every draw; once it is cancelled the
+/// draws stop and the result is `Err(Cancelled)`.
 pub fn draw_errors(
     heading_pmf: &[f64; HEADING_BINS],
     n: usize,
@@ -297,86 +338,124 @@ pub fn draw_errors(
 ) -> Result<DrawStats, Cancelled> {
     let k = params.k as usize;
     if n < 3 {
-        return Ok(DrawStats {
-            rms_m: None,
-            std_m: None,
-            p50_m: None,
-            p95_m: None,
-            unobservable_fraction: 1.0,
-            observable_draws: 0,
-        });
+        let mut stats = summarise(&[], params.cap_m);
+        stats.unobservable_fraction = 1.0;
+        stats.unobservable.under_three_vehicles = 1.0;
+        return Ok(stats);
     }
-    let mut cdf = [0.0; HEADING_BINS];
-    let mut acc = 0.0;
-    for (c, p) in cdf.iter_mut().zip(heading_pmf) {
-        acc += p;
-        *c = acc;
-    }
-    cdf.iter_mut().for_each(|c| *c /= acc);
-    cdf[HEADING_BINS - 1] = 1.0;
-    let threads = threads
-        .clamp(1, k.max(1))
-        .min(if n * k > 20_000 { threads } else { 1 });
-    let mut errors: Vec<Option<f64>> = vec![None; k];
-    // Draws `first..` of `slice`, stopping at the first cancelled check.
-    let run = |first: usize, slice: &mut [Option<f64>]| {
+    let cdf = heading_cdf(heading_pmf);
+    // Threads pay off only for enough work per batch.
+    let threads = if n * BATCH_DRAWS.min(k) > 20_000 || params.estimator != Estimator::Linearized {
+        threads.clamp(1, BATCH_DRAWS)
+    } else {
+        1
+    };
+    let mut outcomes: Vec<Outcome> = Vec::with_capacity(k);
+    // Draws `first..first + slice.len()`, stopping at the first cancelled check.
+    let run = |first: usize, slice: &mut [Outcome]| {
         let mut normals = Vec::with_capacity(n);
         for (j, e) in slice.iter_mut().enumerate() {
             if cancel.is_cancelled() {
                 return;
             }
             let seed = draw_seed(params.seed, (first + j) as u64);
-            *e = one_draw(&cdf, n, params, seed, &mut normals);
+            *e = one_draw(&cdf, n, params, seed, &mut normals, cancel);
         }
     };
-    if threads <= 1 {
-        run(0, &mut errors);
-    } else {
-        let chunk = k.div_ceil(threads);
-        std::thread::scope(|scope| {
-            for (c, slice) in errors.chunks_mut(chunk).enumerate() {
-                let run = &run;
-                scope.spawn(move || run(c * chunk, slice));
+    while outcomes.len() < k {
+        let first = outcomes.len();
+        let batch = BATCH_DRAWS.min(k - first);
+        let mut slice = vec![Outcome::Failed; batch];
+        if threads <= 1 {
+            run(first, &mut slice);
+        } else {
+            let chunk = batch.div_ceil(threads);
+            std::thread::scope(|scope| {
+                for (c, part) in slice.chunks_mut(chunk).enumerate() {
+                    let run = &run;
+                    scope.spawn(move || run(first + c * chunk, part));
+                }
+            });
+        }
+        cancel.check()?;
+        outcomes.extend(slice);
+        if params.target_rel_stderr > 0.0 && outcomes.len() < k {
+            let stats = summarise(&outcomes, params.cap_m);
+            if let (Some(rms), Some(se)) = (stats.rms_m, stats.rms_stderr_m) {
+                if stats.observable_draws as usize >= MIN_OBSERVABLE_FOR_STOP
+                    && se <= params.target_rel_stderr * rms
+                {
+                    break;
+                }
             }
-        });
+        }
     }
-    cancel.check()?;
-    Ok(summarise(&errors, params.cap_m))
+    Ok(summarise(&outcomes, params.cap_m))
 }
 
-/// Statistics of per-draw errors; `None` or above `cap_m` is unobservable.
-pub fn summarise(errors: &[Option<f64>], cap_m: f64) -> DrawStats {
-    let mut observable: Vec<f64> = errors
-        .iter()
-        .filter_map(|e| *e)
-        .filter(|e| *e <= cap_m)
-        .collect();
-    let total = errors.len().max(1) as f64;
-    let unobservable_fraction = 1.0 - observable.len() as f64 / total;
+/// Statistics of per-draw outcomes; an error above `cap_m` is unobservable.
+pub fn summarise(outcomes: &[Outcome], cap_m: f64) -> DrawStats {
+    let mut observable: Vec<f64> = Vec::with_capacity(outcomes.len());
+    let mut counts = [0usize; 4];
+    for outcome in outcomes {
+        match *outcome {
+            Outcome::Error(e) if e <= cap_m => observable.push(e),
+            Outcome::Error(_) => counts[3] += 1,
+            Outcome::Unbounded => counts[0] += 1,
+            Outcome::Infeasible => counts[1] += 1,
+            Outcome::Failed => counts[2] += 1,
+        }
+    }
+    let total = outcomes.len().max(1) as f64;
+    let share = |c: usize| c as f64 / total;
+    let unobservable = Unobservable {
+        under_three_vehicles: 0.0,
+        unbounded: share(counts[0]),
+        infeasible: share(counts[1]),
+        failed: share(counts[2]),
+        above_cap: share(counts[3]),
+    };
+    let mut stats = DrawStats {
+        rms_m: None,
+        std_m: None,
+        p50_m: None,
+        p95_m: None,
+        rms_stderr_m: None,
+        unobservable_fraction: if outcomes.is_empty() {
+            0.0
+        } else {
+            1.0 - observable.len() as f64 / total
+        },
+        infeasible_fraction: unobservable.infeasible,
+        unobservable,
+        draws: outcomes.len() as u32,
+        observable_draws: observable.len() as u32,
+    };
     if observable.is_empty() {
-        return DrawStats {
-            rms_m: None,
-            std_m: None,
-            p50_m: None,
-            p95_m: None,
-            unobservable_fraction,
-            observable_draws: 0,
-        };
+        return stats;
     }
     observable.sort_by(f64::total_cmp);
     let m = observable.len() as f64;
     let mean_sq = observable.iter().map(|e| e * e).sum::<f64>() / m;
     let mean = observable.iter().sum::<f64>() / m;
     let var = observable.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / m;
+    let var_sq = observable
+        .iter()
+        .map(|e| (e * e - mean_sq).powi(2))
+        .sum::<f64>()
+        / m;
+    let rms = mean_sq.sqrt();
     let rank = |q: f64| observable[((q * m).ceil() as usize).clamp(1, observable.len()) - 1];
-    DrawStats {
-        rms_m: Some(mean_sq.sqrt()),
-        std_m: Some(var.sqrt()),
-        p50_m: Some(rank(0.5)),
-        p95_m: Some(rank(0.95)),
-        unobservable_fraction,
-        observable_draws: observable.len() as u32,
-    }
+    stats.rms_m = Some(rms);
+    stats.std_m = Some(var.sqrt());
+    stats.p50_m = Some(rank(0.5));
+    stats.p95_m = Some(rank(0.95));
+    stats.rms_stderr_m = Some(if rms > 0.0 {
+        var_sq.sqrt() / (2.0 * rms * m.sqrt())
+    } else {
+        0.0
+    });
+    stats
 }
 
 #[cfg(test)]
@@ -411,6 +490,8 @@ mod tests {
         let probs = [0.4, 0.3, 0.2, 0.1];
         let p = pmf(&[(0, 0.4), (9, 0.3), (18, 0.2), (27, 0.1)]);
         let params = PredictParams {
+            estimator: Estimator::Linearized,
+            target_rel_stderr: 0.0,
             k: 4000,
             seed: 7,
             within_bin: WithinBin::Centre,
@@ -437,6 +518,8 @@ mod tests {
         // vertex, moving the centroid by 2δ/3: e² = 3·σ²·(2/3)² = 4σ²/3.
         let p = pmf(&[(0, 1.0), (12, 1.0), (24, 1.0)]);
         let params = PredictParams {
+            estimator: Estimator::Linearized,
+            target_rel_stderr: 0.0,
             k: 300,
             within_bin: WithinBin::Centre,
             sigma2_m2: 0.8,
@@ -452,6 +535,8 @@ mod tests {
     fn draws_do_not_depend_on_thread_count() {
         let p = [1.0 / HEADING_BINS as f64; HEADING_BINS];
         let params = PredictParams {
+            estimator: Estimator::Linearized,
+            target_rel_stderr: 0.0,
             k: 64,
             seed: 42,
             ..Default::default()
@@ -467,6 +552,8 @@ mod tests {
         let p = [1.0 / HEADING_BINS as f64; HEADING_BINS];
         let rms = |seed, n| {
             let params = PredictParams {
+                estimator: Estimator::Linearized,
+                target_rel_stderr: 0.0,
                 k: 400,
                 seed,
                 ..Default::default()
@@ -494,11 +581,70 @@ mod tests {
 
     #[test]
     fn summary_quantiles_by_nearest_rank() {
-        let errors: Vec<Option<f64>> = (1..=20).map(|i| Some(f64::from(i) * 0.1)).collect();
+        let errors: Vec<Outcome> = (1..=20)
+            .map(|i| Outcome::Error(f64::from(i) * 0.1))
+            .collect();
         let s = summarise(&errors, 1.5);
         assert_eq!(s.observable_draws, 15);
         assert!((s.unobservable_fraction - 0.25).abs() < 1e-12);
         assert!((s.p50_m.unwrap() - 0.8).abs() < 1e-12);
         assert!((s.p95_m.unwrap() - 1.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rms_standard_error_is_the_delta_method_value_and_kinds_are_counted() {
+        // e ∈ {1, 3} alternately: e² ∈ {1, 9}, mean 5, sd(e²) = 4, so
+        // se(rms) = 4 / (2 √5 √m) with m = 40 observable draws.
+        let mut outcomes: Vec<Outcome> = (0..40)
+            .map(|i| Outcome::Error(if i % 2 == 0 { 1.0 } else { 3.0 }))
+            .collect();
+        outcomes.extend([Outcome::Unbounded; 5]);
+        outcomes.extend([Outcome::Infeasible; 3]);
+        outcomes.push(Outcome::Failed);
+        outcomes.push(Outcome::Error(10.0));
+        let s = summarise(&outcomes, 3.0);
+        let expected = 4.0 / (2.0 * 5f64.sqrt() * 40f64.sqrt());
+        assert!((s.rms_stderr_m.unwrap() - expected).abs() < 1e-12);
+        assert!((s.rms_m.unwrap() - 5f64.sqrt()).abs() < 1e-12);
+        assert_eq!(s.draws, 50);
+        let u = s.unobservable;
+        assert!((u.unbounded - 0.1).abs() < 1e-12 && (u.infeasible - 0.06).abs() < 1e-12);
+        assert!((u.failed - 0.02).abs() < 1e-12 && (u.above_cap - 0.02).abs() < 1e-12);
+        assert!((s.infeasible_fraction - 0.06).abs() < 1e-12);
+        let sum = u.unbounded + u.infeasible + u.failed + u.above_cap + u.under_three_vehicles;
+        assert!((s.unobservable_fraction - sum).abs() < 1e-12);
+    }
+
+    #[test]
+    fn adaptive_k_stops_at_the_target_and_is_deterministic_across_threads() {
+        let p = [1.0 / HEADING_BINS as f64; HEADING_BINS];
+        for estimator in Estimator::ALL {
+            let params = PredictParams {
+                k: 2000,
+                seed: 5,
+                estimator,
+                target_rel_stderr: 0.05,
+                ..Default::default()
+            };
+            let one = draw_errors(&p, 40, &params, 1, &CancelToken::never()).unwrap();
+            let two = draw_errors(&p, 40, &params, 2, &CancelToken::never()).unwrap();
+            assert_eq!(one, two, "{estimator:?}");
+            assert!(
+                one.draws < 2000 && one.draws as usize % BATCH_DRAWS == 0,
+                "{one:?}"
+            );
+            assert!(one.rms_stderr_m.unwrap() <= 0.05 * one.rms_m.unwrap());
+            // One batch fewer would not have met the target (or not had enough draws).
+            let fewer = PredictParams {
+                k: one.draws - BATCH_DRAWS as u32,
+                target_rel_stderr: 0.0,
+                ..params
+            };
+            let before = draw_errors(&p, 40, &fewer, 1, &CancelToken::never()).unwrap();
+            assert!(
+                (before.observable_draws as usize) < MIN_OBSERVABLE_FOR_STOP
+                    || before.rms_stderr_m.unwrap() > 0.05 * before.rms_m.unwrap()
+            );
+        }
     }
 }

@@ -10,7 +10,8 @@ use serde::Serialize;
 
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
-use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams};
+use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams, Unobservable};
+use super::realised::Estimator;
 use super::{synthetic, TrafficError};
 use crate::cancel::CancelToken;
 
@@ -47,8 +48,22 @@ pub struct AccuracyResult {
     pub std_m: Option<f64>,
     pub p50_m: Option<f64>,
     pub p95_m: Option<f64>,
-    /// Share of draws with under 3 vehicles, an unbounded or empty Ω₀, or `e_k > cap_m`.
+    /// Delta-method standard error of `rms_m` over the observable draws, metres.
+    pub rms_stderr_m: Option<f64>,
+    /// Share of draws with under 3 vehicles, an unbounded Ω, an empty Ω (`centroid`), a
+    /// failed estimate, or `e_k > cap_m`; by cause in `unobservable`.
     pub unobservable_fraction: f64,
+    /// Share of draws where the estimator reported an empty Ω (always 0 for `weighted` and
+    /// `linearized`).
+    pub infeasible_fraction: f64,
+    /// `unobservable_fraction` by cause.
+    pub unobservable: Unobservable,
+    /// The estimator the prediction describes (also in `params.estimator`).
+    pub estimator: Estimator,
+    /// Draws that ran (at most `params.k`; fewer when `params.target_rel_stderr` was met).
+    pub draws: u32,
+    /// Draws that gave an error at most `cap_m`.
+    pub observable_draws: u32,
     /// N used for every draw.
     pub n_vehicles: u64,
     /// `query` (given), `distribution` (derived) or `distribution_capped` (derived, above the
@@ -108,6 +123,9 @@ struct CacheKey {
     k: u32,
     cap_mm: i64,
     seed: u64,
+    estimator: Estimator,
+    lateral_mm: i64,
+    target_e6: i64,
 }
 
 fn quantise(value: f64, scale: f64) -> i64 {
@@ -335,6 +353,9 @@ impl AccuracyService {
             k: p.k,
             cap_mm: quantise(p.cap_m, 1e3),
             seed: p.seed,
+            estimator: p.estimator,
+            lateral_mm: quantise(p.lateral_std_m, 1e3),
+            target_e6: quantise(p.target_rel_stderr, 1e6),
         };
         Ok((key, bin))
     }
@@ -482,7 +503,13 @@ impl AccuracyService {
             std_m: stats.std_m,
             p50_m: stats.p50_m,
             p95_m: stats.p95_m,
+            rms_stderr_m: stats.rms_stderr_m,
             unobservable_fraction: stats.unobservable_fraction,
+            infeasible_fraction: stats.infeasible_fraction,
+            unobservable: stats.unobservable,
+            estimator: params.estimator,
+            draws: stats.draws,
+            observable_draws: stats.observable_draws,
             n_vehicles,
             n_source,
             equipped_in_range: hood.equipped_in_range,
@@ -584,6 +611,14 @@ mod tests {
         assert!(hot.iter().all(|q| service.cached(q).unwrap().is_none()));
     }
 
+    /// The paper's eq. 24 over all K draws.
+    fn linearized(n: Option<u64>, seed: u64, k: u32) -> AccuracyQuery {
+        let mut q = query(n, seed, k);
+        q.params.estimator = Estimator::Linearized;
+        q.params.target_rel_stderr = 0.0;
+        q
+    }
+
     #[test]
     fn heavy_tailed_regime_is_stable_across_seeds() {
         // Few vehicles: many draws are unbounded or above the cap. Capping keeps rms_m and
@@ -592,7 +627,7 @@ mod tests {
         let runs: Vec<Arc<Answer>> = (1..=4)
             .map(|seed| {
                 service
-                    .predict(&query(Some(8), seed, 1500), &never())
+                    .predict(&linearized(Some(8), seed, 1500), &never())
                     .unwrap()
             })
             .collect();
