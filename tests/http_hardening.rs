@@ -75,7 +75,7 @@ async fn the_hostile_map_is_refused_with_what_would_fit() {
     assert_eq!(state.counters.snapshot().too_expensive, 1);
     // Batches are priced as a whole.
     let heavy = json!({"lat": 42.2808, "lon": -83.7430, "time": "2013-04-15T08:30:00Z",
-                       "n": 20000, "k": 5000});
+                       "n": 20000, "k": 5000, "estimator": "linearized"});
     let batch = json!({"queries": vec![heavy; 200]}).to_string();
     let reply = estimate_like(&app, "/accuracy", batch).await;
     reply.assert_error(StatusCode::UNPROCESSABLE_ENTITY, "too_expensive");

@@ -19,6 +19,7 @@ use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::osm::raster::{dominant_class, rasterise, CellRoads};
 use cmm_accuracy::osm::{read_network, ClassWeights, RoadClass};
 use cmm_accuracy::traffic::predict::{neighbourhood, PredictParams};
+use cmm_accuracy::traffic::realised::Estimator;
 use cmm_accuracy::traffic::{AccuracyQuery, AccuracyService, TrafficDistribution};
 
 const BINS: usize = 36;
@@ -320,6 +321,9 @@ fn params(seed: u64) -> PredictParams {
         k: 200,
         cap_m: 3.0,
         seed,
+        // The comparison is of road configurations, not estimators: eq. 24 over all draws.
+        estimator: Estimator::Linearized,
+        target_rel_stderr: 0.0,
         ..PredictParams::default()
     }
 }

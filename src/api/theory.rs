@@ -11,8 +11,9 @@ use utoipa::ToSchema;
 use super::error::{ApiError, ErrorBody};
 use super::json::ApiJson;
 use super::state::AppState;
+use crate::theory::simulate::expected_error_full;
 use crate::theory::simulate::{default_threads, SimulationLimits};
-use crate::theory::{expected_error_with, ExpectedError, ExpectedErrorRequest, RoadModel, Summary};
+use crate::theory::{ExpectedError, ExpectedErrorRequest, RoadModel, Summary};
 
 /// Default `samples` when the request omits it.
 pub const DEFAULT_SAMPLES: usize = 4000;
@@ -71,6 +72,10 @@ pub struct ExpectedErrorInput {
     #[serde(default, deserialize_with = "super::json::optional_integer")]
     #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<u64>,
+    /// Also run the weighted posterior (`POST /cmm/estimate` defaults) on every draw and
+    /// report `weighted_m2` (default false; then `samples` ≤ 2 000: it costs up to ~20 ms per
+    /// draw).
+    pub weighted: Option<bool>,
 }
 
 /// Distribution of one per-draw mean square error, m², over the draws where it is defined.
@@ -114,6 +119,10 @@ pub struct ExpectedErrorOutput {
     pub linearized_bias_m2: SummaryOutput,
     /// Exact nonlinear centroid rule under drawn Gaussian noise (observable draws).
     pub exact_m2: SummaryOutput,
+    /// The weighted posterior mean's squared error on the same draws, m² (only with
+    /// `weighted: true`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weighted_m2: Option<SummaryOutput>,
     /// Fraction of draws where Ω is unbounded or empty.
     pub unobservable_fraction: f64,
     /// Fraction of draws where the noise-free Ω₀ is unbounded.
@@ -130,6 +139,7 @@ impl From<ExpectedError> for ExpectedErrorOutput {
             linearized_m2: e.linearized_m2.into(),
             linearized_bias_m2: e.linearized_bias_m2.into(),
             exact_m2: e.exact_m2.into(),
+            weighted_m2: e.weighted_m2.map(Into::into),
             unobservable_fraction: e.unobservable_fraction,
             linearized_unbounded_fraction: e.linearized_unbounded_fraction,
             samples: e.samples,
@@ -193,13 +203,16 @@ pub async fn expected_error_handler(
     State(state): State<AppState>,
     ApiJson(input): ApiJson<ExpectedErrorInput>,
 ) -> Result<Json<ExpectedErrorOutput>, ApiError> {
+    let weighted = input.weighted.unwrap_or(false);
     let request = to_request(input)?;
     let limits = SimulationLimits::default();
     request.validate(&limits)?;
     let threads = default_threads().min(MAX_THREADS_PER_REQUEST);
     let result = state
         .pool
-        .run_cancellable(move |cancel| expected_error_with(&request, &limits, threads, cancel))
+        .run_cancellable(move |cancel| {
+            expected_error_full(&request, weighted, &limits, threads, cancel)
+        })
         .await??;
     Ok(Json(result.into()))
 }

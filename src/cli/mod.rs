@@ -1,5 +1,6 @@
 //! Command-line front end: `serve`, `simulate`, `ingest`, `merge`, `report` (and `openapi`).
 
+pub mod estimators_table;
 pub mod ingest;
 pub mod merge;
 pub mod osm;

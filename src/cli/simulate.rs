@@ -36,6 +36,9 @@ pub enum Figure {
     #[value(name = "6")]
     Fig6,
     Optimality,
+    /// eq. 24 beside the realised centroid and weighted posterior, N = 10 to 2 000
+    /// (`estimators.{md,csv}`; not part of `all`).
+    Estimators,
     All,
 }
 
@@ -67,6 +70,10 @@ pub struct SimulateArgs {
     /// Trials per point for Fig. 5 (the weighted posterior costs ~1 ms per trial).
     #[arg(long, default_value_t = 200)]
     pub weighted_trials: usize,
+    /// Draws per cell of `--figure estimators` (the weighted posterior costs up to ~20 ms
+    /// per draw at small N).
+    #[arg(long, default_value_t = 400)]
+    pub estimator_draws: u32,
 }
 
 fn failed(e: impl std::fmt::Display) -> CliError {
@@ -614,6 +621,14 @@ pub fn run(args: SimulateArgs) -> Result<(), CliError> {
     }
     if all || figure == Figure::Optimality {
         optimality(&runner)?;
+    }
+    if figure == Figure::Estimators {
+        super::estimators_table::write(
+            &runner.args.out,
+            runner.args.estimator_draws.max(1),
+            runner.args.seed,
+            threads,
+        )?;
     }
     eprintln!(
         "simulate finished in {:.1} s on {threads} threads",

@@ -31,6 +31,7 @@ use super::exact::{corrected_noise_term, orthogonal_counts, orthogonal_expected_
 use super::mc_integration::mc_centroid;
 use super::{paper, sample_seed, RoadModel, TheoryError};
 use crate::cancel::{CancelToken, Cancelled};
+use crate::estimator::weighted::{estimate_weighted, WeightedParams};
 use crate::estimator::{estimate_centroid, linearized_error, Status, Vehicle};
 
 /// Default largest number of samples per request.
@@ -199,7 +200,14 @@ pub struct Draw {
     pub mc_m2: Option<f64>,
     /// `|ê_MC − e_exact|²`, m²: the MC-integration error on this draw.
     pub mc_error_m2: Option<f64>,
+    /// `|τ̂_W|²` of the weighted posterior mean (`POST /cmm/estimate` defaults: prior
+    /// N(0, (10 m)² I), ε = 0.01) on the same vehicles, m² (when requested; the true common
+    /// error is 0).
+    pub weighted_m2: Option<f64>,
 }
+
+/// Most draws of a request that also runs the weighted posterior (up to ~20 ms per draw).
+pub const MAX_WEIGHTED_SAMPLES: usize = 2000;
 
 /// Options for the MC-integration baseline: points per draw and box half-width in units of w.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -233,6 +241,17 @@ pub fn draw_vehicles(
 
 /// Simulates draw `index` of a (validated) request.
 pub fn simulate_draw(request: &ExpectedErrorRequest, index: u64, mc: Option<McOptions>) -> Draw {
+    simulate_draw_with(request, index, mc, false)
+}
+
+/// [`simulate_draw`], also running the weighted posterior on the draw's vehicles when
+/// `weighted` (the same vehicles and noise: the extra estimator does not change the others).
+pub fn simulate_draw_with(
+    request: &ExpectedErrorRequest,
+    index: u64,
+    mc: Option<McOptions>,
+    weighted: bool,
+) -> Draw {
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed(request.seed, index, 0));
     let normals = request.roads.draw_normals(request.n, &mut rng);
     let linear = linearized_error(&normals, request.half_width, request.sigma, false);
@@ -256,6 +275,12 @@ pub fn simulate_draw(request: &ExpectedErrorRequest, index: u64, mc: Option<McOp
             draw.mc_m2 = Some(c.norm_squared());
             draw.mc_error_m2 = exact_error.map(|e| (-c - e).norm_squared());
         }
+    }
+    if weighted {
+        draw.weighted_m2 = estimate_weighted(&vehicles, &WeightedParams::default())
+            .ok()
+            .map(|w| w.common_error.norm_squared())
+            .filter(|e| e.is_finite());
     }
     draw
 }
@@ -281,6 +306,17 @@ pub fn simulate_draws_with(
     threads: usize,
     cancel: &CancelToken,
 ) -> Result<Vec<Draw>, Cancelled> {
+    simulate_draws_full(request, mc, false, threads, cancel)
+}
+
+/// [`simulate_draws_with`], also running the weighted posterior when `weighted`.
+pub fn simulate_draws_full(
+    request: &ExpectedErrorRequest,
+    mc: Option<McOptions>,
+    weighted: bool,
+    threads: usize,
+    cancel: &CancelToken,
+) -> Result<Vec<Draw>, Cancelled> {
     let samples = request.samples;
     let threads = threads.clamp(1, samples.max(1));
     let chunk = samples.div_ceil(threads);
@@ -291,7 +327,8 @@ pub fn simulate_draws_with(
                 scope.spawn(move || {
                     range
                         .map_while(|k| {
-                            (!cancel.is_cancelled()).then(|| simulate_draw(request, k as u64, mc))
+                            (!cancel.is_cancelled())
+                                .then(|| simulate_draw_with(request, k as u64, mc, weighted))
                         })
                         .collect::<Vec<_>>()
                 })
@@ -352,6 +389,8 @@ pub struct ExpectedError {
     /// The bias part `|e₀|²` of `linearized_m2`.
     pub linearized_bias_m2: Summary,
     pub exact_m2: Summary,
+    /// The weighted posterior's `|τ̂_W − τ|²` on the same draws (when requested).
+    pub weighted_m2: Option<Summary>,
     /// Fraction of draws where Ω is unbounded or empty (no exact estimate).
     pub unobservable_fraction: f64,
     /// Fraction of draws where the noise-free Ω₀ is unbounded (no linearised value).
@@ -382,6 +421,10 @@ pub fn summarise(request: &ExpectedErrorRequest, draws: &[Draw]) -> ExpectedErro
         linearized_bias_m2: Summary::of(draws.iter().filter_map(|d| d.linearized_bias_m2)),
         linearized_m2,
         exact_m2,
+        weighted_m2: draws
+            .iter()
+            .any(|d| d.weighted_m2.is_some())
+            .then(|| Summary::of(draws.iter().filter_map(|d| d.weighted_m2))),
         samples: draws.len(),
     }
 }
@@ -402,7 +445,25 @@ pub fn expected_error_with(
     threads: usize,
     cancel: &CancelToken,
 ) -> Result<ExpectedError, TheoryError> {
+    expected_error_full(request, false, limits, threads, cancel)
+}
+
+/// [`expected_error_with`], also running the weighted posterior on every draw when
+/// `weighted` (then at most [`MAX_WEIGHTED_SAMPLES`] draws).
+pub fn expected_error_full(
+    request: &ExpectedErrorRequest,
+    weighted: bool,
+    limits: &SimulationLimits,
+    threads: usize,
+    cancel: &CancelToken,
+) -> Result<ExpectedError, TheoryError> {
     request.validate(limits)?;
-    let draws = simulate_draws_with(request, None, threads, cancel)?;
+    if weighted && request.samples > MAX_WEIGHTED_SAMPLES {
+        return Err(TheoryError::TooManySamples {
+            value: request.samples,
+            max: MAX_WEIGHTED_SAMPLES,
+        });
+    }
+    let draws = simulate_draws_full(request, None, weighted, threads, cancel)?;
     Ok(summarise(request, &draws))
 }

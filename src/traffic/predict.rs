@@ -236,6 +236,8 @@ pub struct Unobservable {
 pub struct DrawStats {
     /// `sqrt(mean e_k²)` over observable draws; `None` when none is observable.
     pub rms_m: Option<f64>,
+    /// Mean of `e_k` over observable draws, metres.
+    pub mean_m: Option<f64>,
     pub std_m: Option<f64>,
     pub p50_m: Option<f64>,
     pub p95_m: Option<f64>,
@@ -417,6 +419,7 @@ pub fn summarise(outcomes: &[Outcome], cap_m: f64) -> DrawStats {
     };
     let mut stats = DrawStats {
         rms_m: None,
+        mean_m: None,
         std_m: None,
         p50_m: None,
         p95_m: None,
@@ -447,6 +450,7 @@ pub fn summarise(outcomes: &[Outcome], cap_m: f64) -> DrawStats {
     let rms = mean_sq.sqrt();
     let rank = |q: f64| observable[((q * m).ceil() as usize).clamp(1, observable.len()) - 1];
     stats.rms_m = Some(rms);
+    stats.mean_m = Some(mean);
     stats.std_m = Some(var.sqrt());
     stats.p50_m = Some(rank(0.5));
     stats.p95_m = Some(rank(0.95));
