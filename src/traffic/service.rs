@@ -3,9 +3,10 @@
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 use chrono::{DateTime, FixedOffset, Timelike};
-use dashmap::DashMap;
+use quick_cache::sync::GuardResult;
 use serde::Serialize;
 
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
@@ -114,89 +115,119 @@ fn quantise(value: f64, scale: f64) -> i64 {
     (value * scale).round() as i64
 }
 
-/// A bounded cache with least-recently-used eviction: every hit and insert takes a tick of a
-/// shared counter; when the cache is full, the eighth of the entries with the oldest ticks
-/// is evicted (one pass over the entries per eighth of the capacity inserted, so about 8
-/// entry reads per insert). A hot working set survives a stream of one-off queries.
-#[derive(Debug)]
-struct ResultCache {
-    map: DashMap<CacheKey, CacheEntry>,
-    capacity: usize,
-    clock: AtomicU64,
-    hits: AtomicU64,
-    misses: AtomicU64,
-    evictions: AtomicU64,
+/// Longest a prediction waits for a concurrent computation of the same key before it
+/// computes the answer itself, uncached (the other computation is stuck or very slow).
+const SINGLE_FLIGHT_WAIT: Duration = Duration::from_secs(600);
+/// How often a waiting prediction checks its own cancellation token.
+const SINGLE_FLIGHT_POLL: Duration = Duration::from_millis(20);
+
+/// Counts the entries the cache evicts to stay within its bound.
+#[derive(Debug, Clone, Default)]
+struct CountEvictions(Arc<AtomicU64>);
+
+impl quick_cache::Lifecycle<CacheKey, Arc<Answer>> for CountEvictions {
+    type RequestState = ();
+
+    fn begin_request(&self) -> Self::RequestState {}
+
+    fn on_evict(&self, _: &mut Self::RequestState, _: CacheKey, _: Arc<Answer>) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+    }
 }
 
+type Store = quick_cache::sync::Cache<
+    CacheKey,
+    Arc<Answer>,
+    quick_cache::UnitWeighter,
+    quick_cache::DefaultHashBuilder,
+    CountEvictions,
+>;
+
+/// A bounded concurrent cache (`quick_cache`: sharded, CLOCK-Pro eviction, which keeps
+/// entries that are used again and lets one-off entries go first; no scan of the entries on
+/// any request). Bound: `capacity` entries. Concurrent misses on one key compute once
+/// ([`Self::get_or_compute`]); the others wait for that answer.
 #[derive(Debug)]
-struct CacheEntry {
-    answer: Arc<Answer>,
-    last_used: AtomicU64,
+struct ResultCache {
+    store: Store,
+    capacity: usize,
+    hits: AtomicU64,
+    misses: AtomicU64,
+    evictions: Arc<AtomicU64>,
 }
 
 impl ResultCache {
     fn new(capacity: usize) -> Self {
+        let capacity = capacity.max(1);
+        let evictions = Arc::new(AtomicU64::new(0));
+        let store = Store::with(
+            capacity,
+            capacity as u64,
+            quick_cache::UnitWeighter,
+            quick_cache::DefaultHashBuilder::default(),
+            CountEvictions(Arc::clone(&evictions)),
+        );
         Self {
-            map: DashMap::new(),
-            capacity: capacity.max(1),
-            clock: AtomicU64::new(0),
+            store,
+            capacity,
             hits: AtomicU64::new(0),
             misses: AtomicU64::new(0),
-            evictions: AtomicU64::new(0),
+            evictions,
         }
     }
 
-    fn tick(&self) -> u64 {
-        self.clock.fetch_add(1, Ordering::Relaxed)
+    fn hit(&self, answer: Arc<Answer>) -> Arc<Answer> {
+        self.hits.fetch_add(1, Ordering::Relaxed);
+        answer
     }
 
-    /// The entry, marked as just used; counts a hit when found.
+    /// The entry, marked as used; counts a hit when found.
     fn lookup(&self, key: &CacheKey) -> Option<Arc<Answer>> {
-        let hit = self.map.get(key).map(|entry| {
-            entry.last_used.store(self.tick(), Ordering::Relaxed);
-            Arc::clone(&entry.answer)
-        });
-        if hit.is_some() {
-            self.hits.fetch_add(1, Ordering::Relaxed);
-        }
-        hit
+        self.store.get(key).map(|answer| self.hit(answer))
     }
 
-    /// [`Self::lookup`], counting a miss when not found.
-    fn get(&self, key: &CacheKey) -> Option<Arc<Answer>> {
-        let hit = self.lookup(key);
-        if hit.is_none() {
-            self.misses.fetch_add(1, Ordering::Relaxed);
-        }
-        hit
+    /// Whether the key is cached (counts nothing, does not mark the entry as used).
+    fn contains(&self, key: &CacheKey) -> bool {
+        self.store.contains_key(key)
     }
 
-    fn insert(&self, key: CacheKey, value: Arc<Answer>) {
-        if self.map.len() >= self.capacity {
-            // Collected first: removing while iterating would deadlock on a shard lock.
-            let mut ages: Vec<(u64, CacheKey)> = self
-                .map
-                .iter()
-                .map(|e| (e.last_used.load(Ordering::Relaxed), *e.key()))
-                .collect();
-            let wanted = (self.capacity / 8).clamp(1, ages.len().max(1));
-            if ages.len() > wanted {
-                ages.select_nth_unstable_by_key(wanted - 1, |&(tick, _)| tick);
-            }
-            for (_, victim) in ages.iter().take(wanted) {
-                if self.map.remove(victim).is_some() {
-                    self.evictions.fetch_add(1, Ordering::Relaxed);
+    /// The cached answer (a hit), or `compute`'s, inserted (a miss). While one caller
+    /// computes a key, other callers of the same key wait for its answer (a hit each) and
+    /// check `cancel` every [`SINGLE_FLIGHT_POLL`]; when the computation fails (cancelled,
+    /// error), one waiter computes in its place. After [`SINGLE_FLIGHT_WAIT`] a waiter
+    /// computes without the cache.
+    fn get_or_compute(
+        &self,
+        key: &CacheKey,
+        cancel: &CancelToken,
+        compute: impl FnOnce() -> Result<Arc<Answer>, TrafficError>,
+    ) -> Result<Arc<Answer>, TrafficError> {
+        let rounds = SINGLE_FLIGHT_WAIT.as_millis() / SINGLE_FLIGHT_POLL.as_millis();
+        for _ in 0..rounds {
+            match self.store.get_value_or_guard(key, Some(SINGLE_FLIGHT_POLL)) {
+                GuardResult::Value(answer) => return Ok(self.hit(answer)),
+                GuardResult::Guard(guard) => {
+                    self.misses.fetch_add(1, Ordering::Relaxed);
+                    // On an error the guard is dropped unfilled and a waiter takes over.
+                    let answer = compute()?;
+                    let _ = guard.insert(Arc::clone(&answer));
+                    return Ok(answer);
                 }
+                GuardResult::Timeout => cancel.check()?,
             }
         }
-        let last_used = AtomicU64::new(self.tick());
-        self.map.insert(
-            key,
-            CacheEntry {
-                answer: value,
-                last_used,
-            },
-        );
+        self.misses.fetch_add(1, Ordering::Relaxed);
+        compute()
+    }
+
+    fn stats(&self) -> CacheStats {
+        CacheStats {
+            entries: self.store.len() as u64,
+            capacity: self.capacity as u64,
+            hits: self.hits.load(Ordering::Relaxed),
+            misses: self.misses.load(Ordering::Relaxed),
+            evictions: self.evictions.load(Ordering::Relaxed),
+        }
     }
 }
 
@@ -266,13 +297,7 @@ impl AccuracyService {
 
     /// Current cache counters.
     pub fn cache_stats(&self) -> CacheStats {
-        CacheStats {
-            entries: self.cache.map.len() as u64,
-            capacity: self.cache.capacity as u64,
-            hits: self.cache.hits.load(Ordering::Relaxed),
-            misses: self.cache.misses.load(Ordering::Relaxed),
-            evictions: self.cache.evictions.load(Ordering::Relaxed),
-        }
+        self.cache.stats()
     }
 
     /// Validates latitude, longitude and coverage.
@@ -375,22 +400,19 @@ impl AccuracyService {
         cancel: &CancelToken,
     ) -> Result<Arc<Answer>, TrafficError> {
         let (key, bin) = self.cache_key(query)?;
-        if let Some(hit) = self.cache.get(&key) {
-            return Ok(hit);
-        }
-        let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-        let result = Arc::new(Answer::new(self.compute(
-            table,
-            query.lat,
-            query.lon,
-            query.n,
-            &query.params,
-            bin,
-            self.threads,
-            cancel,
-        )?)?);
-        self.cache.insert(key, Arc::clone(&result));
-        Ok(result)
+        self.cache.get_or_compute(&key, cancel, || {
+            let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
+            Ok(Arc::new(Answer::new(self.compute(
+                table,
+                query.lat,
+                query.lon,
+                query.n,
+                &query.params,
+                bin,
+                self.threads,
+                cancel,
+            )?)?))
+        })
     }
 
     /// A batch: every query is validated and its cost estimated first (cached ones cost
@@ -411,7 +433,7 @@ impl AccuracyService {
         let (mut cost, mut uncached, mut max_k, mut per_query) = (0u64, 0u64, 1u32, 0u64);
         for query in queries.iter().flatten() {
             if let Ok((key, bin)) = self.cache_key(query) {
-                if self.cache.map.contains_key(&key) {
+                if self.cache.contains(&key) {
                     continue;
                 }
                 let c = self.query_cost(query, &bin);
@@ -577,11 +599,93 @@ mod tests {
         let stats = service.cache_stats();
         assert!(stats.entries <= 8, "{stats:?}");
         assert_eq!(stats.evictions, 12, "{stats:?}");
-        // Unused, the old hot set ages like the rest: a new stream evicts it.
+        // Scan resistance: unused, the hot set still outlives a stream of one-off queries
+        // twice the capacity (a plain LRU would have dropped it after 8).
         for seed in 200..216 {
             service.predict(&query(Some(5), seed, 4), &never()).unwrap();
         }
-        assert!(hot.iter().all(|q| service.cached(q).unwrap().is_none()));
+        assert!(hot.iter().all(|q| service.cached(q).unwrap().is_some()));
+        // A new working set as large as the cache, each entry used twice, displaces the old one.
+        let new_hot: Vec<AccuracyQuery> = (300..308).map(|seed| query(Some(5), seed, 4)).collect();
+        for _ in 0..4 {
+            for q in &new_hot {
+                service.predict(q, &never()).unwrap();
+                service.cached(q).unwrap();
+            }
+        }
+        let old_left = hot
+            .iter()
+            .filter(|q| service.cached(q).unwrap().is_some())
+            .count();
+        let new_kept = new_hot
+            .iter()
+            .filter(|q| service.cached(q).unwrap().is_some())
+            .count();
+        assert_eq!((old_left, new_kept), (0, 8));
+    }
+
+    /// One answer to hand out from a test's compute closure.
+    fn some_answer() -> Arc<Answer> {
+        let service = AccuracyService::embedded_default().unwrap();
+        service.predict(&query(Some(5), 1, 4), &never()).unwrap()
+    }
+
+    #[test]
+    fn concurrent_misses_on_one_key_compute_once() {
+        const THREADS: usize = 8;
+        let cache = ResultCache::new(16);
+        let answer = some_answer();
+        let key = service_key(&query(Some(5), 1, 4));
+        let computed = std::sync::atomic::AtomicUsize::new(0);
+        let start = std::sync::Barrier::new(THREADS);
+        let results: Vec<Arc<Answer>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..THREADS)
+                .map(|_| {
+                    scope.spawn(|| {
+                        start.wait();
+                        cache
+                            .get_or_compute(&key, &never(), || {
+                                computed.fetch_add(1, Ordering::SeqCst);
+                                // Long enough for every other thread to arrive meanwhile.
+                                std::thread::sleep(Duration::from_millis(200));
+                                Ok(Arc::clone(&answer))
+                            })
+                            .unwrap()
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        assert_eq!(computed.load(Ordering::SeqCst), 1);
+        assert!(results.iter().all(|r| Arc::ptr_eq(r, &answer)));
+        let stats = cache.stats();
+        assert_eq!(
+            (stats.misses, stats.hits, stats.entries),
+            (1, THREADS as u64 - 1, 1)
+        );
+    }
+
+    #[test]
+    fn a_failed_computation_leaves_the_key_to_the_next_caller() {
+        let cache = ResultCache::new(16);
+        let answer = some_answer();
+        let key = service_key(&query(Some(5), 1, 4));
+        let failed = cache.get_or_compute(&key, &never(), || Err(TrafficError::Cancelled));
+        assert!(matches!(failed, Err(TrafficError::Cancelled)));
+        assert_eq!(cache.stats().entries, 0);
+        let second = cache
+            .get_or_compute(&key, &never(), || Ok(Arc::clone(&answer)))
+            .unwrap();
+        assert!(Arc::ptr_eq(&second, &answer));
+        assert_eq!((cache.stats().misses, cache.stats().entries), (2, 1));
+    }
+
+    fn service_key(q: &AccuracyQuery) -> CacheKey {
+        AccuracyService::embedded_default()
+            .unwrap()
+            .cache_key(q)
+            .unwrap()
+            .0
     }
 
     #[test]
