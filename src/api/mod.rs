@@ -12,6 +12,7 @@ pub mod error;
 pub mod estimate;
 pub mod health;
 pub mod json;
+pub mod metrics;
 pub mod openapi;
 pub mod pool;
 pub mod query;
@@ -53,6 +54,7 @@ pub fn router(state: AppState) -> Router {
         .merge(openapi::routes())
         .merge(theory::routes())
         .merge(accuracy::routes())
+        .merge(metrics::routes())
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limits.max_body_bytes))
@@ -89,6 +91,10 @@ pub fn router(state: AppState) -> Router {
                 .on_failure(()),
         )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            metrics::track,
+        ))
         .with_state(state)
 }
 

@@ -12,7 +12,7 @@ use utoipa_swagger_ui::SwaggerUi;
 
 use super::error::{ErrorBody, ErrorDetail};
 use super::state::AppState;
-use super::{estimate, health};
+use super::{estimate, health, metrics};
 
 /// The service's own endpoints.
 #[derive(OpenApi)]
@@ -24,11 +24,17 @@ use super::{estimate, health};
                        east/north frame unless a request says `\"frame\": \"wgs84\"`. Every \
                        error is `{\"error\": {\"code\", \"message\"}}`."
     ),
-    paths(estimate::estimate, health::healthz, health::readyz, health::stats),
+    paths(
+        estimate::estimate,
+        health::healthz,
+        health::readyz,
+        health::stats,
+        metrics::metrics_handler
+    ),
     components(schemas(ErrorBody, ErrorDetail, estimate::CoordinateM)),
     tags(
         (name = "cmm", description = "Common-error estimation"),
-        (name = "ops", description = "Probes and counters"),
+        (name = "ops", description = "Probes, counters and Prometheus metrics"),
     )
 )]
 pub struct ApiDoc;

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use tokio::sync::watch;
 
+use super::metrics::Metrics;
 use super::pool::ComputePool;
 use super::stats::Counters;
 
@@ -86,6 +87,8 @@ pub struct AppState {
     pub shutdown: Shutdown,
     /// A running pool job older than this counts as stuck (`/readyz`).
     pub stuck_after: Duration,
+    /// This app's own Prometheus recorder (`/metrics`).
+    pub metrics: Arc<Metrics>,
 }
 
 impl AppState {
@@ -118,6 +121,7 @@ impl AppState {
             counters,
             shutdown: Shutdown::default(),
             stuck_after,
+            metrics: Arc::new(Metrics::new()),
         }
     }
 }

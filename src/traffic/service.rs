@@ -2,7 +2,7 @@
 
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use chrono::{DateTime, FixedOffset, Timelike};
@@ -10,6 +10,7 @@ use quick_cache::sync::GuardResult;
 use serde::Serialize;
 
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
+use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams};
 use super::{synthetic, TrafficError};
@@ -238,6 +239,9 @@ pub struct AccuracyService {
     limits: PredictLimits,
     cache: ResultCache,
     threads: usize,
+    /// FNV-1a 64 (16 hex digits) of the distribution file: its checksum line when loaded
+    /// from a file, else of [`TrafficDistribution::to_bytes`], computed on first use.
+    checksum: OnceLock<String>,
 }
 
 /// Default number of cached results.
@@ -251,7 +255,16 @@ impl AccuracyService {
 
     /// Loads a distribution file written by `cmm-accuracy ingest`.
     pub fn load(path: &Path) -> Result<Self, TrafficError> {
-        Ok(Self::new(TrafficDistribution::read(path)?))
+        let bytes = std::fs::read(path).map_err(|source| TrafficError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let service = Self::new(TrafficDistribution::from_bytes(&bytes)?);
+        // `from_bytes` verified the checksum line against the bytes it covers.
+        if let Some((seal, _)) = file_seal(&bytes) {
+            let _ = service.checksum.set(format!("{seal:016x}"));
+        }
+        Ok(service)
     }
 
     /// Wraps a distribution with default limits and cache size.
@@ -261,6 +274,7 @@ impl AccuracyService {
             limits: PredictLimits::default(),
             cache: ResultCache::new(DEFAULT_CACHE_CAPACITY),
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            checksum: OnceLock::new(),
         }
     }
 
@@ -289,6 +303,16 @@ impl AccuracyService {
 
     pub fn distribution(&self) -> &TrafficDistribution {
         &self.distribution
+    }
+
+    /// FNV-1a 64 of the distribution file (16 lowercase hex digits), as its checksum line
+    /// states it; for a distribution not loaded from a file, of the file it would be written
+    /// as (serialised once, on the first call). `unknown` if it cannot be serialised.
+    pub fn checksum(&self) -> &str {
+        self.checksum.get_or_init(|| {
+            let bytes = self.distribution.to_bytes().unwrap_or_default();
+            file_seal(&bytes).map_or_else(|| "unknown".into(), |(seal, _)| format!("{seal:016x}"))
+        })
     }
 
     pub fn limits(&self) -> &PredictLimits {
