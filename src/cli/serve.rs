@@ -90,8 +90,8 @@ pub struct ServeArgs {
     /// predictions × K × N (N bounded from the distribution); above it 422 too_expensive.
     #[arg(long, env = "CMM_ACCURACY_MAX_COST", default_value_t = DEFAULT_MAX_COST)]
     pub accuracy_max_cost: u64,
-    /// Entries of the `/accuracy` result cache (when full, the least recently used eighth is
-    /// evicted).
+    /// Entries of the `/accuracy` result cache (CLOCK-Pro eviction: entries used again are
+    /// kept, one-off ones go first).
     #[arg(long, env = "CMM_ACCURACY_CACHE_ENTRIES", default_value_t = DEFAULT_CACHE_CAPACITY)]
     pub accuracy_cache_entries: usize,
     /// Traffic distribution written by `cmm-accuracy ingest` [default: the embedded
