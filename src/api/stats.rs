@@ -1,5 +1,5 @@
-//! Operational counters of the service, in one place so that `/stats` (and a later
-//! `/metrics` exporter) read the same numbers, plus rate-limited warnings for events that
+//! Operational counters of the service, in one place so that `/stats` and `/metrics`
+//! ([`super::metrics`]) read the same numbers, plus rate-limited warnings for events that
 //! can arrive by the hundred thousand (shed requests, refused connections).
 //!
 //! Every counter is monotonic since start-up. Events that an attacker or an overload can
