@@ -5,7 +5,8 @@
 //! - [`merge`]: combining distributions ingested in pieces (days, months) into one.
 //! - [`synthetic`]: the embedded default `synthetic-ann-arbor-v1`.
 //! - [`predict`]: K draws of road angles evaluated with eq. 24 on exact geometry.
-//! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps.
+//! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps
+//!   (the cache itself, with single-flight misses, is `result_cache`).
 //! - [`cost`]: admission control, the cost of a request in vehicle-draws before it runs.
 
 pub mod bsmp1;
@@ -17,6 +18,7 @@ pub mod map;
 pub mod merge;
 pub mod predict;
 pub mod report;
+mod result_cache;
 pub mod service;
 pub mod synthetic;
 

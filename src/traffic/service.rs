@@ -1,18 +1,16 @@
 //! [`AccuracyService`]: a loaded distribution, query validation and a bounded result cache.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
-use std::time::Duration;
 
 use chrono::{DateTime, FixedOffset, Timelike};
-use quick_cache::sync::GuardResult;
 use serde::Serialize;
 
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams};
+use super::result_cache::ResultCache;
 use super::{synthetic, TrafficError};
 use crate::cancel::CancelToken;
 
@@ -116,128 +114,12 @@ fn quantise(value: f64, scale: f64) -> i64 {
     (value * scale).round() as i64
 }
 
-/// Longest a prediction waits for a concurrent computation of the same key before it
-/// computes the answer itself, uncached (the other computation is stuck or very slow).
-const SINGLE_FLIGHT_WAIT: Duration = Duration::from_secs(600);
-/// How often a waiting prediction checks its own cancellation token.
-const SINGLE_FLIGHT_POLL: Duration = Duration::from_millis(20);
-
-/// Counts the entries the cache evicts to stay within its bound.
-#[derive(Debug, Clone, Default)]
-struct CountEvictions(Arc<AtomicU64>);
-
-impl quick_cache::Lifecycle<CacheKey, Arc<Answer>> for CountEvictions {
-    type RequestState = ();
-
-    fn begin_request(&self) -> Self::RequestState {}
-
-    fn on_evict(&self, _: &mut Self::RequestState, _: CacheKey, _: Arc<Answer>) {
-        self.0.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-type Store = quick_cache::sync::Cache<
-    CacheKey,
-    Arc<Answer>,
-    quick_cache::UnitWeighter,
-    quick_cache::DefaultHashBuilder,
-    CountEvictions,
->;
-
-/// A bounded concurrent cache (`quick_cache`: sharded, CLOCK-Pro eviction, which keeps
-/// entries that are used again and lets one-off entries go first; no scan of the entries on
-/// any request). Bound: `capacity` entries. Concurrent misses on one key compute once
-/// ([`Self::get_or_compute`]); the others wait for that answer.
-#[derive(Debug)]
-struct ResultCache {
-    store: Store,
-    capacity: usize,
-    hits: AtomicU64,
-    misses: AtomicU64,
-    evictions: Arc<AtomicU64>,
-}
-
-impl ResultCache {
-    fn new(capacity: usize) -> Self {
-        let capacity = capacity.max(1);
-        let evictions = Arc::new(AtomicU64::new(0));
-        let store = Store::with(
-            capacity,
-            capacity as u64,
-            quick_cache::UnitWeighter,
-            quick_cache::DefaultHashBuilder::default(),
-            CountEvictions(Arc::clone(&evictions)),
-        );
-        Self {
-            store,
-            capacity,
-            hits: AtomicU64::new(0),
-            misses: AtomicU64::new(0),
-            evictions,
-        }
-    }
-
-    fn hit(&self, answer: Arc<Answer>) -> Arc<Answer> {
-        self.hits.fetch_add(1, Ordering::Relaxed);
-        answer
-    }
-
-    /// The entry, marked as used; counts a hit when found.
-    fn lookup(&self, key: &CacheKey) -> Option<Arc<Answer>> {
-        self.store.get(key).map(|answer| self.hit(answer))
-    }
-
-    /// Whether the key is cached (counts nothing, does not mark the entry as used).
-    fn contains(&self, key: &CacheKey) -> bool {
-        self.store.contains_key(key)
-    }
-
-    /// The cached answer (a hit), or `compute`'s, inserted (a miss). While one caller
-    /// computes a key, other callers of the same key wait for its answer (a hit each) and
-    /// check `cancel` every [`SINGLE_FLIGHT_POLL`]; when the computation fails (cancelled,
-    /// error), one waiter computes in its place. After [`SINGLE_FLIGHT_WAIT`] a waiter
-    /// computes without the cache.
-    fn get_or_compute(
-        &self,
-        key: &CacheKey,
-        cancel: &CancelToken,
-        compute: impl FnOnce() -> Result<Arc<Answer>, TrafficError>,
-    ) -> Result<Arc<Answer>, TrafficError> {
-        let rounds = SINGLE_FLIGHT_WAIT.as_millis() / SINGLE_FLIGHT_POLL.as_millis();
-        for _ in 0..rounds {
-            match self.store.get_value_or_guard(key, Some(SINGLE_FLIGHT_POLL)) {
-                GuardResult::Value(answer) => return Ok(self.hit(answer)),
-                GuardResult::Guard(guard) => {
-                    self.misses.fetch_add(1, Ordering::Relaxed);
-                    // On an error the guard is dropped unfilled and a waiter takes over.
-                    let answer = compute()?;
-                    let _ = guard.insert(Arc::clone(&answer));
-                    return Ok(answer);
-                }
-                GuardResult::Timeout => cancel.check()?,
-            }
-        }
-        self.misses.fetch_add(1, Ordering::Relaxed);
-        compute()
-    }
-
-    fn stats(&self) -> CacheStats {
-        CacheStats {
-            entries: self.store.len() as u64,
-            capacity: self.capacity as u64,
-            hits: self.hits.load(Ordering::Relaxed),
-            misses: self.misses.load(Ordering::Relaxed),
-            evictions: self.evictions.load(Ordering::Relaxed),
-        }
-    }
-}
-
 /// A loaded traffic distribution plus its accuracy predictor and cache.
 #[derive(Debug)]
 pub struct AccuracyService {
     distribution: TrafficDistribution,
     limits: PredictLimits,
-    cache: ResultCache,
+    cache: ResultCache<CacheKey, Arc<Answer>>,
     threads: usize,
     /// FNV-1a 64 (16 hex digits) of the distribution file: its checksum line when loaded
     /// from a file, else of [`TrafficDistribution::to_bytes`], computed on first use.
@@ -648,68 +530,25 @@ mod tests {
         assert_eq!((old_left, new_kept), (0, 8));
     }
 
-    /// One answer to hand out from a test's compute closure.
-    fn some_answer() -> Arc<Answer> {
-        let service = AccuracyService::embedded_default().unwrap();
-        service.predict(&query(Some(5), 1, 4), &never()).unwrap()
-    }
-
     #[test]
-    fn concurrent_misses_on_one_key_compute_once() {
-        const THREADS: usize = 8;
-        let cache = ResultCache::new(16);
-        let answer = some_answer();
-        let key = service_key(&query(Some(5), 1, 4));
-        let computed = std::sync::atomic::AtomicUsize::new(0);
-        let start = std::sync::Barrier::new(THREADS);
-        let results: Vec<Arc<Answer>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..THREADS)
-                .map(|_| {
-                    scope.spawn(|| {
-                        start.wait();
-                        cache
-                            .get_or_compute(&key, &never(), || {
-                                computed.fetch_add(1, Ordering::SeqCst);
-                                // Long enough for every other thread to arrive meanwhile.
-                                std::thread::sleep(Duration::from_millis(200));
-                                Ok(Arc::clone(&answer))
-                            })
-                            .unwrap()
-                    })
-                })
-                .collect();
-            handles.into_iter().map(|h| h.join().unwrap()).collect()
+    fn concurrent_predictions_of_one_query_count_one_miss() {
+        const THREADS: u64 = 6;
+        let service = AccuracyService::embedded_default().unwrap();
+        let q = query(Some(40), 3, 300);
+        let start = std::sync::Barrier::new(THREADS as usize);
+        std::thread::scope(|scope| {
+            for _ in 0..THREADS {
+                scope.spawn(|| {
+                    start.wait();
+                    service.predict(&q, &never()).unwrap();
+                });
+            }
         });
-        assert_eq!(computed.load(Ordering::SeqCst), 1);
-        assert!(results.iter().all(|r| Arc::ptr_eq(r, &answer)));
-        let stats = cache.stats();
+        let stats = service.cache_stats();
         assert_eq!(
             (stats.misses, stats.hits, stats.entries),
-            (1, THREADS as u64 - 1, 1)
+            (1, THREADS - 1, 1)
         );
-    }
-
-    #[test]
-    fn a_failed_computation_leaves_the_key_to_the_next_caller() {
-        let cache = ResultCache::new(16);
-        let answer = some_answer();
-        let key = service_key(&query(Some(5), 1, 4));
-        let failed = cache.get_or_compute(&key, &never(), || Err(TrafficError::Cancelled));
-        assert!(matches!(failed, Err(TrafficError::Cancelled)));
-        assert_eq!(cache.stats().entries, 0);
-        let second = cache
-            .get_or_compute(&key, &never(), || Ok(Arc::clone(&answer)))
-            .unwrap();
-        assert!(Arc::ptr_eq(&second, &answer));
-        assert_eq!((cache.stats().misses, cache.stats().entries), (2, 1));
-    }
-
-    fn service_key(q: &AccuracyQuery) -> CacheKey {
-        AccuracyService::embedded_default()
-            .unwrap()
-            .cache_key(q)
-            .unwrap()
-            .0
     }
 
     #[test]
