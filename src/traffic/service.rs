@@ -1,17 +1,17 @@
 //! [`AccuracyService`]: a loaded distribution, query validation and a bounded result cache.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use chrono::{DateTime, FixedOffset, Timelike};
-use dashmap::DashMap;
 use serde::Serialize;
 
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
+use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams, Unobservable};
 use super::realised::Estimator;
+use super::result_cache::ResultCache;
 use super::{synthetic, TrafficError};
 use crate::cancel::CancelToken;
 
@@ -132,99 +132,16 @@ fn quantise(value: f64, scale: f64) -> i64 {
     (value * scale).round() as i64
 }
 
-/// A bounded cache with least-recently-used eviction: every hit and insert takes a tick of a
-/// shared counter; when the cache is full, the eighth of the entries with the oldest ticks
-/// is evicted (one pass over the entries per eighth of the capacity inserted, so about 8
-/// entry reads per insert). A hot working set survives a stream of one-off queries.
-#[derive(Debug)]
-struct ResultCache {
-    map: DashMap<CacheKey, CacheEntry>,
-    capacity: usize,
-    clock: AtomicU64,
-    hits: AtomicU64,
-    misses: AtomicU64,
-    evictions: AtomicU64,
-}
-
-#[derive(Debug)]
-struct CacheEntry {
-    answer: Arc<Answer>,
-    last_used: AtomicU64,
-}
-
-impl ResultCache {
-    fn new(capacity: usize) -> Self {
-        Self {
-            map: DashMap::new(),
-            capacity: capacity.max(1),
-            clock: AtomicU64::new(0),
-            hits: AtomicU64::new(0),
-            misses: AtomicU64::new(0),
-            evictions: AtomicU64::new(0),
-        }
-    }
-
-    fn tick(&self) -> u64 {
-        self.clock.fetch_add(1, Ordering::Relaxed)
-    }
-
-    /// The entry, marked as just used; counts a hit when found.
-    fn lookup(&self, key: &CacheKey) -> Option<Arc<Answer>> {
-        let hit = self.map.get(key).map(|entry| {
-            entry.last_used.store(self.tick(), Ordering::Relaxed);
-            Arc::clone(&entry.answer)
-        });
-        if hit.is_some() {
-            self.hits.fetch_add(1, Ordering::Relaxed);
-        }
-        hit
-    }
-
-    /// [`Self::lookup`], counting a miss when not found.
-    fn get(&self, key: &CacheKey) -> Option<Arc<Answer>> {
-        let hit = self.lookup(key);
-        if hit.is_none() {
-            self.misses.fetch_add(1, Ordering::Relaxed);
-        }
-        hit
-    }
-
-    fn insert(&self, key: CacheKey, value: Arc<Answer>) {
-        if self.map.len() >= self.capacity {
-            // Collected first: removing while iterating would deadlock on a shard lock.
-            let mut ages: Vec<(u64, CacheKey)> = self
-                .map
-                .iter()
-                .map(|e| (e.last_used.load(Ordering::Relaxed), *e.key()))
-                .collect();
-            let wanted = (self.capacity / 8).clamp(1, ages.len().max(1));
-            if ages.len() > wanted {
-                ages.select_nth_unstable_by_key(wanted - 1, |&(tick, _)| tick);
-            }
-            for (_, victim) in ages.iter().take(wanted) {
-                if self.map.remove(victim).is_some() {
-                    self.evictions.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-        }
-        let last_used = AtomicU64::new(self.tick());
-        self.map.insert(
-            key,
-            CacheEntry {
-                answer: value,
-                last_used,
-            },
-        );
-    }
-}
-
 /// A loaded traffic distribution plus its accuracy predictor and cache.
 #[derive(Debug)]
 pub struct AccuracyService {
     distribution: TrafficDistribution,
     limits: PredictLimits,
-    cache: ResultCache,
+    cache: ResultCache<CacheKey, Arc<Answer>>,
     threads: usize,
+    /// FNV-1a 64 (16 hex digits) of the distribution file: its checksum line when loaded
+    /// from a file, else of [`TrafficDistribution::to_bytes`], computed on first use.
+    checksum: OnceLock<String>,
 }
 
 /// Default number of cached results.
@@ -238,7 +155,16 @@ impl AccuracyService {
 
     /// Loads a distribution file written by `cmm-accuracy ingest`.
     pub fn load(path: &Path) -> Result<Self, TrafficError> {
-        Ok(Self::new(TrafficDistribution::read(path)?))
+        let bytes = std::fs::read(path).map_err(|source| TrafficError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let service = Self::new(TrafficDistribution::from_bytes(&bytes)?);
+        // `from_bytes` verified the checksum line against the bytes it covers.
+        if let Some((seal, _)) = file_seal(&bytes) {
+            let _ = service.checksum.set(format!("{seal:016x}"));
+        }
+        Ok(service)
     }
 
     /// Wraps a distribution with default limits and cache size.
@@ -248,6 +174,7 @@ impl AccuracyService {
             limits: PredictLimits::default(),
             cache: ResultCache::new(DEFAULT_CACHE_CAPACITY),
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            checksum: OnceLock::new(),
         }
     }
 
@@ -278,19 +205,23 @@ impl AccuracyService {
         &self.distribution
     }
 
+    /// FNV-1a 64 of the distribution file (16 lowercase hex digits), as its checksum line
+    /// states it; for a distribution not loaded from a file, of the file it would be written
+    /// as (serialised once, on the first call). `unknown` if it cannot be serialised.
+    pub fn checksum(&self) -> &str {
+        self.checksum.get_or_init(|| {
+            let bytes = self.distribution.to_bytes().unwrap_or_default();
+            file_seal(&bytes).map_or_else(|| "unknown".into(), |(seal, _)| format!("{seal:016x}"))
+        })
+    }
+
     pub fn limits(&self) -> &PredictLimits {
         &self.limits
     }
 
     /// Current cache counters.
     pub fn cache_stats(&self) -> CacheStats {
-        CacheStats {
-            entries: self.cache.map.len() as u64,
-            capacity: self.cache.capacity as u64,
-            hits: self.cache.hits.load(Ordering::Relaxed),
-            misses: self.cache.misses.load(Ordering::Relaxed),
-            evictions: self.cache.evictions.load(Ordering::Relaxed),
-        }
+        self.cache.stats()
     }
 
     /// Validates latitude, longitude and coverage.
@@ -396,22 +327,19 @@ impl AccuracyService {
         cancel: &CancelToken,
     ) -> Result<Arc<Answer>, TrafficError> {
         let (key, bin) = self.cache_key(query)?;
-        if let Some(hit) = self.cache.get(&key) {
-            return Ok(hit);
-        }
-        let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-        let result = Arc::new(Answer::new(self.compute(
-            table,
-            query.lat,
-            query.lon,
-            query.n,
-            &query.params,
-            bin,
-            self.threads,
-            cancel,
-        )?)?);
-        self.cache.insert(key, Arc::clone(&result));
-        Ok(result)
+        self.cache.get_or_compute(&key, cancel, || {
+            let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
+            Ok(Arc::new(Answer::new(self.compute(
+                table,
+                query.lat,
+                query.lon,
+                query.n,
+                &query.params,
+                bin,
+                self.threads,
+                cancel,
+            )?)?))
+        })
     }
 
     /// A batch: every query is validated and its cost estimated first (cached ones cost
@@ -432,7 +360,7 @@ impl AccuracyService {
         let (mut cost, mut uncached, mut max_k, mut per_query) = (0u64, 0u64, 1u32, 0u64);
         for query in queries.iter().flatten() {
             if let Ok((key, bin)) = self.cache_key(query) {
-                if self.cache.map.contains_key(&key) {
+                if self.cache.contains(&key) {
                     continue;
                 }
                 let c = self.query_cost(query, &bin);
@@ -604,11 +532,50 @@ mod tests {
         let stats = service.cache_stats();
         assert!(stats.entries <= 8, "{stats:?}");
         assert_eq!(stats.evictions, 12, "{stats:?}");
-        // Unused, the old hot set ages like the rest: a new stream evicts it.
+        // Scan resistance: unused, the hot set still outlives a stream of one-off queries
+        // twice the capacity (a plain LRU would have dropped it after 8).
         for seed in 200..216 {
             service.predict(&query(Some(5), seed, 4), &never()).unwrap();
         }
-        assert!(hot.iter().all(|q| service.cached(q).unwrap().is_none()));
+        assert!(hot.iter().all(|q| service.cached(q).unwrap().is_some()));
+        // A new working set as large as the cache, each entry used twice, displaces the old one.
+        let new_hot: Vec<AccuracyQuery> = (300..308).map(|seed| query(Some(5), seed, 4)).collect();
+        for _ in 0..4 {
+            for q in &new_hot {
+                service.predict(q, &never()).unwrap();
+                service.cached(q).unwrap();
+            }
+        }
+        let old_left = hot
+            .iter()
+            .filter(|q| service.cached(q).unwrap().is_some())
+            .count();
+        let new_kept = new_hot
+            .iter()
+            .filter(|q| service.cached(q).unwrap().is_some())
+            .count();
+        assert_eq!((old_left, new_kept), (0, 8));
+    }
+
+    #[test]
+    fn concurrent_predictions_of_one_query_count_one_miss() {
+        const THREADS: u64 = 6;
+        let service = AccuracyService::embedded_default().unwrap();
+        let q = query(Some(40), 3, 300);
+        let start = std::sync::Barrier::new(THREADS as usize);
+        std::thread::scope(|scope| {
+            for _ in 0..THREADS {
+                scope.spawn(|| {
+                    start.wait();
+                    service.predict(&q, &never()).unwrap();
+                });
+            }
+        });
+        let stats = service.cache_stats();
+        assert_eq!(
+            (stats.misses, stats.hits, stats.entries),
+            (1, THREADS - 1, 1)
+        );
     }
 
     /// The paper's eq. 24 over all K draws.
