@@ -1,0 +1,439 @@
+//! The weighted CMM posterior (`method: "weighted"`, issue 4): an exact, robust version of the
+//! "weighted road map" idea the paper uses for large non-common error (section 4.2).
+//!
+//! # Model
+//! Common error `τ` (metres east/north) with prior `N(μ₀, s₀² I)`. Vehicle *i* has
+//! `d_i(τ) = (x_i − τ − p_i)·n_i` and its true position lies inside its lane, so with a
+//! Gaussian non-common error of standard deviation `σ_i` along `n_i` its likelihood is
+//!
+//! - one-sided lane: `L_i(τ) = Φ((w_i − d_i)/σ_i)`,
+//! - two-sided lane: `L_i(τ) = Φ((w_i − d_i)/σ_i) − Φ((−w_i − d_i)/σ_i)`,
+//!
+//! the paper's constraint (eq. 4) smoothed by the noise. An outlier probability `ε_i` mixes in
+//! a broad component: `M_i(τ) = (1 − ε_i) L_i(τ) + ε_i c_i` with the constant
+//! `c_i = min(1, 2 w_i / B)`, `B =` [`BROAD_CORRIDOR_M`]: the probability that a vehicle whose
+//! lane is unknown, uniformly placed in a `B`-wide corridor, lies inside a lane of width
+//! `2 w_i`. With `ε = 0` each `L_i` is log-concave in `τ` (a Gaussian CDF or the Gaussian
+//! measure of an interval of an affine function), so the posterior
+//! `p(τ) ∝ N(τ; μ₀, s₀²I) Π M_i(τ)` is log-concave with a unique mode. With `ε > 0`, `M_i` is
+//! bounded below by `ε_i c_i`, so one vehicle can change `log p` by at most
+//! `log((1 − ε_i + ε_i c_i)/(ε_i c_i))` anywhere: its influence is bounded.
+//!
+//! Every `σ_i` below [`SIGMA_FLOOR_M`] = 1 cm (in particular `σ_i = 0`, a hard constraint) is
+//! raised to it, so the integrand stays smooth enough to integrate adaptively. The mean moves
+//! by O(σ²) under this smoothing (measured 0.16 m⁻¹ × σ² on a 4 m pentagon, i.e. 2e-5 m at 1 cm;
+//! `tests/weighted_limit.rs`).
+//!
+//! # Numerics and error bound
+//! 1. The mode is found by damped Newton with Armijo backtracking on `−log p`, started at the
+//!    centroid of Ω if bounded, else at the prior mean. For `ε > 0` it starts from the centroid
+//!    if bounded, else from the `ε = 0` mode, and, if some vehicle is there more likely an
+//!    outlier than not (a conflict that can make the posterior multimodal), also from the prior
+//!    mean, the centroid and, for the 32 likeliest outliers, the point nearest the prior mean on
+//!    each one's lane centre (with steps capped at `w_i/4`, to climb the local mode there). The
+//!    best is kept; the other local modes within the integration level join the integration
+//!    box. Gradient and Hessian are analytic, with a stable `log Φ`
+//!    ([`log_ndtr`]: erfc for `x ≥ −5`, the Laplace continued fraction of the Mills ratio
+//!    below, so no underflow for any finite `x`).
+//! 2. In the Laplace-whitened frame `τ = τ̂ + L z` (`L Lᵀ = H⁻¹`, `H = −∇² log p(τ̂)`) the
+//!    moments `∫ (1, z, z zᵀ) p` are computed by tensor Gauss–Hermite rules of orders
+//!    4, 6, 10, 14, 20. The first pair of consecutive orders whose means differ by less than
+//!    [`MEAN_TOLERANCE_M`] (0.05 mm) and whose covariances and masses differ by less than
+//!    [`RELATIVE_TOLERANCE`] (0.1 %, Frobenius) is accepted; the higher order is returned.
+//! 3. If no pair agrees (sharp constraints, truncated or multimodal posteriors), or if with
+//!    `ε > 0` some vehicle is more likely an outlier than not at the mode (a conflict, which
+//!    can leave distant light modes that a rule centred on the main mode cannot see), the
+//!    fallback finds a box holding the posterior (the `log p ≥ log p(τ̂) − 36` level set found along 16
+//!    rays, widened by 25 %, then pushed out until no point of 65 per box edge is above that
+//!    level, which for a convex level set means it lies inside; cells holding a local mode are
+//!    first split down to that mode's narrowest scale) and integrates adaptively with
+//!    tensor Gauss–Kronrod (3, 7) cells (49 points). The cell with the largest moment difference
+//!    `|K⊗K − G⊗K| + |K⊗K − K⊗G|` is split, across the axis that carries the error (so cells
+//!    along a sharp constraint become strips; the frame's axes are the Hessian's eigenvectors,
+//!    which at a mode pressed against a constraint run along it), until the summed differences
+//!    are below `1e-6 ×` mass (box-normalised units) or [`MAX_ADAPTIVE_CELLS`] cells are used.
+//!
+//! The returned [`WeightedDiagnostics`] give the rule used and its a-posteriori error estimate
+//! (difference between the two accepted rules, or the summed Kronrod–Gauss difference). The
+//! estimate is conservative: against brute-force fine-grid integration (`tests/
+//! weighted_accuracy.rs`: few/many vehicles, one- and two-sided, sharp, infeasible, outliers)
+//! the mean is within 6e-7 m and the covariance within 1.2e-5 (relative) where 1 mm and 1 %
+//! are required. Known limit: with `ε > 0`, light modes far from the main one (a posterior
+//! weight ~1e-5 tens of metres away) can be under-resolved or missed if no start and no ray
+//! finds them; in an adversarial property-test case two rotated copies of one scene agreed
+//! to 0.6 mm only.
+
+mod adaptive;
+mod gaussian;
+mod posterior;
+mod quadrature;
+
+use nalgebra::{Matrix2, SymmetricEigen, Vector2};
+
+use adaptive::{adaptive, outlier_expectation_cells};
+pub use gaussian::{log_ndtr, log_ndtr_interval};
+use posterior::{newton, newton_limited, Posterior};
+use quadrature::{gauss_hermite, relative_difference, Frame, Summary};
+
+use super::{estimate_centroid, EstimatorError, Status, Vehicle};
+
+/// Width `B` of the corridor of the broad (outlier) component, metres: `c_i = min(1, 2w_i/B)`.
+pub const BROAD_CORRIDOR_M: f64 = 40.0;
+/// Noise floor: smaller σ_i (including 0) are raised to it, metres.
+pub const SIGMA_FLOOR_M: f64 = 1e-2;
+/// Accepted difference between the means of two quadrature rules, metres.
+pub const MEAN_TOLERANCE_M: f64 = 5e-5;
+/// Accepted relative difference of covariance (Frobenius) and mass between two rules.
+pub const RELATIVE_TOLERANCE: f64 = 1e-3;
+/// Cell budget of the adaptive fallback (each cell costs 49 posterior evaluations).
+pub const MAX_ADAPTIVE_CELLS: usize = 20_000;
+/// Gauss–Hermite orders tried, in order.
+pub(super) const HERMITE_ORDERS: [usize; 5] = [4, 6, 10, 14, 20];
+/// Level (nats below the mode) that bounds the integration box of the adaptive fallback.
+pub(super) const LEVEL_SET_DROP: f64 = 36.0;
+pub(super) const ADAPTIVE_RELATIVE_TOLERANCE: f64 = 1e-6;
+
+/// Gaussian prior N(mean, std_m² I) on the common error, metres east/north.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prior {
+    pub mean: Vector2<f64>,
+    pub std_m: f64,
+}
+
+/// Parameters of the weighted posterior. `Default` gives the documented defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightedParams {
+    pub prior: Prior,
+    /// Request-wide outlier probability ε in [0, 1).
+    pub outlier_probability: f64,
+    /// Per-vehicle overrides of ε, in vehicle order (`None` = request-wide value). May be empty.
+    pub vehicle_outlier_probability: Vec<Option<f64>>,
+}
+
+impl Default for WeightedParams {
+    /// Prior N(0, (10 m)² I) (a loose bound on the common GNSS error) and ε = 0.01.
+    fn default() -> Self {
+        Self {
+            prior: Prior {
+                mean: Vector2::zeros(),
+                std_m: 10.0,
+            },
+            outlier_probability: 0.01,
+            vehicle_outlier_probability: Vec::new(),
+        }
+    }
+}
+
+/// How the posterior moments were integrated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QuadratureRule {
+    /// Tensor Gauss–Hermite of this order per axis in the Laplace frame.
+    GaussHermite { order: usize },
+    /// Adaptive tensor Gauss–Kronrod (3, 7) cells.
+    Adaptive { cells: usize },
+}
+
+/// Numerical diagnostics of [`estimate_weighted`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightedDiagnostics {
+    /// Posterior mode, metres east/north.
+    pub mode: Vector2<f64>,
+    pub rule: QuadratureRule,
+    /// A-posteriori error estimate of the mean, metres.
+    pub mean_error_estimate_m: f64,
+    /// A-posteriori relative (Frobenius) error estimate of the covariance.
+    pub covariance_relative_error_estimate: f64,
+    /// Whether the error estimates met the tolerances (false only if a budget ran out).
+    pub converged: bool,
+    /// Number of posterior evaluations in the quadrature (each costs O(N)).
+    pub evaluations: usize,
+}
+
+/// Posterior summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightedEstimate {
+    /// Posterior mean of the common error, metres east/north.
+    pub common_error: Vector2<f64>,
+    /// Posterior covariance, m².
+    pub covariance: Matrix2<f64>,
+    /// Whether the hard feasible set Ω is non-empty.
+    pub feasible: bool,
+    /// Posterior probability that each vehicle is an outlier, in vehicle order
+    /// (`E[ε_i c_i / M_i(τ)]`; 0 where ε_i = 0).
+    pub outlier_probability: Vec<f64>,
+    /// `(w_i − d_i(τ̄))/σ_i` at the posterior mean, per vehicle: the distance inside the lane
+    /// boundary (nearer boundary for two-sided lanes) in units of σ_i. Negative = violated.
+    pub constraint_margin_sigma: Vec<f64>,
+    pub diagnostics: WeightedDiagnostics,
+}
+
+// ---------------------------------------------------------------------------------------------
+
+fn validate(vehicles: &[Vehicle], params: &WeightedParams) -> Result<Vec<f64>, EstimatorError> {
+    if vehicles.is_empty() {
+        return Err(EstimatorError::NoVehicles);
+    }
+    let prior = &params.prior;
+    if !(prior.std_m.is_finite() && prior.std_m > 0.0) {
+        return Err(EstimatorError::InvalidPrior {
+            field: "std_m",
+            value: prior.std_m,
+        });
+    }
+    for value in prior.mean.iter() {
+        if !value.is_finite() {
+            return Err(EstimatorError::InvalidPrior {
+                field: "mean",
+                value: *value,
+            });
+        }
+    }
+    let valid = |e: f64| (0.0..1.0).contains(&e);
+    if !valid(params.outlier_probability) {
+        return Err(EstimatorError::InvalidOutlierProbability {
+            index: None,
+            value: params.outlier_probability,
+        });
+    }
+    if params.vehicle_outlier_probability.len() > vehicles.len() {
+        return Err(EstimatorError::OutlierOverrideCount {
+            count: params.vehicle_outlier_probability.len(),
+            vehicles: vehicles.len(),
+        });
+    }
+    let mut epsilon = vec![params.outlier_probability; vehicles.len()];
+    for (index, value) in params.vehicle_outlier_probability.iter().enumerate() {
+        if let Some(value) = *value {
+            if !valid(value) {
+                return Err(EstimatorError::InvalidOutlierProbability {
+                    index: Some(index),
+                    value,
+                });
+            }
+            epsilon[index] = value;
+        }
+    }
+    Ok(epsilon)
+}
+
+/// Posterior mean and covariance of the common error under the weighted model (module docs).
+///
+/// Never fails for validated vehicles (≥ 1) and valid parameters; errors are
+/// `no_vehicles`, `invalid_prior` (`std_m` not finite and > 0, or a non-finite mean),
+/// `invalid_outlier_probability` (ε outside [0, 1), or more overrides than vehicles).
+pub fn estimate_weighted(
+    vehicles: &[Vehicle],
+    params: &WeightedParams,
+) -> Result<WeightedEstimate, EstimatorError> {
+    let epsilon = validate(vehicles, params)?;
+    let centroid = estimate_centroid(vehicles);
+    let feasible = centroid.status != Status::Infeasible;
+    let posterior = Posterior::new(vehicles, &params.prior, &epsilon);
+
+    // Mode. With ε = 0 the posterior is log-concave: one start (the centroid of Ω when it
+    // exists, else the prior mean). With ε > 0 start from the ε = 0 mode, the prior mean and
+    // the centroid, and keep the best.
+    let first_start = centroid.common_error.unwrap_or(params.prior.mean);
+    let mut conflict = false;
+    let mut local_modes: Vec<(Vector2<f64>, f64)> = Vec::new();
+    let best = if posterior.any_outlier {
+        // The centroid of Ω, when it exists, is already a consistent start; otherwise the
+        // unique ε = 0 mode is.
+        let start = centroid.common_error.unwrap_or_else(|| {
+            let log_concave = Posterior::new(vehicles, &params.prior, &vec![0.0; vehicles.len()]);
+            newton(&log_concave, first_start).0
+        });
+        let mut best = newton(&posterior, start);
+        // Other modes need a conflict: some vehicle more likely an outlier than not here.
+        conflict = (0..posterior.len()).any(|i| {
+            posterior
+                .log_mixture(i, posterior.standardized(i, &best.0))
+                .1
+                > 0.5
+        });
+        if conflict {
+            // Starts: the prior mean, the centroid, and for the (at most 32) vehicles most
+            // likely to be outliers the point nearest the prior mean on their lane centre
+            // (`n_i·τ = d_i`), where a mode that trusts that vehicle would lie.
+            let mut starts = vec![params.prior.mean];
+            starts.extend(centroid.common_error);
+            let mut suspects: Vec<(f64, usize)> = (0..posterior.len())
+                .map(|i| {
+                    (
+                        posterior
+                            .log_mixture(i, posterior.standardized(i, &best.0))
+                            .1,
+                        i,
+                    )
+                })
+                .collect();
+            suspects.sort_by(|a, b| b.0.total_cmp(&a.0));
+            let mut caps = vec![f64::INFINITY; starts.len()];
+            for &(_, i) in suspects.iter().take(32) {
+                let v = &vehicles[i];
+                let mu = params.prior.mean;
+                starts.push(mu + v.normal * (v.offset() - v.normal.dot(&mu)));
+                caps.push(0.25 * v.half_width);
+            }
+            for (start, cap) in starts.into_iter().zip(caps) {
+                let candidate = newton_limited(&posterior, start, cap);
+                local_modes.push(candidate);
+                if candidate.1 < best.1 {
+                    best = candidate;
+                }
+            }
+        }
+        best
+    } else {
+        newton(&posterior, first_start)
+    };
+    let mode = best.0;
+    let reference = posterior.log_density(&mode);
+    let (_, _, hessian) = posterior.objective(&mode);
+    let eigen_floor = (hessian.norm() * 1e-12).max(posterior.prior_precision * 1e-6);
+    // Whitening root along the Hessian's eigenvectors, `L = V Λ^{-1/2}`: at a mode pressed
+    // against a sharp constraint the axes of the frame (and the adaptive cells) then run along
+    // and across that constraint.
+    let eigen = SymmetricEigen::new(hessian);
+    let scales = eigen.eigenvalues.map(|v| {
+        let v = if v.is_finite() {
+            v.max(eigen_floor)
+        } else {
+            eigen_floor
+        };
+        1.0 / v.sqrt()
+    });
+    let root = eigen.eigenvectors * Matrix2::from_diagonal(&scales);
+    let root = if root.iter().all(|v| v.is_finite()) && root.determinant().abs() > 0.0 {
+        root
+    } else {
+        Matrix2::identity() * params.prior.std_m
+    };
+    let covariance_laplace = root * root.transpose();
+    let laplace = Frame {
+        origin: mode,
+        map: root,
+    };
+
+    // Gauss–Hermite ladder.
+    let mut evaluations = 0;
+    let mut previous: Option<(Summary, Vec<f64>)> = None;
+    let mut accepted = None;
+    // A conflict (ε > 0) may leave far, light modes that a Gauss–Hermite rule centred on the
+    // main mode cannot see; such posteriors go straight to the adaptive box search.
+    let hermite_orders: &[usize] = if conflict { &[] } else { &HERMITE_ORDERS };
+    for &order in hermite_orders {
+        evaluations += order * order;
+        let current = gauss_hermite(&posterior, &laplace, order, reference);
+        if let (Some((p, _)), Some((c, _))) = (&previous, &current) {
+            let mean_difference = (c.mean - p.mean).norm();
+            let covariance_difference = relative_difference(&p.covariance, &c.covariance);
+            let positive = c.covariance.determinant() > 0.0 && c.covariance[(0, 0)] > 0.0;
+            if positive
+                && mean_difference <= MEAN_TOLERANCE_M
+                && covariance_difference <= RELATIVE_TOLERANCE
+            {
+                accepted = Some((order, mean_difference, covariance_difference));
+            }
+        }
+        if accepted.is_some() {
+            previous = current;
+            break;
+        }
+        previous = current;
+    }
+
+    let epsilon_positive = posterior.any_outlier;
+    let (mean, covariance, diagnostics, outlier_probability) =
+        if let (Some((order, mean_error, cov_error)), Some((summary, outliers))) =
+            (accepted, previous)
+        {
+            (
+                summary.mean,
+                summary.covariance,
+                WeightedDiagnostics {
+                    mode,
+                    rule: QuadratureRule::GaussHermite { order },
+                    mean_error_estimate_m: mean_error,
+                    covariance_relative_error_estimate: cov_error,
+                    converged: true,
+                    evaluations,
+                },
+                outliers,
+            )
+        } else {
+            // Other local modes within the level, each with its narrowest scale
+            // 1/√λ_max(H); the main mode's scale comes from its Laplace frame.
+            let main_scale = laplace
+                .map
+                .column_iter()
+                .map(|c| c.norm())
+                .fold(f64::INFINITY, f64::min);
+            let other_modes: Vec<(Vector2<f64>, f64)> = std::iter::once((mode, main_scale))
+                .chain(
+                    local_modes
+                        .iter()
+                        .filter(|(_, value)| -value >= reference - LEVEL_SET_DROP)
+                        .map(|(tau, _)| {
+                            let h = posterior.objective(tau).2;
+                            let top = SymmetricEigen::new(h).eigenvalues.max();
+                            let scale = if top > 0.0 {
+                                1.0 / top.sqrt()
+                            } else {
+                                f64::INFINITY
+                            };
+                            (*tau, scale)
+                        }),
+                )
+                .collect();
+            let result = adaptive(&posterior, &laplace, reference, &other_modes);
+            let cells = result.cells.len();
+            evaluations += 49 * cells + 16 * 200;
+            let (mean, covariance) = match &result.summary {
+                Some(s) => (s.mean, s.covariance),
+                // Unreachable for finite input (the mode's cell has positive mass); fall back to
+                // the Laplace approximation rather than fail.
+                None => (mode, covariance_laplace),
+            };
+            let outliers = if epsilon_positive {
+                outlier_expectation_cells(&posterior, &result)
+            } else {
+                vec![0.0; vehicles.len()]
+            };
+            (
+                mean,
+                covariance,
+                WeightedDiagnostics {
+                    mode,
+                    rule: QuadratureRule::Adaptive { cells },
+                    mean_error_estimate_m: result.mean_error_m,
+                    covariance_relative_error_estimate: result.covariance_error,
+                    converged: result.converged,
+                    evaluations,
+                },
+                outliers,
+            )
+        };
+
+    let constraint_margin_sigma = vehicles
+        .iter()
+        .map(|v| {
+            let sigma = v.sigma.max(SIGMA_FLOOR_M);
+            let d = v.offset() - v.normal.dot(&mean);
+            let margin = if v.two_sided {
+                v.half_width - d.abs()
+            } else {
+                v.half_width - d
+            };
+            margin / sigma
+        })
+        .collect();
+    Ok(WeightedEstimate {
+        common_error: mean,
+        covariance,
+        feasible,
+        outlier_probability,
+        constraint_margin_sigma,
+        diagnostics,
+    })
+}

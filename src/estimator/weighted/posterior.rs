@@ -1,0 +1,241 @@
+//! The posterior `ln p(τ)` in structure-of-arrays form, and its mode by damped Newton.
+
+use std::f64::consts::FRAC_1_SQRT_2;
+
+use nalgebra::{Matrix2, SymmetricEigen, Vector2};
+
+use super::gaussian::{log_add_exp, log_interval_derivatives, log_ndtr, log_ndtr_interval};
+use super::{Prior, Vehicle, BROAD_CORRIDOR_M, SIGMA_FLOOR_M};
+
+/// `ln p(τ)` up to a constant, with each vehicle reduced to `u_i = b_i + a_i·τ`,
+/// `u_i = (w_i − d_i(τ))/σ_i`, and for two-sided lanes `l_i = u_i − 2w_i/σ_i`.
+pub(super) struct Posterior {
+    pub(super) slope_east: Vec<f64>,
+    pub(super) slope_north: Vec<f64>,
+    pub(super) intercept: Vec<f64>,
+    /// `2w_i/σ_i` for two-sided lanes, `+∞` for one-sided ones.
+    pub(super) gap: Vec<f64>,
+    /// `ln(1 − ε_i)`.
+    pub(super) log_inlier: Vec<f64>,
+    /// `ln(ε_i c_i)`, `−∞` when ε_i = 0.
+    pub(super) log_outlier: Vec<f64>,
+    /// `1 − ε_i` and `ε_i c_i` in linear space.
+    pub(super) inlier_weight: Vec<f64>,
+    pub(super) outlier_weight: Vec<f64>,
+    pub(super) any_outlier: bool,
+    pub(super) prior_mean: Vector2<f64>,
+    pub(super) prior_precision: f64,
+}
+
+impl Posterior {
+    pub(super) fn new(vehicles: &[Vehicle], prior: &Prior, epsilon: &[f64]) -> Self {
+        let n = vehicles.len();
+        let mut model = Posterior {
+            slope_east: Vec::with_capacity(n),
+            slope_north: Vec::with_capacity(n),
+            intercept: Vec::with_capacity(n),
+            gap: Vec::with_capacity(n),
+            log_inlier: Vec::with_capacity(n),
+            log_outlier: Vec::with_capacity(n),
+            inlier_weight: Vec::with_capacity(n),
+            outlier_weight: Vec::with_capacity(n),
+            any_outlier: epsilon.iter().any(|&e| e > 0.0),
+            prior_mean: prior.mean,
+            prior_precision: 1.0 / (prior.std_m * prior.std_m),
+        };
+        for (v, &eps) in vehicles.iter().zip(epsilon) {
+            let sigma = v.sigma.max(SIGMA_FLOOR_M);
+            model.slope_east.push(v.normal.x / sigma);
+            model.slope_north.push(v.normal.y / sigma);
+            model.intercept.push((v.half_width - v.offset()) / sigma);
+            model.gap.push(if v.two_sided {
+                2.0 * v.half_width / sigma
+            } else {
+                f64::INFINITY
+            });
+            model.log_inlier.push((-eps).ln_1p());
+            let broad = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
+            model.log_outlier.push((eps * broad).ln());
+            model.inlier_weight.push(1.0 - eps);
+            model.outlier_weight.push(eps * broad);
+        }
+        model
+    }
+
+    pub(super) fn len(&self) -> usize {
+        self.intercept.len()
+    }
+
+    pub(super) fn standardized(&self, i: usize, tau: &Vector2<f64>) -> f64 {
+        self.intercept[i] + self.slope_east[i] * tau.x + self.slope_north[i] * tau.y
+    }
+
+    /// `ln L_i` at standardized upper limit `u`.
+    pub(super) fn log_likelihood(&self, i: usize, upper: f64) -> f64 {
+        let gap = self.gap[i];
+        if gap.is_infinite() {
+            log_ndtr(upper)
+        } else {
+            log_ndtr_interval(upper - gap, upper)
+        }
+    }
+
+    pub(super) fn log_prior(&self, tau: &Vector2<f64>) -> f64 {
+        -0.5 * self.prior_precision * (tau - self.prior_mean).norm_squared()
+    }
+
+    /// `L_i` in linear space (may underflow to 0 far outside the lane).
+    pub(super) fn likelihood(&self, i: usize, upper: f64) -> f64 {
+        let gap = self.gap[i];
+        let cdf = |x: f64| 0.5 * libm::erfc(-x * FRAC_1_SQRT_2);
+        if gap.is_infinite() {
+            cdf(upper)
+        } else {
+            let lower = upper - gap;
+            if upper <= 0.0 {
+                cdf(upper) - cdf(lower)
+            } else if lower >= 0.0 {
+                cdf(-lower) - cdf(-upper)
+            } else {
+                0.5 * (libm::erf(upper * FRAC_1_SQRT_2) - libm::erf(lower * FRAC_1_SQRT_2))
+            }
+        }
+    }
+
+    /// `ln M_i(τ)` and the outlier responsibility `ε_i c_i / M_i` at standardized `u`.
+    pub(super) fn log_mixture(&self, i: usize, upper: f64) -> (f64, f64) {
+        let broad = self.log_outlier[i];
+        if broad == f64::NEG_INFINITY {
+            return (self.log_likelihood(i, upper), 0.0);
+        }
+        // Linear space is exact enough while M is far from underflow: M ≥ ε c.
+        let broad_linear = self.outlier_weight[i];
+        if broad_linear > 1e-200 {
+            let mixture = self.inlier_weight[i] * self.likelihood(i, upper) + broad_linear;
+            return (mixture.ln(), broad_linear / mixture);
+        }
+        let log_m = log_add_exp(self.log_inlier[i] + self.log_likelihood(i, upper), broad);
+        (log_m, (broad - log_m).exp())
+    }
+
+    /// `ln p(τ)` up to an additive constant.
+    pub(super) fn log_density(&self, tau: &Vector2<f64>) -> f64 {
+        let mut total = self.log_prior(tau);
+        if self.any_outlier {
+            for i in 0..self.len() {
+                total += self.log_mixture(i, self.standardized(i, tau)).0;
+            }
+        } else {
+            for i in 0..self.len() {
+                total += self.log_likelihood(i, self.standardized(i, tau));
+            }
+        }
+        total
+    }
+
+    /// `ln p(τ)` and, into `responsibilities`, each vehicle's `ε_i c_i / M_i(τ)`.
+    pub(super) fn log_density_with_outliers(
+        &self,
+        tau: &Vector2<f64>,
+        responsibilities: &mut [f64],
+    ) -> f64 {
+        let mut total = self.log_prior(tau);
+        for (i, r) in responsibilities.iter_mut().enumerate() {
+            let (log_m, outlier) = self.log_mixture(i, self.standardized(i, tau));
+            total += log_m;
+            *r = outlier;
+        }
+        total
+    }
+
+    /// `−ln p`, its gradient and Hessian.
+    pub(super) fn objective(&self, tau: &Vector2<f64>) -> (f64, Vector2<f64>, Matrix2<f64>) {
+        let mut value = -self.log_prior(tau);
+        let mut gradient = (tau - self.prior_mean) * self.prior_precision;
+        let mut hessian = Matrix2::identity() * self.prior_precision;
+        for i in 0..self.len() {
+            let upper = self.standardized(i, tau);
+            let lower = upper - self.gap[i];
+            let (g, mut d1, mut d2) = log_interval_derivatives(lower, upper);
+            let mut log_m = g;
+            if self.log_outlier[i] > f64::NEG_INFINITY {
+                let inlier = self.log_inlier[i] + g;
+                log_m = log_add_exp(inlier, self.log_outlier[i]);
+                let r = (inlier - log_m).exp();
+                d2 = r * d2 + r * (1.0 - r) * d1 * d1;
+                d1 *= r;
+            }
+            let a = Vector2::new(self.slope_east[i], self.slope_north[i]);
+            value -= log_m;
+            gradient -= a * d1;
+            hessian -= a * a.transpose() * d2;
+        }
+        (value, gradient, hessian)
+    }
+}
+
+/// Symmetric 2×2 matrix with eigenvalues clamped to at least `floor`.
+pub(super) fn clamp_positive(matrix: &Matrix2<f64>, floor: f64) -> Matrix2<f64> {
+    let eigen = SymmetricEigen::new(*matrix);
+    let values = eigen
+        .eigenvalues
+        .map(|v| if v.is_finite() { v.max(floor) } else { floor });
+    eigen.eigenvectors * Matrix2::from_diagonal(&values) * eigen.eigenvectors.transpose()
+}
+
+/// Damped Newton with Armijo backtracking on `−ln p` from `start`; returns (τ, −ln p).
+pub(super) fn newton(posterior: &Posterior, start: Vector2<f64>) -> (Vector2<f64>, f64) {
+    newton_limited(posterior, start, f64::INFINITY)
+}
+
+/// [`newton`] with steps capped at `max_step` metres, so that it climbs to the local mode near
+/// `start` instead of jumping to a better one (used to find secondary modes).
+pub(super) fn newton_limited(
+    posterior: &Posterior,
+    start: Vector2<f64>,
+    max_step: f64,
+) -> (Vector2<f64>, f64) {
+    let floor = posterior.prior_precision * 1e-3;
+    let mut tau = start;
+    let (mut value, mut gradient, mut hessian) = posterior.objective(&tau);
+    for _ in 0..200 {
+        let step = match clamp_positive(&hessian, floor).try_inverse() {
+            Some(inverse) => -(inverse * gradient),
+            None => -gradient / floor,
+        };
+        if !step.iter().all(|s| s.is_finite()) {
+            break;
+        }
+        let length = step.norm();
+        let step = if length > max_step {
+            step * (max_step / length)
+        } else {
+            step
+        };
+        let slope = gradient.dot(&step);
+        let mut t = 1.0;
+        let mut accepted = None;
+        for _ in 0..60 {
+            let candidate = tau + step * t;
+            let (v, g, h) = posterior.objective(&candidate);
+            if v.is_finite() && v <= value + 1e-4 * t * slope {
+                accepted = Some((candidate, v, g, h));
+                break;
+            }
+            t *= 0.5;
+        }
+        let Some((candidate, v, g, h)) = accepted else {
+            break;
+        };
+        let moved = (candidate - tau).norm();
+        let decrease = value - v;
+        tau = candidate;
+        value = v;
+        gradient = g;
+        hessian = h;
+        if moved <= 1e-12 * (1.0 + tau.norm()) || decrease <= 1e-15 * value.abs().max(1.0) {
+            break;
+        }
+    }
+    (tau, value)
+}
