@@ -120,7 +120,29 @@ impl IntoResponse for ApiError {
 
 impl From<crate::estimator::EstimatorError> for ApiError {
     fn from(err: crate::estimator::EstimatorError) -> Self {
-        ApiError::unprocessable(err.code(), err.to_string())
+        use crate::estimator::EstimatorError as E;
+        let status = match &err {
+            E::NoVehicles
+            | E::TooManyVehicles { .. }
+            | E::NonFinite { .. }
+            | E::ZeroNormal { .. }
+            | E::NonPositiveHalfWidth { .. }
+            | E::NegativeSigma { .. }
+            | E::OutOfRange { .. }
+            | E::InvalidPrior { .. }
+            | E::InvalidOutlierProbability { .. }
+            | E::OutlierOverrideCount { .. }
+            | E::InvalidParticleSettings { .. }
+            | E::HalfWidthTooSmall { .. }
+            | E::PriorOutOfRange { .. }
+            // The input is valid but numerically degenerate for the estimator: the client can
+            // change it (or use `centroid`), so a 4xx, with its own code.
+            | E::NotConverged { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            // Like the other layers' cancellations: rarely read (the request timed out or the
+            // client left); at shutdown the pool answers `shutting_down` instead.
+            E::Cancelled => StatusCode::SERVICE_UNAVAILABLE,
+        };
+        ApiError::new(status, err.code(), err.to_string())
     }
 }
 

@@ -20,7 +20,9 @@ use super::json::{parse_json, JsonBytes};
 use super::state::{AppState, Limits};
 use crate::cancel::CancelToken;
 use crate::estimator::particle::{estimate_particle, ParticleParams};
-use crate::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
+use crate::estimator::weighted::{
+    estimate_weighted_with, Prior, WeightedParams, MAX_PRIOR_STD_M, MIN_PRIOR_STD_M,
+};
 use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
 use crate::geodesy::hints::{looks_like_degrees, swap_hint, DEGREE_SPREAD};
 use crate::geodesy::{Geodetic, LocalTangentPlane};
@@ -253,7 +255,8 @@ pub struct VehicleReport {
     #[serde(deserialize_with = "pair")]
     #[schema(min_items = 2, max_items = 2, example = json!([1.0, 0.0]))]
     pub normal: [f64; 2],
-    /// Lane half-width `w_i`, metres, in (0, 10⁴].
+    /// Lane half-width `w_i`, metres, in (0, 10⁴]; for method `weighted` at least 10⁻⁶ m
+    /// (`invalid_half_width` otherwise).
     #[schema(exclusive_minimum = 0, maximum = 10000)]
     pub half_width: f64,
     /// Standard deviation of the non-common error along the normal, metres, >= 0
@@ -278,8 +281,9 @@ pub struct PriorInput {
     #[serde(default, deserialize_with = "optional_pair")]
     #[schema(min_items = 2, max_items = 2, value_type = Option<[CoordinateM; 2]>, example = json!([0.0, 0.0]))]
     pub mean: Option<[f64; 2]>,
-    /// Prior standard deviation per axis, metres, in (0, 10⁷] (default 10).
-    #[schema(exclusive_minimum = 0, maximum = 10000000)]
+    /// Prior standard deviation per axis, metres, in [10⁻³, 10⁴] (default 10): the range the
+    /// weighted posterior's numerics support.
+    #[schema(minimum = 0.001, maximum = 10000)]
     pub std_m: Option<f64>,
 }
 
@@ -531,10 +535,12 @@ fn weighted_params(request: &EstimateRequest) -> Result<WeightedParams, ApiError
                 format!("prior.mean must be finite with |component| <= {limit:e} m"),
             ));
         }
-        if !(std_m.is_finite() && std_m > 0.0 && std_m <= limit) {
+        if !(std_m.is_finite() && (MIN_PRIOR_STD_M..=MAX_PRIOR_STD_M).contains(&std_m)) {
             return Err(ApiError::unprocessable(
                 "invalid_prior",
-                format!("prior.std_m must be finite and > 0 m (at most {limit:e}), got {std_m}"),
+                format!(
+                    "prior.std_m must be finite and in [{MIN_PRIOR_STD_M:e}, {MAX_PRIOR_STD_M:e}] m, got {std_m}"
+                ),
             ));
         }
         params.prior = Prior {
@@ -788,10 +794,9 @@ impl ValidatedRequest {
         }
     }
 
-    fn weighted(self, _cancel: &CancelToken) -> Result<EstimateResponse, ApiError> {
-        // The token goes to `estimate_weighted_with` once the estimator takes one.
+    fn weighted(self, cancel: &CancelToken) -> Result<EstimateResponse, ApiError> {
         let params = self.weighted.clone().unwrap_or_default();
-        let estimate = estimate_weighted(&self.vehicles, &params)?;
+        let estimate = estimate_weighted_with(&self.vehicles, &params, cancel)?;
         Ok(self.point_estimate(
             EstimateMethod::Weighted,
             estimate.common_error,

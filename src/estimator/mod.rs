@@ -62,6 +62,33 @@ pub enum EstimatorError {
     OutlierOverrideCount { count: usize, vehicles: usize },
     #[error("particle baseline: {field} is invalid, got {value}")]
     InvalidParticleSettings { field: &'static str, value: f64 },
+    #[error(
+        "vehicle {index}: half_width must be >= {min:e} m for method \"weighted\", got {value:e}"
+    )]
+    HalfWidthTooSmall { index: usize, value: f64, min: f64 },
+    #[error("prior.{field} must be in [{min:e}, {max:e}] m, got {value:e}")]
+    PriorOutOfRange {
+        field: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    /// The weighted posterior's quadrature ended without a usable result (non-finite moments,
+    /// or its budget ran out with an a-posteriori mean error above the reporting bound).
+    #[error(
+        "the weighted posterior did not converge ({detail}); the input is numerically degenerate"
+    )]
+    NotConverged { detail: String },
+    /// The computation's [`crate::cancel::CancelToken`] was cancelled (timeout, client gone,
+    /// shutdown).
+    #[error("the estimate was cancelled before it finished")]
+    Cancelled,
+}
+
+impl From<crate::cancel::Cancelled> for EstimatorError {
+    fn from(_: crate::cancel::Cancelled) -> Self {
+        EstimatorError::Cancelled
+    }
 }
 
 impl EstimatorError {
@@ -79,6 +106,10 @@ impl EstimatorError {
             EstimatorError::InvalidOutlierProbability { .. }
             | EstimatorError::OutlierOverrideCount { .. } => "invalid_outlier_probability",
             EstimatorError::InvalidParticleSettings { .. } => "invalid_particle_settings",
+            EstimatorError::HalfWidthTooSmall { .. } => "invalid_half_width",
+            EstimatorError::PriorOutOfRange { .. } => "invalid_prior",
+            EstimatorError::NotConverged { .. } => "not_converged",
+            EstimatorError::Cancelled => "request_timeout",
         }
     }
 }

@@ -7,7 +7,10 @@ use nalgebra::{Matrix2, Vector2};
 
 use super::posterior::Posterior;
 use super::quadrature::{Frame, Moments, Summary, GAUSS3_WEIGHTS, KRONROD_NODES, KRONROD_WEIGHTS};
-use super::{ADAPTIVE_RELATIVE_TOLERANCE, LEVEL_SET_DROP, MAX_ADAPTIVE_CELLS};
+use super::{
+    ADAPTIVE_RELATIVE_TOLERANCE, LEVEL_SET_DROP, MAX_ADAPTIVE_CELLS, MAX_ADAPTIVE_ITERATIONS,
+};
+use crate::cancel::{CancelToken, Cancelled};
 
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Cell {
@@ -161,7 +164,8 @@ pub(super) fn adaptive(
     laplace: &Frame,
     mut reference: f64,
     other_modes: &[(Vector2<f64>, f64)],
-) -> AdaptiveResult {
+    cancel: &CancelToken,
+) -> Result<AdaptiveResult, Cancelled> {
     // Box in the Laplace frame from 16 rays and the other local modes, widened by 25 %.
     let mut low = Vector2::repeat(f64::INFINITY);
     let mut high = Vector2::repeat(f64::NEG_INFINITY);
@@ -175,6 +179,7 @@ pub(super) fn adaptive(
         }
     }
     for k in 0..16 {
+        cancel.check()?;
         let angle = 2.0 * PI * k as f64 / 16.0;
         let direction = Vector2::new(angle.cos(), angle.sin());
         let point = direction * level_set_radius(posterior, laplace, direction, reference);
@@ -187,6 +192,7 @@ pub(super) fn adaptive(
     // The level set is convex for ε = 0: if no point of the box boundary is above the level,
     // the set lies inside. Check 65 points per edge; push out any edge that is crossed.
     for _ in 0..12 {
+        cancel.check()?;
         let mut crossed = [false; 4];
         for k in 0..=64 {
             let t = k as f64 / 64.0;
@@ -271,6 +277,7 @@ pub(super) fn adaptive(
                 pending.push((c + Vector2::new(sx * quarter.x, sy * quarter.y), quarter));
             }
         } else {
+            cancel.check()?;
             let (cell, highest) = evaluate_cell(posterior, &frame, c, half, reference);
             heap.push(cell);
             if highest > 20.0 {
@@ -279,7 +286,9 @@ pub(super) fn adaptive(
         }
     }
     let mut converged = false;
-    loop {
+    // Bounded: every iteration retires a cell or adds at least one, and the cell count is
+    // capped; the iteration cap is a second, unconditional bound.
+    for _ in 0..MAX_ADAPTIVE_ITERATIONS {
         let total = heap
             .iter()
             .chain(done.iter())
@@ -295,6 +304,13 @@ pub(super) fn adaptive(
             break;
         }
         let Some(cell) = heap.pop() else { break };
+        if !cell.error.is_finite() {
+            // A NaN or infinite integrand: no split can repair it (and NaN errors would make
+            // no axis qualify for splitting). Keep it; its moments make the result unusable,
+            // which the caller reports as `not_converged`.
+            done.push(cell);
+            break;
+        }
         if cell.half.x.min(cell.half.y) < 1e-12 || cell.error == 0.0 {
             done.push(cell);
             continue;
@@ -312,6 +328,7 @@ pub(super) fn adaptive(
         for &sx in xs {
             for &sy in ys {
                 let c = cell.center + Vector2::new(sx * half.x, sy * half.y);
+                cancel.check()?;
                 let (child, highest) = evaluate_cell(posterior, &frame, c, half, reference);
                 heap.push(child);
                 if highest > 20.0 {
@@ -337,7 +354,7 @@ pub(super) fn adaptive(
         ),
         None => (f64::INFINITY, f64::INFINITY),
     };
-    AdaptiveResult {
+    Ok(AdaptiveResult {
         summary,
         mean_error_m,
         covariance_error,
@@ -345,7 +362,7 @@ pub(super) fn adaptive(
         cells,
         frame,
         reference,
-    }
+    })
 }
 
 pub(super) fn rescale(
@@ -375,7 +392,8 @@ pub(super) fn rescale(
 pub(super) fn outlier_expectation_cells(
     posterior: &Posterior,
     result: &AdaptiveResult,
-) -> Vec<f64> {
+    cancel: &CancelToken,
+) -> Result<Vec<f64>, Cancelled> {
     let mut sums = vec![0.0; posterior.len()];
     let mut scratch = vec![0.0; posterior.len()];
     let mut mass = 0.0;
@@ -383,6 +401,7 @@ pub(super) fn outlier_expectation_cells(
         if cell.moments.mass <= 0.0 {
             continue;
         }
+        cancel.check()?;
         for (y, wk, _, _) in cell_points(&cell.center, &cell.half) {
             let tau = result.frame.to_tau(&y);
             let log_p = posterior.log_density_with_outliers(&tau, &mut scratch);
@@ -394,7 +413,7 @@ pub(super) fn outlier_expectation_cells(
         }
     }
     if mass.is_nan() || mass <= 0.0 {
-        return vec![0.0; posterior.len()];
+        return Ok(vec![0.0; posterior.len()]);
     }
-    sums.iter().map(|s| (s / mass).clamp(0.0, 1.0)).collect()
+    Ok(sums.iter().map(|s| (s / mass).clamp(0.0, 1.0)).collect())
 }

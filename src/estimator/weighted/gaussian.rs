@@ -43,11 +43,23 @@ fn log_phi(x: f64) -> f64 {
     -0.5 * x * x - LN_SQRT_2PI
 }
 
+/// `ln Φ(l) − ln Φ(u)` for `l < u ≤ 0`. In the far tail (`u < −5`) the quadratic parts of
+/// `ln Φ(x) = −x²/2 − ln√(2π) + ln R(−x)` are subtracted exactly, `(u − l)(u + l)/2`, so a narrow
+/// interval far out (`u = −10⁶`, `u − l = 10⁻⁷`) keeps its relative accuracy instead of
+/// cancelling to 0 (which made `ln(Φ(u) − Φ(l)) = −∞`).
+fn log_cdf_ratio(lower: f64, upper: f64) -> f64 {
+    if upper < -5.0 {
+        0.5 * (upper - lower) * (upper + lower)
+            + (mills_ratio_tail(-lower) / mills_ratio_tail(-upper)).ln()
+    } else {
+        log_ndtr(lower) - log_ndtr(upper)
+    }
+}
+
 /// `ln(Φ(u) − Φ(l))` for `l < u`, without cancellation in either tail.
 pub fn log_ndtr_interval(lower: f64, upper: f64) -> f64 {
     if upper <= 0.0 {
-        let log_upper = log_ndtr(upper);
-        log_upper + (-(log_ndtr(lower) - log_upper).exp_m1()).ln()
+        log_ndtr(upper) + (-log_cdf_ratio(lower, upper).exp_m1()).ln()
     } else if lower >= 0.0 {
         log_ndtr_interval(-upper, -lower)
     } else {
@@ -66,7 +78,7 @@ pub(super) fn log_interval_derivatives(lower: f64, upper: f64) -> (f64, f64, f64
     if upper <= 0.0 {
         let log_upper = log_ndtr(upper);
         let lambda = inverse_mills(upper, log_upper);
-        let one_minus_cdf_ratio = -(log_ndtr(lower) - log_upper).exp_m1();
+        let one_minus_cdf_ratio = -log_cdf_ratio(lower, upper).exp_m1();
         let pdf_ratio = (0.5 * (upper - lower) * (upper + lower)).exp();
         let value = log_upper + one_minus_cdf_ratio.ln();
         let d1 = lambda * -(0.5 * (upper - lower) * (upper + lower)).exp_m1() / one_minus_cdf_ratio;
@@ -122,6 +134,27 @@ mod tests {
             );
         }
         assert!(log_ndtr(-1e6).is_finite());
+    }
+
+    /// A narrow interval far in the tail against the closed form
+    /// `∫_{u−g}^{u} φ = φ(u)(1 − e^{ug})/(−u)·(1 + O(g²))` (dropping the `t²/2` term of the
+    /// exponent changes the log by < 1e-10 relative here).
+    #[test]
+    fn narrow_far_tail_interval_does_not_cancel() {
+        for (u, g) in [(-1e9, 5e-7), (-1e6, 1e-7), (-40.0, 1e-6), (-7.0, 1e-4)] {
+            // The width as represented next to `u` (exact by Sterbenz).
+            let lower: f64 = u - g;
+            let g = u - lower;
+            let got = log_ndtr_interval(lower, u);
+            let expected = log_phi(u) + (-(u * g).exp_m1()).ln() - (-u).ln();
+            assert!(
+                ((got - expected) / expected).abs() < 1e-10,
+                "u {u} g {g}: {got} vs {expected}"
+            );
+            let (value, d1, _) = log_interval_derivatives(lower, u);
+            assert!((value - expected).abs() <= 1e-10 * expected.abs());
+            assert!(d1.is_finite() && d1 > 0.0, "{d1}");
+        }
     }
 
     #[test]

@@ -67,13 +67,19 @@ mod adaptive;
 mod gaussian;
 mod posterior;
 mod quadrature;
+mod validate;
 
 use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 
+use crate::cancel::CancelToken;
 use adaptive::{adaptive, outlier_expectation_cells};
 pub use gaussian::{log_ndtr, log_ndtr_interval};
 use posterior::{newton, newton_limited, Posterior};
 use quadrature::{gauss_hermite, relative_difference, Frame, Summary};
+use validate::validate;
+pub use validate::{
+    MAX_COORDINATE_M, MAX_LENGTH_M, MAX_PRIOR_STD_M, MIN_HALF_WIDTH_M, MIN_PRIOR_STD_M,
+};
 
 use super::{estimate_centroid, EstimatorError, Status, Vehicle};
 
@@ -87,6 +93,9 @@ pub const MEAN_TOLERANCE_M: f64 = 5e-5;
 pub const RELATIVE_TOLERANCE: f64 = 1e-3;
 /// Cell budget of the adaptive fallback (each cell costs 49 posterior evaluations).
 pub const MAX_ADAPTIVE_CELLS: usize = 20_000;
+/// Iteration budget of the adaptive refinement loop (each iteration splits one cell or retires
+/// it, so [`MAX_ADAPTIVE_CELLS`] is reached first unless cells are retired).
+pub const MAX_ADAPTIVE_ITERATIONS: usize = 2 * MAX_ADAPTIVE_CELLS;
 /// Gauss–Hermite orders tried, in order.
 pub(super) const HERMITE_ORDERS: [usize; 5] = [4, 6, 10, 14, 20];
 /// Level (nats below the mode) that bounds the integration box of the adaptive fallback.
@@ -169,63 +178,43 @@ pub struct WeightedEstimate {
 
 // ---------------------------------------------------------------------------------------------
 
-fn validate(vehicles: &[Vehicle], params: &WeightedParams) -> Result<Vec<f64>, EstimatorError> {
-    if vehicles.is_empty() {
-        return Err(EstimatorError::NoVehicles);
-    }
-    let prior = &params.prior;
-    if !(prior.std_m.is_finite() && prior.std_m > 0.0) {
-        return Err(EstimatorError::InvalidPrior {
-            field: "std_m",
-            value: prior.std_m,
-        });
-    }
-    for value in prior.mean.iter() {
-        if !value.is_finite() {
-            return Err(EstimatorError::InvalidPrior {
-                field: "mean",
-                value: *value,
-            });
-        }
-    }
-    let valid = |e: f64| (0.0..1.0).contains(&e);
-    if !valid(params.outlier_probability) {
-        return Err(EstimatorError::InvalidOutlierProbability {
-            index: None,
-            value: params.outlier_probability,
-        });
-    }
-    if params.vehicle_outlier_probability.len() > vehicles.len() {
-        return Err(EstimatorError::OutlierOverrideCount {
-            count: params.vehicle_outlier_probability.len(),
-            vehicles: vehicles.len(),
-        });
-    }
-    let mut epsilon = vec![params.outlier_probability; vehicles.len()];
-    for (index, value) in params.vehicle_outlier_probability.iter().enumerate() {
-        if let Some(value) = *value {
-            if !valid(value) {
-                return Err(EstimatorError::InvalidOutlierProbability {
-                    index: Some(index),
-                    value,
-                });
-            }
-            epsilon[index] = value;
-        }
-    }
-    Ok(epsilon)
-}
-
 /// Posterior mean and covariance of the common error under the weighted model (module docs).
 ///
-/// Never fails for validated vehicles (≥ 1) and valid parameters; errors are
-/// `no_vehicles`, `invalid_prior` (`std_m` not finite and > 0, or a non-finite mean),
-/// `invalid_outlier_probability` (ε outside [0, 1), or more overrides than vehicles).
+/// [`estimate_weighted_with`] with a token that is never cancelled.
 pub fn estimate_weighted(
     vehicles: &[Vehicle],
     params: &WeightedParams,
 ) -> Result<WeightedEstimate, EstimatorError> {
+    estimate_weighted_with(vehicles, params, &CancelToken::never())
+}
+
+/// [`estimate_weighted`], checking `cancel` between units of work: every Newton step and
+/// backtracking trial, every row of a Gauss–Hermite rule, every level-set ray and every
+/// adaptive cell (49 posterior evaluations, about 3 ms at N = 2 000 in a release build).
+///
+/// Errors, each with a stable [`EstimatorError::code`]:
+/// - `no_vehicles`;
+/// - `invalid_prior`: `std_m` not finite or outside [[`MIN_PRIOR_STD_M`], [`MAX_PRIOR_STD_M`]],
+///   or a mean component not finite or beyond [`MAX_COORDINATE_M`];
+/// - `invalid_half_width`: a half-width below [`MIN_HALF_WIDTH_M`] (or ≤ 0);
+/// - `non_finite`, `zero_normal`, `invalid_sigma`, `out_of_range`: a hand-built [`Vehicle`]
+///   that [`Vehicle::new`] would have refused;
+/// - `invalid_outlier_probability`: ε outside [0, 1), or more overrides than vehicles;
+/// - `not_converged`: the quadrature produced no usable result (no positive finite mass, or a
+///   non-finite or non-positive mean or covariance). A finite result whose adaptive budget ran
+///   out is still returned, with `diagnostics.converged == false` and its error estimate;
+/// - `request_timeout` ([`EstimatorError::Cancelled`]): the token was cancelled.
+///
+/// Every loop is bounded (Newton: 200 steps × 60 halvings; level set: 140 bisection steps per
+/// ray, 12 box widenings; adaptive: [`MAX_ADAPTIVE_CELLS`] cells and as many iterations), so
+/// the call ends even with a token that is never cancelled.
+pub fn estimate_weighted_with(
+    vehicles: &[Vehicle],
+    params: &WeightedParams,
+    cancel: &CancelToken,
+) -> Result<WeightedEstimate, EstimatorError> {
     let epsilon = validate(vehicles, params)?;
+    cancel.check()?;
     let centroid = estimate_centroid(vehicles);
     let feasible = centroid.status != Status::Infeasible;
     let posterior = Posterior::new(vehicles, &params.prior, &epsilon);
@@ -239,11 +228,15 @@ pub fn estimate_weighted(
     let best = if posterior.any_outlier {
         // The centroid of Ω, when it exists, is already a consistent start; otherwise the
         // unique ε = 0 mode is.
-        let start = centroid.common_error.unwrap_or_else(|| {
-            let log_concave = Posterior::new(vehicles, &params.prior, &vec![0.0; vehicles.len()]);
-            newton(&log_concave, first_start).0
-        });
-        let mut best = newton(&posterior, start);
+        let start = match centroid.common_error {
+            Some(c) => c,
+            None => {
+                let zeros = vec![0.0; vehicles.len()];
+                let log_concave = Posterior::new(vehicles, &params.prior, &zeros);
+                newton(&log_concave, first_start, cancel)?.0
+            }
+        };
+        let mut best = newton(&posterior, start, cancel)?;
         // Other modes need a conflict: some vehicle more likely an outlier than not here.
         conflict = (0..posterior.len()).any(|i| {
             posterior
@@ -276,7 +269,7 @@ pub fn estimate_weighted(
                 caps.push(0.25 * v.half_width);
             }
             for (start, cap) in starts.into_iter().zip(caps) {
-                let candidate = newton_limited(&posterior, start, cap);
+                let candidate = newton_limited(&posterior, start, cap, cancel)?;
                 local_modes.push(candidate);
                 if candidate.1 < best.1 {
                     best = candidate;
@@ -285,7 +278,7 @@ pub fn estimate_weighted(
         }
         best
     } else {
-        newton(&posterior, first_start)
+        newton(&posterior, first_start, cancel)?
     };
     let mode = best.0;
     let reference = posterior.log_density(&mode);
@@ -309,7 +302,6 @@ pub fn estimate_weighted(
     } else {
         Matrix2::identity() * params.prior.std_m
     };
-    let covariance_laplace = root * root.transpose();
     let laplace = Frame {
         origin: mode,
         map: root,
@@ -324,7 +316,7 @@ pub fn estimate_weighted(
     let hermite_orders: &[usize] = if conflict { &[] } else { &HERMITE_ORDERS };
     for &order in hermite_orders {
         evaluations += order * order;
-        let current = gauss_hermite(&posterior, &laplace, order, reference);
+        let current = gauss_hermite(&posterior, &laplace, order, reference, cancel)?;
         if let (Some((p, _)), Some((c, _))) = (&previous, &current) {
             let mean_difference = (c.mean - p.mean).norm();
             let covariance_difference = relative_difference(&p.covariance, &c.covariance);
@@ -386,17 +378,24 @@ pub fn estimate_weighted(
                         }),
                 )
                 .collect();
-            let result = adaptive(&posterior, &laplace, reference, &other_modes);
+            let result = adaptive(&posterior, &laplace, reference, &other_modes, cancel)?;
             let cells = result.cells.len();
             evaluations += 49 * cells + 16 * 200;
             let (mean, covariance) = match &result.summary {
                 Some(s) => (s.mean, s.covariance),
-                // Unreachable for finite input (the mode's cell has positive mass); fall back to
-                // the Laplace approximation rather than fail.
-                None => (mode, covariance_laplace),
+                // No positive finite mass (a degenerate input that slipped through the range
+                // checks): refuse rather than report the Laplace guess as the posterior.
+                None => {
+                    return Err(EstimatorError::NotConverged {
+                        detail: format!(
+                            "no positive finite posterior mass in {} adaptive cells",
+                            result.cells.len()
+                        ),
+                    })
+                }
             };
             let outliers = if epsilon_positive {
-                outlier_expectation_cells(&posterior, &result)
+                outlier_expectation_cells(&posterior, &result, cancel)?
             } else {
                 vec![0.0; vehicles.len()]
             };
@@ -428,6 +427,16 @@ pub fn estimate_weighted(
             margin / sigma
         })
         .collect();
+    let positive = covariance[(0, 0)] > 0.0 && covariance[(1, 1)] > 0.0;
+    let finite = mean.iter().chain(covariance.iter()).all(|v| v.is_finite());
+    if !(finite && positive) {
+        return Err(EstimatorError::NotConverged {
+            detail: format!(
+                "{:?} gave a non-finite or non-positive mean or covariance",
+                diagnostics.rule
+            ),
+        });
+    }
     Ok(WeightedEstimate {
         common_error: mean,
         covariance,

@@ -6,6 +6,7 @@ use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 
 use super::gaussian::{log_add_exp, log_interval_derivatives, log_ndtr, log_ndtr_interval};
 use super::{Prior, Vehicle, BROAD_CORRIDOR_M, SIGMA_FLOOR_M};
+use crate::cancel::{CancelToken, Cancelled};
 
 /// `ln p(τ)` up to a constant, with each vehicle reduced to `u_i = b_i + a_i·τ`,
 /// `u_i = (w_i − d_i(τ))/σ_i`, and for two-sided lanes `l_i = u_i − 2w_i/σ_i`.
@@ -184,8 +185,12 @@ pub(super) fn clamp_positive(matrix: &Matrix2<f64>, floor: f64) -> Matrix2<f64> 
 }
 
 /// Damped Newton with Armijo backtracking on `−ln p` from `start`; returns (τ, −ln p).
-pub(super) fn newton(posterior: &Posterior, start: Vector2<f64>) -> (Vector2<f64>, f64) {
-    newton_limited(posterior, start, f64::INFINITY)
+pub(super) fn newton(
+    posterior: &Posterior,
+    start: Vector2<f64>,
+    cancel: &CancelToken,
+) -> Result<(Vector2<f64>, f64), Cancelled> {
+    newton_limited(posterior, start, f64::INFINITY, cancel)
 }
 
 /// [`newton`] with steps capped at `max_step` metres, so that it climbs to the local mode near
@@ -194,7 +199,8 @@ pub(super) fn newton_limited(
     posterior: &Posterior,
     start: Vector2<f64>,
     max_step: f64,
-) -> (Vector2<f64>, f64) {
+    cancel: &CancelToken,
+) -> Result<(Vector2<f64>, f64), Cancelled> {
     let floor = posterior.prior_precision * 1e-3;
     let mut tau = start;
     let (mut value, mut gradient, mut hessian) = posterior.objective(&tau);
@@ -216,6 +222,7 @@ pub(super) fn newton_limited(
         let mut t = 1.0;
         let mut accepted = None;
         for _ in 0..60 {
+            cancel.check()?;
             let candidate = tau + step * t;
             let (v, g, h) = posterior.objective(&candidate);
             if v.is_finite() && v <= value + 1e-4 * t * slope {
@@ -237,5 +244,5 @@ pub(super) fn newton_limited(
             break;
         }
     }
-    (tau, value)
+    Ok((tau, value))
 }

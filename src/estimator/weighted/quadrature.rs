@@ -7,6 +7,7 @@ use nalgebra::{DMatrix, Matrix2, SymmetricEigen, Vector2};
 
 use super::posterior::Posterior;
 use super::HERMITE_ORDERS;
+use crate::cancel::{CancelToken, Cancelled};
 
 /// Probabilists' Gauss–Hermite nodes and log-weights (`∫ f e^{−x²/2} ≈ Σ w f(x)`), by
 /// Golub–Welsch on the Jacobi matrix with off-diagonal `√k`.
@@ -137,13 +138,15 @@ pub(super) fn gauss_hermite(
     frame: &Frame,
     order: usize,
     reference: f64,
-) -> Option<(Summary, Vec<f64>)> {
+    cancel: &CancelToken,
+) -> Result<Option<(Summary, Vec<f64>)>, Cancelled> {
     let (nodes, log_weights) = hermite_rule(order);
     let mut moments = Moments::zero();
     let with_outliers = posterior.any_outlier;
     let mut scratch = vec![0.0; if with_outliers { posterior.len() } else { 0 }];
     let mut outliers = vec![0.0; posterior.len()];
     for (&x, &lwx) in nodes.iter().zip(log_weights) {
+        cancel.check()?;
         for (&y, &lwy) in nodes.iter().zip(log_weights) {
             let z = Vector2::new(x, y);
             let tau = frame.to_tau(&z);
@@ -160,14 +163,16 @@ pub(super) fn gauss_hermite(
         }
     }
     if !moments.mass.is_finite() {
-        return None;
+        return Ok(None);
     }
-    let (mean, covariance) = frame.summarize(&moments)?;
+    let Some((mean, covariance)) = frame.summarize(&moments) else {
+        return Ok(None);
+    };
     let outliers = outliers
         .iter()
         .map(|o| (o / moments.mass).clamp(0.0, 1.0))
         .collect();
-    Some((Summary { mean, covariance }, outliers))
+    Ok(Some((Summary { mean, covariance }, outliers)))
 }
 
 pub(super) fn relative_difference(a: &Matrix2<f64>, b: &Matrix2<f64>) -> f64 {
