@@ -222,8 +222,24 @@ fn arb_angles() -> impl Strategy<Value = Vec<f64>> {
     prop::collection::vec(0.0..2.0 * PI, 4..40)
 }
 
+/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
+/// exploratory runs) and no failure persistence, so a test run never writes
+/// `tests/*.proptest-regressions`.
+fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
+    let seed = std::env::var("PROPTEST_RNG_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(seed);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(deterministic(64, 22))]
 
     #[test]
     fn translating_every_fix_moves_the_estimate(angles in arb_angles(), seed in 0u64..1000,

@@ -349,8 +349,24 @@ fn arbitrary_number() -> impl Strategy<Value = f64> {
     ]
 }
 
+/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
+/// exploratory runs) and no failure persistence, so a test run never writes
+/// `tests/*.proptest-regressions`.
+fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
+    let seed = std::env::var("PROPTEST_RNG_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(seed);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(deterministic(64, 21))]
     #[test]
     fn arbitrary_requests_never_fail_the_server(
         vehicles in prop::collection::vec(

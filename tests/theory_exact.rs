@@ -108,7 +108,24 @@ fn estimator_centroid_matches_brute_force_clipping() {
     assert!(checked > 150, "only {checked} bounded draws");
 }
 
+/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
+/// exploratory runs) and no failure persistence, so a test run never writes
+/// `tests/*.proptest-regressions`.
+fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
+    let seed = std::env::var("PROPTEST_RNG_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(seed);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
+    #![proptest_config(deterministic(256, 24))]
     #[test]
     fn eq12_is_exact_for_orthogonal_roads(
         per_dir in 1usize..6,

@@ -60,8 +60,24 @@ fn build(reports: &[Report], shift: Vector2<f64>, rotation: f64) -> Vec<Vehicle>
         .collect()
 }
 
+/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
+/// exploratory runs) and no failure persistence, so a test run never writes
+/// `tests/*.proptest-regressions`.
+fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
+    let seed = std::env::var("PROPTEST_RNG_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(seed);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 40, ..ProptestConfig::default() })]
+    #![proptest_config(deterministic(40, 23))]
 
     #[test]
     fn never_fails_and_is_well_formed(
@@ -95,25 +111,151 @@ proptest! {
         rotation in 0.0..std::f64::consts::TAU,
         eps in prop_oneof![Just(0.0), 0.01..0.2f64],
     ) {
-        let params = WeightedParams {
-            prior: Prior { mean: Vector2::zeros(), std_m: 8.0 },
-            outlier_probability: eps,
-            vehicle_outlier_probability: Vec::new(),
-        };
-        let base = estimate_weighted(&build(&reports, Vector2::zeros(), 0.0), &params).unwrap();
-        let shift = Vector2::from(shift);
-        let moved_params = WeightedParams {
-            prior: Prior { mean: shift, ..params.prior },
-            ..params.clone()
-        };
-        let moved = estimate_weighted(&build(&reports, shift, rotation), &moved_params).unwrap();
-        let r = Rotation2::new(rotation);
-        let expected_mean = r * base.common_error + shift;
-        let expected_cov = r.matrix() * base.covariance * r.matrix().transpose();
-        // Both runs carry independent quadrature errors of at most ~1e-4 m / 1e-3 (relative).
-        prop_assert!((moved.common_error - expected_mean).norm() < 1e-3,
-            "{:?} vs {:?}", moved.common_error, expected_mean);
-        prop_assert!((moved.covariance - expected_cov).norm() <= 0.01 * expected_cov.norm());
+        check_equivariance(&reports, shift, rotation, eps).map_err(TestCaseError::fail)?;
+    }
+}
+
+/// The metamorphic check: translating and rotating the whole scene (and the prior mean) moves
+/// and rotates the posterior mean and covariance alike. Both runs carry independent quadrature
+/// errors, each bounded by the documented tolerances (0.05 mm for Gauss–Hermite; for the
+/// adaptive rule its a-posteriori estimate, ~1e-4 m here), so 1 mm and 1 % leave a wide margin.
+fn check_equivariance(
+    reports: &[Report],
+    shift: [f64; 2],
+    rotation: f64,
+    eps: f64,
+) -> Result<(), String> {
+    let params = WeightedParams {
+        prior: Prior {
+            mean: Vector2::zeros(),
+            std_m: 8.0,
+        },
+        outlier_probability: eps,
+        vehicle_outlier_probability: Vec::new(),
+    };
+    let base = estimate_weighted(&build(reports, Vector2::zeros(), 0.0), &params).unwrap();
+    let shift = Vector2::from(shift);
+    let moved_params = WeightedParams {
+        prior: Prior {
+            mean: shift,
+            ..params.prior
+        },
+        ..params.clone()
+    };
+    let moved = estimate_weighted(&build(reports, shift, rotation), &moved_params).unwrap();
+    let r = Rotation2::new(rotation);
+    let expected_mean = r * base.common_error + shift;
+    let expected_cov = r.matrix() * base.covariance * r.matrix().transpose();
+    let mean_error = (moved.common_error - expected_mean).norm();
+    if mean_error >= 1e-3 {
+        return Err(format!(
+            "mean {:?} vs {:?} ({mean_error:e} m)",
+            moved.common_error, expected_mean
+        ));
+    }
+    if (moved.covariance - expected_cov).norm() > 0.01 * expected_cov.norm() {
+        return Err(format!(
+            "covariance {:?} vs {:?}",
+            moved.covariance, expected_cov
+        ));
+    }
+    Ok(())
+}
+
+fn one_sided(
+    fix: [f64; 2],
+    lane: [f64; 2],
+    angle: f64,
+    half_width: f64,
+    sigma: f64,
+    two_sided: bool,
+) -> Report {
+    Report {
+        fix,
+        lane,
+        angle,
+        half_width,
+        sigma,
+        two_sided,
+    }
+}
+
+/// The cases proptest once saved in `weighted_properties.proptest-regressions` (the file is no
+/// longer read: persistence is off), kept as explicit checks. The third is the CI failure of
+/// issue 10 item 11: 5 mm apart before a sharp constraint clipping a cell outside its nodes was
+/// detected (`hidden_step` in the adaptive rule); now they agree to ~1e-5 m.
+#[test]
+fn formerly_failing_cases_are_equivariant() {
+    let cases = [
+        (
+            vec![
+                one_sided(
+                    [0.0, 41.59071521978996],
+                    [0.0, 0.0],
+                    2.1742373391667584,
+                    4.93057642431999,
+                    0.0,
+                    false,
+                ),
+                one_sided(
+                    [-48.93560112551378, 0.0],
+                    [0.0, -15.042288549687402],
+                    4.734056575392609,
+                    0.2,
+                    0.0,
+                    true,
+                ),
+            ],
+            0.05342671598257507,
+            0.0,
+        ),
+        (
+            vec![
+                one_sided(
+                    [0.0, 0.0],
+                    [45.05798516450602, -41.2586152820134],
+                    0.0,
+                    0.2,
+                    0.0,
+                    true,
+                ),
+                one_sided(
+                    [41.16920704466344, 10.910804611973544],
+                    [-35.33779368762578, 43.2105869563948],
+                    0.6636193437938783,
+                    0.2,
+                    1.4768498499666929,
+                    false,
+                ),
+            ],
+            5.4855405008352776,
+            0.01,
+        ),
+        (
+            vec![
+                one_sided(
+                    [-8.533230788715843, 21.666174963386254],
+                    [43.93645561740902, -13.644792241167027],
+                    0.911363783912456,
+                    0.2,
+                    0.0,
+                    false,
+                ),
+                one_sided(
+                    [25.00249620856088, 0.0],
+                    [8.14758782993128, 33.3156750377687],
+                    2.7825746505881135,
+                    0.2,
+                    0.0,
+                    false,
+                ),
+            ],
+            0.8643881403853025,
+            0.0,
+        ),
+    ];
+    for (reports, rotation, eps) in cases {
+        check_equivariance(&reports, [0.0, 0.0], rotation, eps).unwrap();
     }
 }
 

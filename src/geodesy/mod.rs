@@ -462,6 +462,12 @@ mod tests {
     }
 
     proptest! {
+        // Deterministic: fixed seed, and no regression file is written.
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(25),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
         #[test]
         fn geodetic_ecef_round_trip(
             lat in -90.0f64..=90.0, lon in -180.0f64..180.0, h in -500.0f64..10_000.0

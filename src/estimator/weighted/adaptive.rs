@@ -89,8 +89,22 @@ pub(super) fn evaluate_cell(
             gauss_y.add(wgy * f, &y);
         }
     }
-    let error_x = kronrod.distance(&gauss_x);
-    let error_y = kronrod.distance(&gauss_y);
+    let mut error_x = kronrod.distance(&gauss_x);
+    let mut error_y = kronrod.distance(&gauss_y);
+    if let Some((corner, share_x)) = hidden_step(posterior, frame, &center, &half) {
+        // A sharp constraint clips the cell outside the box of its nodes: both rules see the
+        // same smooth values there, so their difference misses the step. Bound what the
+        // clipped region can hold by the larger of the integrand at the clipped corner and at
+        // the nodes, times a tenth of the cell (the band beyond the outer nodes is 4 % of each
+        // side), and times 3 for the first and second moments (|y| ≤ 1).
+        let log_corner = posterior.log_density(&frame.to_tau(&corner)) - reference;
+        highest = highest.max(log_corner);
+        let bound = 3.0 * 0.1 * 4.0 * half.x * half.y * log_corner.max(highest).exp();
+        if bound.is_finite() {
+            error_x += bound * share_x;
+            error_y += bound * (1.0 - share_x);
+        }
+    }
     (
         Cell {
             center,
@@ -102,6 +116,58 @@ pub(super) fn evaluate_cell(
         },
         highest,
     )
+}
+
+/// Outermost Kronrod node, as a fraction of the half-width.
+const OUTER_NODE: f64 = 0.960_491_268_708_020_3;
+/// Half-width of a constraint's transition band in standardized units: `Φ(u)` is within
+/// 1.4e-3 of 0 or 1 outside `|u| ≤ 3`.
+const STEP_BAND: f64 = 3.0;
+
+/// Whether some vehicle's constraint step (standardized `u_i = 0`, and `u_i = 2w_i/σ_i` for a
+/// two-sided lane) crosses the cell only outside the box spanned by its nodes, where a
+/// Gauss–Kronrod pair cannot see it (an edge or corner clip; it makes the error estimate, and
+/// the cell grid, depend on the scene's orientation). Returns the cell corner deepest in the
+/// step's band and the share of `u_i`'s variation across the cell that is along `y₁`, for the
+/// first such vehicle. `u_i` is affine in `y`, so its extremes over the cell are
+/// `u_c ± Δ`, `Δ = |g₁| h₁ + |g₂| h₂`, and over the nodes `u_c ± 0.9605 Δ`.
+fn hidden_step(
+    posterior: &Posterior,
+    frame: &Frame,
+    center: &Vector2<f64>,
+    half: &Vector2<f64>,
+) -> Option<(Vector2<f64>, f64)> {
+    let tau = frame.to_tau(center);
+    for i in 0..posterior.len() {
+        let slope = Vector2::new(posterior.slope_east[i], posterior.slope_north[i]);
+        let g = frame.map.transpose() * slope;
+        let (dx, dy) = ((g.x * half.x).abs(), (g.y * half.y).abs());
+        let delta = dx + dy;
+        if !(delta > STEP_BAND) {
+            continue;
+        }
+        let u = posterior.standardized(i, &tau);
+        let gap = posterior.gap[i];
+        let steps = [0.0, if gap.is_finite() { gap } else { f64::NAN }];
+        for step in steps.into_iter().filter(|s| s.is_finite()) {
+            let (low, high) = (step - STEP_BAND, step + STEP_BAND);
+            // +1: the band is above the nodes' range (reached only towards the cell's
+            // u-maximising corner); −1: below.
+            let side = if u + OUTER_NODE * delta < low && u + delta >= low {
+                1.0
+            } else if u - OUTER_NODE * delta > high && u - delta <= high {
+                -1.0
+            } else {
+                continue;
+            };
+            let corner = Vector2::new(
+                center.x + side * g.x.signum() * half.x,
+                center.y + side * g.y.signum() * half.y,
+            );
+            return Some((corner, dx / delta));
+        }
+    }
+    None
 }
 
 /// Radius along unit direction `direction` (Laplace frame) where `ln p` first falls

@@ -52,6 +52,11 @@
 //!    along a sharp constraint become strips; the frame's axes are the Hessian's eigenvectors,
 //!    which at a mode pressed against a constraint run along it), until the summed differences
 //!    are below `1e-6 ×` mass (box-normalised units) or [`MAX_ADAPTIVE_CELLS`] cells are used.
+//!    A sharp constraint (σ_i ≪ cell) that clips a cell only outside the box of its nodes (the
+//!    outer 4 % band of each side, an edge or corner clip) is invisible to both rules; such a
+//!    cell gets an error bound of `0.3 × area × max(f at the clipped corner, f at the nodes)`
+//!    so it is split. Without it the cell grid's orientation decided whether a constraint was
+//!    seen: two rotated copies of one scene were 5 mm apart while each claimed 0.08 mm.
 //!
 //! The returned [`WeightedDiagnostics`] give the rule used and its a-posteriori error estimate
 //! (difference between the two accepted rules, or the summed Kronrod–Gauss difference). The
