@@ -367,3 +367,34 @@ fn invalid_vehicles_are_rejected_with_stable_codes() {
     .unwrap();
     assert!((huge.normal.norm() - 1.0).abs() < 1e-15);
 }
+
+/// Issue 10 item 7: four lanes of half-width 5e-324 m bound a square of side 1e-323 m, whose
+/// area underflows to 0. It used to be `ok` with `area_m2: 0`; zero or meaningless area
+/// (below `MIN_AREA_M2` = 1e-12 m²) is `infeasible`, as the README defines it. Just above the
+/// threshold the square is still `ok` with its exact area and centre.
+#[test]
+fn a_meaningless_polygon_is_infeasible() {
+    use cmm_accuracy::estimator::centroid::MIN_AREA_M2;
+    let limits = VehicleLimits::default();
+    let square = |w: f64| -> Vec<Vehicle> {
+        [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                Vehicle::new(i, [0.0, 0.0], [0.0, 0.0], *n, w, 0.0, false, &limits).unwrap()
+            })
+            .collect()
+    };
+    for w in [5e-324, 1e-200, 1e-7, 0.49e-6] {
+        let e = estimate_centroid(&square(w));
+        assert_eq!(e.status, Status::Infeasible, "w = {w:e}");
+        assert!(e.common_error.is_none() && e.area_m2.is_none(), "w = {w:e}");
+    }
+    // Side 2w: area 4w² = 1.21e-12 m² > MIN_AREA_M2.
+    let w = 0.55e-6;
+    let e = estimate_centroid(&square(w));
+    assert_eq!(e.status, Status::Ok);
+    let area = e.area_m2.unwrap();
+    assert!((area - 4.0 * w * w).abs() <= 1e-9 * area && area > MIN_AREA_M2);
+    assert!(e.common_error.unwrap().norm() < 1e-15);
+}

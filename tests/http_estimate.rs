@@ -433,3 +433,15 @@ async fn particle_method_approaches_the_centroid_and_is_reproducible() {
     let other = estimate(&app, body.to_string()).await;
     assert_ne!(first.json["common_error"], other.json["common_error"]);
 }
+
+/// Issue 10 item 7 over HTTP: four lanes of half-width 5e-324 m answer `infeasible` (200,
+/// `feasible: false`, no estimate), not `ok` with `area_m2: 0`.
+#[tokio::test]
+async fn a_zero_area_square_is_infeasible() {
+    let app = app();
+    let reply = estimate(&app, square_request(5e-324, [0.0; 4], 0.0).to_string()).await;
+    assert_eq!(reply.status, StatusCode::OK, "{}", reply.text);
+    assert_eq!(reply.json["status"], "infeasible", "{}", reply.text);
+    assert_eq!(reply.json["feasible"], false, "{}", reply.text);
+    assert!(reply.json["area_m2"].is_null() && reply.json["common_error"].is_null());
+}

@@ -6,6 +6,11 @@ use nalgebra::{Matrix2, Vector2};
 use super::{Status, Vehicle};
 use crate::geometry::{intersect_half_planes, ConvexPolygon, HalfPlane, Intersection};
 
+/// Smallest area of Ω that counts as feasible, m² (a 1 µm × 1 µm square). Below it Ω is
+/// numerically meaningless (far below any GNSS or lane-geometry precision; at 5e-324 m
+/// half-widths the area underflows to 0) and the status is [`Status::Infeasible`].
+pub const MIN_AREA_M2: f64 = 1e-12;
+
 /// Result of [`estimate_centroid`]. Fields other than `status` are `None` unless `Ok`
 /// (`predicted_rms_m` depends only on the noise-free geometry Ω₀ and may exist regardless).
 #[derive(Debug, Clone, PartialEq)]
@@ -92,6 +97,7 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> 
 /// The centroid rule on Ω = ∩ᵢ {τ : (x_i − τ − p_i)·n_i < w_i} (paper eqs. 4 and 7).
 ///
 /// Exact polygon geometry, O(N log N). An empty slice gives `Unbounded` (Ω is the plane).
+/// A bounded Ω with area below [`MIN_AREA_M2`] is `Infeasible`.
 ///
 /// ```
 /// use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
@@ -121,6 +127,12 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
     match intersect_half_planes(&feasible_set_half_planes(vehicles)) {
         Intersection::Empty => result.status = Status::Infeasible,
         Intersection::Unbounded => result.status = Status::Unbounded,
+        // A polygon of (near) zero area in metres is no feasible set: f64 scale-free geometry
+        // can find a clean square of side 1e-323 m (half-widths of 5e-324 m), whose area
+        // underflows to 0. Such an Ω is infeasible, as the README defines it.
+        Intersection::Bounded(polygon) if !(polygon.area() >= MIN_AREA_M2) => {
+            result.status = Status::Infeasible;
+        }
         Intersection::Bounded(polygon) => {
             let jacobians = per_vehicle_jacobians(&polygon, vehicles.len());
             result.status = Status::Ok;

@@ -28,7 +28,8 @@ pub enum Status {
     Ok,
     /// All normals lie in a closed half-circle: Ω has infinite area and no centroid.
     Unbounded,
-    /// Ω is empty (or has zero area: constraints that only touch).
+    /// Ω is empty, or has zero area (constraints that only touch) or an area below
+    /// [`centroid::MIN_AREA_M2`] (numerically meaningless).
     Infeasible,
 }
 
