@@ -254,7 +254,22 @@ fn formerly_failing_cases_are_equivariant() {
             0.0,
         ),
     ];
-    for (reports, rotation, eps) in cases {
+    // Found by a run with PROPTEST_RNG_SEED=106: a one-sided lane 3.9 prior σ from the mean
+    // was outside every node of Gauss–Hermite orders 4 and 6, which then agreed on the prior
+    // alone (1.9 mm off); `hermite_blind` now refuses such a pair.
+    let far_lane = (
+        vec![one_sided(
+            [-44.60957049650973, 50.07967062819025],
+            [-5.712798665863912, 28.666693725442226],
+            4.9713436137583145,
+            0.2,
+            0.0,
+            false,
+        )],
+        6.1523488021594215,
+        0.0,
+    );
+    for (reports, rotation, eps) in cases.into_iter().chain([far_lane]) {
         check_equivariance(&reports, [0.0, 0.0], rotation, eps).unwrap();
     }
 }

@@ -40,6 +40,9 @@
 //!    4, 6, 10, 14, 20. The first pair of consecutive orders whose means differ by less than
 //!    [`MEAN_TOLERANCE_M`] (0.05 mm) and whose covariances and masses differ by less than
 //!    [`RELATIVE_TOLERANCE`] (0.1 %, Frobenius) is accepted; the higher order is returned.
+//!    A rule whose nodes all lie on the flat side of a constraint that departs from 1 within
+//!    6 whitened units of the mode is blind to it and is never accepted (two blind rules
+//!    agree with each other: a lane 3.9 prior σ away once left the mean 1.9 mm off).
 //! 3. If no pair agrees (sharp constraints, truncated or multimodal posteriors), or if with
 //!    `ε > 0` some vehicle is more likely an outlier than not at the mode (a conflict, which
 //!    can leave distant light modes that a rule centred on the main mode cannot see), the
@@ -80,7 +83,7 @@ use crate::cancel::CancelToken;
 use adaptive::{adaptive, outlier_expectation_cells};
 pub use gaussian::{log_ndtr, log_ndtr_interval};
 use posterior::{newton, newton_limited, Posterior};
-use quadrature::{gauss_hermite, relative_difference, Frame, Summary};
+use quadrature::{gauss_hermite, hermite_blind, relative_difference, Frame, Summary};
 use validate::validate;
 pub use validate::{
     MAX_COORDINATE_M, MAX_LENGTH_M, MAX_PRIOR_STD_M, MIN_HALF_WIDTH_M, MIN_PRIOR_STD_M,
@@ -319,20 +322,26 @@ pub fn estimate_weighted_with(
     // A conflict (ε > 0) may leave far, light modes that a Gauss–Hermite rule centred on the
     // main mode cannot see; such posteriors go straight to the adaptive box search.
     let hermite_orders: &[usize] = if conflict { &[] } else { &HERMITE_ORDERS };
+    // A pair is accepted only if neither rule is blind to a constraint (`hermite_blind`).
+    let mut previous_blind = true;
     for &order in hermite_orders {
         evaluations += order * order;
+        let blind = hermite_blind(&posterior, &laplace, order);
         let current = gauss_hermite(&posterior, &laplace, order, reference, cancel)?;
         if let (Some((p, _)), Some((c, _))) = (&previous, &current) {
             let mean_difference = (c.mean - p.mean).norm();
             let covariance_difference = relative_difference(&p.covariance, &c.covariance);
             let positive = c.covariance.determinant() > 0.0 && c.covariance[(0, 0)] > 0.0;
             if positive
+                && !blind
+                && !previous_blind
                 && mean_difference <= MEAN_TOLERANCE_M
                 && covariance_difference <= RELATIVE_TOLERANCE
             {
                 accepted = Some((order, mean_difference, covariance_difference));
             }
         }
+        previous_blind = blind;
         if accepted.is_some() {
             previous = current;
             break;
