@@ -115,7 +115,9 @@ pub fn normals_in_closed_half_circle(normals: impl Iterator<Item = Vector2<f64>>
 ///
 /// Returns the polygon with counter-clockwise vertices; each edge carries the tag of its
 /// half-plane. An empty input is the whole plane ([`Intersection::Unbounded`]). Runs in
-/// O(N log N); never panics for finite input (non-finite half-planes give `Empty`).
+/// O(N log N); never panics for finite input (non-finite half-planes give `Empty`). A bounded
+/// result has finite vertices and area when every `|b_i| ≤ 1e150` (the area scales as `b²`;
+/// the estimators' offsets are below 2·10⁷ m).
 ///
 /// ```
 /// use cmm_accuracy::geometry::{intersect_half_planes, HalfPlane, Intersection};
