@@ -222,6 +222,82 @@ fn arb_angles() -> impl Strategy<Value = Vec<f64>> {
     prop::collection::vec(0.0..2.0 * PI, 4..40)
 }
 
+fn check_translation(angles: &[f64], seed: u64, vx: f64, vy: f64) -> Result<(), TestCaseError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let vehicles = scene(angles, Vector2::new(0.5, 1.0), 2.0, 0.3, &mut rng);
+    let base = estimate_centroid(&vehicles);
+    prop_assume!(base.status == Status::Ok);
+    let shift = Vector2::new(vx, vy);
+    let moved: Vec<Vehicle> = vehicles
+        .iter()
+        .map(|v| Vehicle {
+            fix: v.fix + shift,
+            ..*v
+        })
+        .collect();
+    let e = estimate_centroid(&moved);
+    prop_assert_eq!(e.status, Status::Ok);
+    let diff = e.common_error.unwrap() - base.common_error.unwrap() - shift;
+    prop_assert!(diff.norm() < 1e-7 * (1.0 + shift.norm()), "diff {:?}", diff);
+    let cov = base.covariance.unwrap();
+    prop_assert!(
+        (e.covariance.unwrap() - cov).norm() < 1e-7 * (1.0 + cov.norm()) * (1.0 + shift.norm())
+    );
+    Ok(())
+}
+
+fn check_rotation(angles: &[f64], seed: u64, phi: f64) -> Result<(), TestCaseError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let vehicles = scene(angles, Vector2::new(-0.5, 0.2), 2.0, 0.3, &mut rng);
+    let base = estimate_centroid(&vehicles);
+    prop_assume!(base.status == Status::Ok);
+    let r = Rotation2::new(phi);
+    let rotated: Vec<Vehicle> = vehicles
+        .iter()
+        .map(|v| Vehicle {
+            fix: r * v.fix,
+            lane_point: r * v.lane_point,
+            normal: r * v.normal,
+            ..*v
+        })
+        .collect();
+    let e = estimate_centroid(&rotated);
+    prop_assert_eq!(e.status, Status::Ok);
+    let expected = r * base.common_error.unwrap();
+    prop_assert!((e.common_error.unwrap() - expected).norm() < 1e-8);
+    let rm = r.matrix();
+    let expected_cov = rm * base.covariance.unwrap() * rm.transpose();
+    prop_assert!(
+        (e.covariance.unwrap() - expected_cov).norm() < 1e-9 * (1.0 + expected_cov.norm())
+    );
+    Ok(())
+}
+
+fn check_redundant(angles: &[f64], seed: u64, pick: usize) -> Result<(), TestCaseError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let vehicles = scene(angles, Vector2::new(0.3, -0.3), 2.0, 0.3, &mut rng);
+    let base = estimate_centroid(&vehicles);
+    prop_assume!(base.status == Status::Ok);
+    // A copy of a vehicle with a wider lane is implied by the original.
+    let mut more = vehicles.clone();
+    more.push(Vehicle {
+        half_width: vehicles[pick].half_width + 1.0,
+        ..vehicles[pick]
+    });
+    let e = estimate_centroid(&more);
+    prop_assert_eq!(e.status, Status::Ok);
+    prop_assert!((e.common_error.unwrap() - base.common_error.unwrap()).norm() < 1e-12);
+    let cov = base.covariance.unwrap();
+    prop_assert!(
+        (e.covariance.unwrap() - cov).norm() < 1e-12 * (1.0 + cov.norm()),
+        "{:?} vs {:?}",
+        e.covariance.unwrap(),
+        cov
+    );
+    prop_assert_eq!(e.jacobians[vehicles.len()], Vector2::zeros());
+    Ok(())
+}
+
 /// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
 /// exploratory runs) and no failure persistence, so a test run never writes
 /// `tests/*.proptest-regressions`.
@@ -244,38 +320,12 @@ proptest! {
     #[test]
     fn translating_every_fix_moves_the_estimate(angles in arb_angles(), seed in 0u64..1000,
                                                 vx in -1e4..1e4f64, vy in -1e4..1e4f64) {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let vehicles = scene(&angles, Vector2::new(0.5, 1.0), 2.0, 0.3, &mut rng);
-        let base = estimate_centroid(&vehicles);
-        prop_assume!(base.status == Status::Ok);
-        let shift = Vector2::new(vx, vy);
-        let moved: Vec<Vehicle> = vehicles.iter().map(|v| Vehicle { fix: v.fix + shift, ..*v }).collect();
-        let e = estimate_centroid(&moved);
-        prop_assert_eq!(e.status, Status::Ok);
-        let diff = e.common_error.unwrap() - base.common_error.unwrap() - shift;
-        prop_assert!(diff.norm() < 1e-7 * (1.0 + shift.norm()), "diff {:?}", diff);
-        let cov = base.covariance.unwrap();
-        prop_assert!((e.covariance.unwrap() - cov).norm() < 1e-7 * (1.0 + cov.norm()) * (1.0 + shift.norm()));
+        check_translation(&angles, seed, vx, vy)?;
     }
 
     #[test]
     fn rotating_everything_rotates_the_estimate(angles in arb_angles(), seed in 0u64..1000, phi in 0.0..2.0 * PI) {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let vehicles = scene(&angles, Vector2::new(-0.5, 0.2), 2.0, 0.3, &mut rng);
-        let base = estimate_centroid(&vehicles);
-        prop_assume!(base.status == Status::Ok);
-        let r = Rotation2::new(phi);
-        let rotated: Vec<Vehicle> = vehicles
-            .iter()
-            .map(|v| Vehicle { fix: r * v.fix, lane_point: r * v.lane_point, normal: r * v.normal, ..*v })
-            .collect();
-        let e = estimate_centroid(&rotated);
-        prop_assert_eq!(e.status, Status::Ok);
-        let expected = r * base.common_error.unwrap();
-        prop_assert!((e.common_error.unwrap() - expected).norm() < 1e-8);
-        let rm = r.matrix();
-        let expected_cov = rm * base.covariance.unwrap() * rm.transpose();
-        prop_assert!((e.covariance.unwrap() - expected_cov).norm() < 1e-9 * (1.0 + expected_cov.norm()));
+        check_rotation(&angles, seed, phi)?;
     }
 
     #[test]
@@ -300,20 +350,7 @@ proptest! {
 
     #[test]
     fn a_redundant_constraint_changes_nothing(angles in arb_angles(), seed in 0u64..1000, pick in 0usize..4) {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let vehicles = scene(&angles, Vector2::new(0.3, -0.3), 2.0, 0.3, &mut rng);
-        let base = estimate_centroid(&vehicles);
-        prop_assume!(base.status == Status::Ok);
-        // A copy of a vehicle with a wider lane is implied by the original.
-        let mut more = vehicles.clone();
-        more.push(Vehicle { half_width: vehicles[pick].half_width + 1.0, ..vehicles[pick] });
-        let e = estimate_centroid(&more);
-        prop_assert_eq!(e.status, Status::Ok);
-        prop_assert!((e.common_error.unwrap() - base.common_error.unwrap()).norm() < 1e-12);
-        let cov = base.covariance.unwrap();
-        prop_assert!((e.covariance.unwrap() - cov).norm() < 1e-12 * (1.0 + cov.norm()),
-                     "{:?} vs {:?}", e.covariance.unwrap(), cov);
-        prop_assert_eq!(e.jacobians[vehicles.len()], Vector2::zeros());
+        check_redundant(&angles, seed, pick)?;
     }
 }
 
@@ -397,4 +434,42 @@ fn a_meaningless_polygon_is_infeasible() {
     let area = e.area_m2.unwrap();
     assert!((area - 4.0 * w * w).abs() <= 1e-9 * area && area > MIN_AREA_M2);
     assert!(e.common_error.unwrap().norm() < 1e-15);
+}
+
+/// The cases proptest once saved in `estimator_centroid.proptest-regressions` (the file is no
+/// longer read: persistence is off), replayed; a case whose scene is not `ok` is skipped as
+/// the property would (`prop_assume!`).
+#[test]
+fn formerly_saved_cases_still_hold() {
+    let replay = |result: Result<(), TestCaseError>| match result {
+        Ok(()) | Err(TestCaseError::Reject(_)) => {}
+        Err(e) => panic!("{e}"),
+    };
+    let mut a = vec![0.0; 24];
+    a[5] = 4.464382121824939;
+    a[14] = 2.5454405157361712;
+    replay(check_translation(&a, 201, 0.0, -1283.4529217296551));
+    let mut a = vec![0.0; 29];
+    for (i, v) in [
+        (0, 2.2311118077268137),
+        (1, 2.914136427543489),
+        (3, 1.3967234603492766),
+        (7, 5.62352931972285),
+        (9, 0.1880437517229071),
+        (16, 3.3160676733296226),
+        (28, 2.979691819139952),
+    ] {
+        a[i] = v;
+    }
+    replay(check_redundant(&a, 868, 1));
+    let mut a = vec![0.0; 33];
+    for (i, v) in [
+        (2, 2.509994289919764),
+        (15, 2.0822869508726787),
+        (30, 4.266149742003749),
+        (32, 5.652333905101921),
+    ] {
+        a[i] = v;
+    }
+    replay(check_rotation(&a, 183, 4.1813715015299024));
 }

@@ -37,6 +37,9 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
 const SHORT_RUN: usize = 2_000;
+
+/// The message and location of the last panic caught in [`run`].
+static LAST_PANIC: std::sync::Mutex<String> = std::sync::Mutex::new(String::new());
 const CHEAP_LIMIT: Duration = Duration::from_secs(1);
 const COSTLY_LIMIT: Duration = Duration::from_secs(5);
 
@@ -348,6 +351,16 @@ fn run(inputs: usize, seed: u64) -> String {
     let mut counts = [0usize; 5];
     let mut slowest = [Duration::ZERO; 5];
     let non_finite_rows = std::cell::Cell::new(0usize);
+    let mut failures: Vec<String> = Vec::new();
+    let mut failed = 0usize;
+    // Panics are caught per input; the hook keeps their message and location for the report
+    // instead of printing a backtrace for each.
+    let previous_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|info| {
+        if let Ok(mut last) = LAST_PANIC.lock() {
+            *last = info.to_string();
+        }
+    }));
     let started = Instant::now();
     for index in 0..inputs {
         // Costly targets are rarer, so a long run stays long in count rather than in time.
@@ -361,6 +374,9 @@ fn run(inputs: usize, seed: u64) -> String {
         let case_seed: u64 = rng.random();
         let mut case_rng = ChaCha8Rng::seed_from_u64(case_seed);
         let case_rng = &mut case_rng;
+        let input = std::cell::RefCell::new(String::new());
+        let record =
+            |bytes: &[u8]| *input.borrow_mut() = String::from_utf8_lossy(bytes).into_owned();
         let begun = Instant::now();
         let outcome = catch_unwind(AssertUnwindSafe(|| -> Result<(), String> {
             match target {
@@ -371,6 +387,7 @@ fn run(inputs: usize, seed: u64) -> String {
                     } else {
                         mutate_bytes(&serde_json::to_vec(seed).unwrap(), case_rng)
                     };
+                    record(&body);
                     match estimate_json(&body, &limits) {
                         Ok((bytes, _)) => check_success_body(&bytes),
                         Err(e) if e.code.is_empty() || e.message.is_empty() => {
@@ -386,6 +403,7 @@ fn run(inputs: usize, seed: u64) -> String {
                     } else {
                         mutate_bytes(&serde_json::to_vec(seed).unwrap(), case_rng)
                     };
+                    record(&body);
                     let reply = runtime.block_on(send(
                         &app,
                         Method::POST,
@@ -406,6 +424,7 @@ fn run(inputs: usize, seed: u64) -> String {
                 }
                 2 => {
                     let planes = random_planes(case_rng);
+                    record(format!("{planes:?}").as_bytes());
                     match intersect_half_planes(&planes) {
                         Intersection::Bounded(polygon) => {
                             let finite = polygon
@@ -424,6 +443,7 @@ fn run(inputs: usize, seed: u64) -> String {
                 }
                 3 => {
                     let (vehicles, params) = random_weighted(case_rng);
+                    record(format!("{vehicles:?} {params:?}").as_bytes());
                     match estimate_weighted(&vehicles, &params) {
                         Ok(e) => {
                             let finite = e
@@ -443,6 +463,7 @@ fn run(inputs: usize, seed: u64) -> String {
                 }
                 _ => {
                     let line = mutate_bytes(BSM_LINE, case_rng);
+                    record(&line);
                     // The parser only parses: `1e999` is a decimal and becomes ±inf, which the
                     // ingest's row filters then refuse (`bad_heading` for heading and speed,
                     // the coverage check for the position; see `traffic::bsmp1`). Such rows
@@ -460,21 +481,41 @@ fn run(inputs: usize, seed: u64) -> String {
             }
         }));
         let took = begun.elapsed();
-        let what = format!("input {index} ({}, case seed {case_seed})", names[target]);
-        match outcome {
-            Err(_) => panic!("{what}: panicked"),
-            Ok(Err(message)) => panic!("{what}: {message}"),
-            Ok(Ok(())) => {}
-        }
         let limit = if matches!(target, 2 | 4) {
             CHEAP_LIMIT
         } else {
             COSTLY_LIMIT
         };
-        assert!(took < limit, "{what}: took {took:?} (limit {limit:?})");
+        let failure = match outcome {
+            Err(_) => Some(format!(
+                "panicked: {}",
+                LAST_PANIC.lock().map(|m| m.clone()).unwrap_or_default()
+            )),
+            Ok(Err(message)) => Some(message),
+            Ok(Ok(())) if took >= limit => Some(format!("took {took:?} (limit {limit:?})")),
+            Ok(Ok(())) => None,
+        };
+        if let Some(message) = failure {
+            // Keep going, so one run reports every kind of failure with its input.
+            if failures.len() < 20 {
+                failures.push(format!(
+                    "input {index} ({}, case seed {case_seed}): {message}\n    input: {:?}",
+                    names[target],
+                    input.borrow()
+                ));
+            }
+            failed += 1;
+        }
         counts[target] += 1;
         slowest[target] = slowest[target].max(took);
     }
+    std::panic::set_hook(previous_hook);
+    assert!(
+        failures.is_empty(),
+        "{failed} of {inputs} inputs failed; the first {}:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
     let per_target: Vec<String> = (0..5)
         .map(|t| format!("{} {} (slowest {:?})", names[t], counts[t], slowest[t]))
         .collect();
