@@ -349,8 +349,24 @@ fn arbitrary_number() -> impl Strategy<Value = f64> {
     ]
 }
 
+/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
+/// exploratory runs) and no failure persistence, so a test run never writes
+/// `tests/*.proptest-regressions`.
+fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
+    let seed = std::env::var("PROPTEST_RNG_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(seed);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(deterministic(64, 21))]
     #[test]
     fn arbitrary_requests_never_fail_the_server(
         vehicles in prop::collection::vec(
@@ -416,4 +432,16 @@ async fn particle_method_approaches_the_centroid_and_is_reproducible() {
     body["particle"]["seed"] = json!(4);
     let other = estimate(&app, body.to_string()).await;
     assert_ne!(first.json["common_error"], other.json["common_error"]);
+}
+
+/// Issue 10 item 7 over HTTP: four lanes of half-width 5e-324 m answer `infeasible` (200,
+/// `feasible: false`, no estimate), not `ok` with `area_m2: 0`.
+#[tokio::test]
+async fn a_zero_area_square_is_infeasible() {
+    let app = app();
+    let reply = estimate(&app, square_request(5e-324, [0.0; 4], 0.0).to_string()).await;
+    assert_eq!(reply.status, StatusCode::OK, "{}", reply.text);
+    assert_eq!(reply.json["status"], "infeasible", "{}", reply.text);
+    assert_eq!(reply.json["feasible"], false, "{}", reply.text);
+    assert!(reply.json["area_m2"].is_null() && reply.json["common_error"].is_null());
 }
