@@ -31,7 +31,7 @@ use super::exact::{corrected_noise_term, orthogonal_counts, orthogonal_expected_
 use super::mc_integration::mc_centroid;
 use super::{paper, sample_seed, RoadModel, TheoryError};
 use crate::cancel::{CancelToken, Cancelled};
-use crate::estimator::weighted::{estimate_weighted, WeightedParams};
+use crate::estimator::weighted::{estimate_weighted_with, WeightedParams};
 use crate::estimator::{estimate_centroid, linearized_error, Status, Vehicle};
 
 /// Default largest number of samples per request.
@@ -241,16 +241,18 @@ pub fn draw_vehicles(
 
 /// Simulates draw `index` of a (validated) request.
 pub fn simulate_draw(request: &ExpectedErrorRequest, index: u64, mc: Option<McOptions>) -> Draw {
-    simulate_draw_with(request, index, mc, false)
+    simulate_draw_with(request, index, mc, false, &CancelToken::never())
 }
 
 /// [`simulate_draw`], also running the weighted posterior on the draw's vehicles when
 /// `weighted` (the same vehicles and noise: the extra estimator does not change the others).
+/// `cancel` reaches the weighted posterior's integration.
 pub fn simulate_draw_with(
     request: &ExpectedErrorRequest,
     index: u64,
     mc: Option<McOptions>,
     weighted: bool,
+    cancel: &CancelToken,
 ) -> Draw {
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed(request.seed, index, 0));
     let normals = request.roads.draw_normals(request.n, &mut rng);
@@ -277,7 +279,7 @@ pub fn simulate_draw_with(
         }
     }
     if weighted {
-        draw.weighted_m2 = estimate_weighted(&vehicles, &WeightedParams::default())
+        draw.weighted_m2 = estimate_weighted_with(&vehicles, &WeightedParams::default(), cancel)
             .ok()
             .map(|w| w.common_error.norm_squared())
             .filter(|e| e.is_finite());
@@ -327,8 +329,9 @@ pub fn simulate_draws_full(
                 scope.spawn(move || {
                     range
                         .map_while(|k| {
-                            (!cancel.is_cancelled())
-                                .then(|| simulate_draw_with(request, k as u64, mc, weighted))
+                            (!cancel.is_cancelled()).then(|| {
+                                simulate_draw_with(request, k as u64, mc, weighted, cancel)
+                            })
                         })
                         .collect::<Vec<_>>()
                 })

@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 use super::distribution::HEADING_BINS;
 use super::predict::{PredictParams, WithinBin};
 use crate::cancel::CancelToken;
-use crate::estimator::weighted::{estimate_weighted, WeightedParams};
+use crate::estimator::weighted::{estimate_weighted_with, WeightedParams};
 use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
 
 /// Most rejection tries for one truncated lateral offset before falling back to uniform.
@@ -194,7 +194,6 @@ pub fn one_draw(
     normals: &mut Vec<Vector2<f64>>,
     cancel: &CancelToken,
 ) -> Outcome {
-    let _ = cancel;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     draw_normals(&mut rng, cdf, n, params.within_bin, normals);
     if params.estimator == Estimator::Linearized {
@@ -219,7 +218,7 @@ pub fn one_draw(
                 Status::Infeasible => return Outcome::Infeasible,
             }
         }
-        _ => estimate_weighted(&vehicles, &weighted)
+        _ => estimate_weighted_with(&vehicles, &weighted, cancel)
             .ok()
             .map(|w| w.common_error),
     };
