@@ -224,18 +224,44 @@ fn lookup<'a>(value: &'a Value, path: &str) -> &'a Value {
         })
 }
 
+/// README.md and every page under docs/, each with its curl commands.
+fn documents() -> Vec<(String, Vec<CurlCommand>)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut paths = vec![root.join("README.md")];
+    let mut pages: Vec<_> = std::fs::read_dir(root.join("docs"))
+        .map(|dir| {
+            dir.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.extension().is_some_and(|e| e == "md"))
+                .collect()
+        })
+        .unwrap_or_default();
+    pages.sort();
+    paths.extend(pages);
+    paths
+        .into_iter()
+        .map(|path| {
+            let text = std::fs::read_to_string(&path).expect("readable page");
+            let name = path.strip_prefix(root).unwrap().display().to_string();
+            (name, readme_curl_commands(&text))
+        })
+        .collect()
+}
+
 #[tokio::test]
 async fn every_readme_curl_example_works() {
-    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md"))
-        .expect("README.md");
-    let commands = readme_curl_commands(&readme);
+    let documents = documents();
+    let commands: Vec<(&str, &CurlCommand)> = documents
+        .iter()
+        .flat_map(|(name, commands)| commands.iter().map(move |c| (name.as_str(), c)))
+        .collect();
     assert!(
-        commands.len() >= 6,
+        documents[0].1.len() >= 6,
         "expected the README's curl examples, found {}",
-        commands.len()
+        documents[0].1.len()
     );
     let app = http_support::app();
-    for command in &commands {
+    for (page, command) in commands {
         let mut request = Request::builder()
             .method(command.method.clone())
             .uri(&command.path);
@@ -245,7 +271,7 @@ async fn every_readme_curl_example_works() {
         let body = command.body.clone().map(Body::from).unwrap_or_default();
         let reply = http_support::send_request(&app, request.body(body).unwrap()).await;
         let context = format!(
-            "README line {}: {} {}",
+            "{page} line {}: {} {}",
             command.line, command.method, command.path
         );
         match command.expect.status {

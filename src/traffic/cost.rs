@@ -49,9 +49,11 @@ pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 /// Cost of one draw of `estimator` with N vehicles, vehicle-draws: `fixed + per_vehicle × N`
 /// ([`draw_cost_model`]).
 ///
-/// Measured per draw with `draw_errors` on one thread (uniform headings, σ² = 0.5 m², w = 2 m;
-/// the `tmp` figures in README "Reliability"), in units of one linearised vehicle-draw
-/// (about 0.3 µs): `linearized` 1 per vehicle; `centroid` about 2 per vehicle (exact
+/// Measured per draw with `draw_errors` on one thread, 64 draws each (uniform headings,
+/// σ² = 0.5 m², w = 2 m, the dev profile): per draw at N = 12, 50, 300, 2 000,
+/// `linearized` 0.004, 0.013, 0.076, 0.66 ms; `centroid` 0.008, 0.025, 0.145, 1.2 ms;
+/// `weighted` 20.6, 12.7, 1.8, 7.2 ms. In units of one linearised vehicle-draw (about
+/// 0.3 µs): `linearized` 1 per vehicle; `centroid` about 2 per vehicle (exact
 /// intersection plus the realised noise and Jacobians); `weighted` about 11 per vehicle at
 /// N = 2 000 plus a fixed part of up to 62 000 (20 ms at N = 12, where the posterior is far
 /// from Gaussian and the adaptive cubature runs). The model is an upper bound of those
