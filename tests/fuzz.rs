@@ -498,16 +498,25 @@ fn run(inputs: usize, seed: u64) -> String {
         if let Some(message) = failure {
             // Keep going, so one run reports every kind of failure with its input.
             if failures.len() < 20 {
-                failures.push(format!(
+                let report = format!(
                     "input {index} ({}, case seed {case_seed}): {message}\n    input: {:?}",
                     names[target],
                     input.borrow()
-                ));
+                );
+                println!("FAILURE {report}");
+                failures.push(report);
             }
             failed += 1;
         }
         counts[target] += 1;
         slowest[target] = slowest[target].max(took);
+        if (index + 1) % 100_000 == 0 {
+            println!(
+                "{} inputs, {:?}, {failed} failed, counts {counts:?}, slowest {slowest:?}",
+                index + 1,
+                started.elapsed()
+            );
+        }
     }
     std::panic::set_hook(previous_hook);
     assert!(
