@@ -353,6 +353,7 @@ fn run(inputs: usize, seed: u64) -> String {
     let non_finite_rows = std::cell::Cell::new(0usize);
     let mut failures: Vec<String> = Vec::new();
     let mut failed = 0usize;
+    let mut failed_by_target = [0usize; 5];
     // Panics are caught per input; the hook keeps their message and location for the report
     // instead of printing a backtrace for each.
     let previous_hook = std::panic::take_hook();
@@ -497,7 +498,9 @@ fn run(inputs: usize, seed: u64) -> String {
         };
         if let Some(message) = failure {
             // Keep going, so one run reports every kind of failure with its input.
-            if failures.len() < 20 {
+            failed_by_target[target] += 1;
+            // The first three of each target, so a frequent failure does not hide the others.
+            if failed_by_target[target] <= 3 {
                 let report = format!(
                     "input {index} ({}, case seed {case_seed}): {message}\n    input: {:?}",
                     names[target],
@@ -512,7 +515,8 @@ fn run(inputs: usize, seed: u64) -> String {
         slowest[target] = slowest[target].max(took);
         if (index + 1) % 100_000 == 0 {
             println!(
-                "{} inputs, {:?}, {failed} failed, counts {counts:?}, slowest {slowest:?}",
+                "{} inputs, {:?}, {failed} failed {failed_by_target:?}, counts {counts:?}, \
+                 slowest {slowest:?}",
                 index + 1,
                 started.elapsed()
             );
@@ -521,8 +525,8 @@ fn run(inputs: usize, seed: u64) -> String {
     std::panic::set_hook(previous_hook);
     assert!(
         failures.is_empty(),
-        "{failed} of {inputs} inputs failed; the first {}:\n{}",
-        failures.len(),
+        "{failed} of {inputs} inputs failed (by target {names:?}: {failed_by_target:?}); the \
+         first of each:\n{}",
         failures.join("\n")
     );
     let per_target: Vec<String> = (0..5)
