@@ -124,7 +124,7 @@ fn digit_run(text: &[u8], start: usize, mut mantissa: u64) -> (usize, u64) {
         .map(|b| b.wrapping_sub(b'0'))
         .filter(|&d| d <= 9)
     {
-        mantissa = mantissa.wrapping_mul(10) + u64::from(d);
+        mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(d));
         i += 1;
     }
     (i, mantissa)
@@ -202,6 +202,20 @@ mod tests {
     /// The reference: the standard library's correctly rounded parser.
     fn reference_f64(text: &str) -> f64 {
         text.parse().unwrap()
+    }
+
+    /// Found by the fuzz harness: more than 19 integer digits overflowed the digit loop's
+    /// add (a panic with overflow checks, a wrong value without). Such fields now take the
+    /// `str::parse` path.
+    #[test]
+    fn very_long_digit_runs_do_not_overflow() {
+        for text in [
+            "1844674407370955161642.25531",
+            "99999999999999999999999999999999999999",
+            "-0.00000000000000000000000000123456789012345678901234",
+        ] {
+            assert_eq!(f64_of(text), Some(reference_f64(text)), "{text}");
+        }
     }
 
     #[test]
