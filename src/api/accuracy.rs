@@ -388,7 +388,7 @@ pub struct BatchRequest {
 #[derive(Debug, Serialize, ToSchema)]
 #[serde(untagged)]
 pub enum BatchItem {
-    Ok(AccuracyResult),
+    Ok(Box<AccuracyResult>),
     Err { error: super::error::ErrorDetail },
 }
 
@@ -450,7 +450,7 @@ pub async fn post_accuracy(
             Ok(answers
                 .into_iter()
                 .map(|answer| match answer {
-                    Ok(r) => BatchItem::Ok(r.result.clone()),
+                    Ok(r) => BatchItem::Ok(Box::new(r.result.clone())),
                     Err(e) => {
                         let api = ApiError::from(e);
                         BatchItem::Err {
