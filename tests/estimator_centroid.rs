@@ -8,6 +8,9 @@ use cmm_accuracy::estimator::{
 };
 use nalgebra::{Matrix2, Rotation2, Vector2};
 use proptest::prelude::*;
+
+mod proptest_support;
+use proptest_support::deterministic;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -296,22 +299,6 @@ fn check_redundant(angles: &[f64], seed: u64, pick: usize) -> Result<(), TestCas
     );
     prop_assert_eq!(e.jacobians[vehicles.len()], Vector2::zeros());
     Ok(())
-}
-
-/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
-/// exploratory runs) and no failure persistence, so a test run never writes
-/// `tests/*.proptest-regressions`.
-fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
-    let seed = std::env::var("PROPTEST_RNG_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(seed);
-    ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
 }
 
 proptest! {

@@ -9,6 +9,9 @@ use cmm_accuracy::geodesy::{Geodetic, LocalTangentPlane};
 use http_support::*;
 use nalgebra::Vector3;
 use proptest::prelude::*;
+
+mod proptest_support;
+use proptest_support::deterministic;
 use serde_json::{json, Value};
 
 /// The square of `square_request`: centroid, area, Jacobians, covariance and eq. 24 in closed
@@ -347,22 +350,6 @@ fn arbitrary_number() -> impl Strategy<Value = f64> {
         Just(9.99e6),
         -1e6f64..1e6,
     ]
-}
-
-/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
-/// exploratory runs) and no failure persistence, so a test run never writes
-/// `tests/*.proptest-regressions`.
-fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
-    let seed = std::env::var("PROPTEST_RNG_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(seed);
-    ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
 }
 
 proptest! {

@@ -125,33 +125,34 @@ async fn bad_input_gives_error_codes() {
 }
 
 /// `weighted: true` adds the weighted posterior's realised error on the same draws. At
-/// N = 300 uniform roads, σ² = 0.5 m², the independent measurement through
-/// `POST /cmm/estimate` gave medians of 0.111 m (weighted) against 0.253 m (centroid), so the
-/// weighted median square error must sit well below the centroid's and near 0.111².
+/// N = 100 uniform roads, σ² = 0.5 m², the realised medians of the estimators table (README,
+/// 400 draws, independent of this request) are 0.176 m (weighted) against 0.300 m (centroid),
+/// so the weighted median square error must sit well below the centroid's.
 #[tokio::test]
 async fn weighted_column_is_opt_in_and_bounded() {
     let body = |weighted: bool, samples: u32| {
-        json!({"roads": {"kind": "uniform"}, "n": 300, "sigma": 0.5f64.sqrt(),
+        json!({"roads": {"kind": "uniform"}, "n": 100, "sigma": 0.5f64.sqrt(),
                "half_width": 2.0, "samples": samples, "seed": 3, "weighted": weighted})
         .to_string()
     };
-    let (status, plain) = post(body(false, 200)).await;
+    let (status, plain) = post(body(false, 20)).await;
     assert_eq!(status, StatusCode::OK, "{plain}");
     assert!(plain.get("weighted_m2").is_none());
-    let (status, v) = post(body(true, 200)).await;
+    let (status, v) = post(body(true, 20)).await;
     assert_eq!(status, StatusCode::OK, "{v}");
-    assert_eq!(v["weighted_m2"]["count"], 200);
+    assert_eq!(v["weighted_m2"]["count"], 20);
     let weighted = v["weighted_m2"]["median"].as_f64().unwrap();
     let exact = v["exact_m2"]["median"].as_f64().unwrap();
-    assert!(weighted < 0.5 * exact, "{weighted} vs {exact}");
+    assert!(weighted < 0.6 * exact, "{weighted} vs {exact}");
     assert!(
-        (weighted.sqrt() - 0.111).abs() < 0.03,
+        (weighted.sqrt() - 0.176).abs() < 0.06,
         "weighted median error {} m",
         weighted.sqrt()
     );
     // The other columns are unchanged by the extra estimator.
     assert_eq!(plain["exact_m2"], v["exact_m2"]);
-    let (status, err) = post(body(true, 2001)).await;
+    // samples × n ≤ 2 000.
+    let (status, err) = post(body(true, 21)).await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(err["error"]["code"], "too_many_samples");
 }

@@ -13,6 +13,9 @@ use cmm_accuracy::theory::simulate::{simulate_draws, McOptions, SimulationLimits
 use cmm_accuracy::theory::{expected_error, ExpectedErrorRequest, RoadModel};
 use nalgebra::Vector2;
 use proptest::prelude::*;
+
+mod proptest_support;
+use proptest_support::deterministic;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -106,22 +109,6 @@ fn estimator_centroid_matches_brute_force_clipping() {
         }
     }
     assert!(checked > 150, "only {checked} bounded draws");
-}
-
-/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
-/// exploratory runs) and no failure persistence, so a test run never writes
-/// `tests/*.proptest-regressions`.
-fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
-    let seed = std::env::var("PROPTEST_RNG_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(seed);
-    ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
 }
 
 proptest! {

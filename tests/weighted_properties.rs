@@ -7,6 +7,9 @@ use cmm_accuracy::estimator::{Vehicle, VehicleLimits};
 use nalgebra::{Rotation2, Vector2};
 use proptest::prelude::*;
 
+mod proptest_support;
+use proptest_support::deterministic;
+
 #[derive(Debug, Clone)]
 struct Report {
     fix: [f64; 2],
@@ -58,22 +61,6 @@ fn build(reports: &[Report], shift: Vector2<f64>, rotation: f64) -> Vec<Vehicle>
             .unwrap()
         })
         .collect()
-}
-
-/// Deterministic proptest settings: a fixed seed (`PROPTEST_RNG_SEED=<u64>` overrides it for
-/// exploratory runs) and no failure persistence, so a test run never writes
-/// `tests/*.proptest-regressions`.
-fn deterministic(cases: u32, seed: u64) -> ProptestConfig {
-    let seed = std::env::var("PROPTEST_RNG_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(seed);
-    ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
 }
 
 proptest! {

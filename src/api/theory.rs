@@ -73,8 +73,8 @@ pub struct ExpectedErrorInput {
     #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<u64>,
     /// Also run the weighted posterior (`POST /cmm/estimate` defaults) on every draw and
-    /// report `weighted_m2` (default false; then `samples` ≤ 2 000: it costs up to ~20 ms per
-    /// draw).
+    /// report `weighted_m2` (default false; then `samples × n` ≤ 2 000: one weighted draw can
+    /// take seconds at large N, `too_many_samples` above).
     pub weighted: Option<bool>,
 }
 

@@ -206,8 +206,12 @@ pub struct Draw {
     pub weighted_m2: Option<f64>,
 }
 
-/// Most draws of a request that also runs the weighted posterior (up to ~20 ms per draw).
-pub const MAX_WEIGHTED_SAMPLES: usize = 2000;
+/// Most `samples × n` of a request that also runs the weighted posterior. One weighted draw
+/// costs up to its adaptive cubature's whole budget, 49 × 20 000 posterior evaluations of N
+/// vehicles: measured 3.8 s per draw at N = 8 606, σ = 10 m, and over 15 s at N = 10 000,
+/// σ = 0.05 m (release build, loaded machine), against 25 ms at N = 2 000, σ = 1 m. The limit
+/// keeps the worst case of an admitted request inside the request timeout.
+pub const MAX_WEIGHTED_VEHICLE_DRAWS: usize = 2_000;
 
 /// Options for the MC-integration baseline: points per draw and box half-width in units of w.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -452,7 +456,7 @@ pub fn expected_error_with(
 }
 
 /// [`expected_error_with`], also running the weighted posterior on every draw when
-/// `weighted` (then at most [`MAX_WEIGHTED_SAMPLES`] draws).
+/// `weighted` (then `samples × n` at most [`MAX_WEIGHTED_VEHICLE_DRAWS`]).
 pub fn expected_error_full(
     request: &ExpectedErrorRequest,
     weighted: bool,
@@ -461,10 +465,11 @@ pub fn expected_error_full(
     cancel: &CancelToken,
 ) -> Result<ExpectedError, TheoryError> {
     request.validate(limits)?;
-    if weighted && request.samples > MAX_WEIGHTED_SAMPLES {
+    let max_weighted = (MAX_WEIGHTED_VEHICLE_DRAWS / request.n.max(1)).max(1);
+    if weighted && request.samples > max_weighted {
         return Err(TheoryError::TooManySamples {
             value: request.samples,
-            max: MAX_WEIGHTED_SAMPLES,
+            max: max_weighted,
         });
     }
     let draws = simulate_draws_full(request, None, weighted, threads, cancel)?;
