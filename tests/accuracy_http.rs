@@ -306,3 +306,15 @@ fn openapi_document_lists_the_routes() {
     assert!(doc["paths"]["/accuracy"]["post"].is_object());
     assert!(doc["components"]["schemas"]["AccuracyResult"].is_object());
 }
+
+/// Found by schemathesis: serde builds a struct from an array of its fields, so `[[]]` was
+/// answered 200 `{"results": []}`. A body that is not a JSON object is a schema error.
+#[tokio::test]
+async fn a_body_that_is_not_an_object_is_refused() {
+    for body in ["[[]]", "[]", "7", "\"queries\""] {
+        let (status, _, bytes) = send(app(), post(body.to_string())).await;
+        let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert_eq!(code(&v), "invalid_type", "{body}");
+    }
+}

@@ -110,7 +110,21 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
 ///
 /// The fast path parses without tracking the JSON path; only a failed body is parsed again
 /// with path tracking, to name the offending field in the message.
+///
+/// Every request body of this service is a JSON object. serde would also build a struct from
+/// an array of its fields in order (`[[]]` was accepted as `{"queries": []}`, found by
+/// schemathesis), so a well-formed body that is not an object is refused with 422
+/// `invalid_type`.
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
+    if first.is_some_and(|&b| b != b'{')
+        && serde_json::from_slice::<serde::de::IgnoredAny>(bytes).is_ok()
+    {
+        return Err(ApiError::unprocessable(
+            "invalid_type",
+            "the request body must be a JSON object ({...}), got another JSON value",
+        ));
+    }
     match serde_json::from_slice(bytes) {
         Ok(value) => Ok(value),
         Err(plain) => Err(parse_with_path::<T>(bytes)
@@ -241,5 +255,14 @@ mod tests {
         assert!(parse(r#"{"seed": "7"}"#).is_err());
         let err = parse_json::<Seeded>(br#"{"seed": 0.5}"#).unwrap_err();
         assert_eq!(err.code, "invalid_type");
+        // A struct from an array of its fields: refused (serde alone accepts it).
+        let err = parse_json::<Seeded>(b" [7]").unwrap_err();
+        assert_eq!(err.code, "invalid_type");
+        assert!(serde_json::from_slice::<Seeded>(b"[7]").is_ok());
+        // Not JSON at all is still malformed.
+        assert_eq!(
+            parse_json::<Seeded>(b"[7").unwrap_err().code,
+            "malformed_json"
+        );
     }
 }
