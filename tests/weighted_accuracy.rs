@@ -5,7 +5,8 @@
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
 use cmm_accuracy::estimator::weighted::{
-    estimate_weighted, Prior, QuadratureRule, WeightedParams, BROAD_CORRIDOR_M, SIGMA_FLOOR_M,
+    estimate_weighted, Prior, QuadratureRule, WeightedEstimate, WeightedParams, BROAD_CORRIDOR_M,
+    SIGMA_FLOOR_M,
 };
 use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
 use nalgebra::{Matrix2, Vector2};
@@ -91,13 +92,25 @@ fn grid_moments(
 /// Two passes: a coarse scan of `[−scan, scan]²` locates the `max − 40` level set, then a fine
 /// grid over its bounding box (widened by two coarse cells).
 fn brute_force(vehicles: &[Vehicle], eps: f64, prior: &Prior, scan: f64) -> Reference {
-    let coarse_n = 300;
+    brute_force_around(vehicles, eps, prior, Vector2::zeros(), scan, 300, 1200)
+}
+
+/// [`brute_force`] over `center ± scan` with the given coarse and fine resolutions.
+fn brute_force_around(
+    vehicles: &[Vehicle],
+    eps: f64,
+    prior: &Prior,
+    center: Vector2<f64>,
+    scan: f64,
+    coarse_n: usize,
+    fine_n: usize,
+) -> Reference {
     let (_, points) = grid_moments(
         vehicles,
         eps,
         prior,
-        Vector2::repeat(-scan),
-        Vector2::repeat(scan),
+        center - Vector2::repeat(scan),
+        center + Vector2::repeat(scan),
         coarse_n,
         false,
     );
@@ -113,7 +126,7 @@ fn brute_force(vehicles: &[Vehicle], eps: f64, prior: &Prior, scan: f64) -> Refe
     }
     low -= Vector2::repeat(2.0 * cell);
     high += Vector2::repeat(2.0 * cell);
-    grid_moments(vehicles, eps, prior, low, high, 1200, eps > 0.0).0
+    grid_moments(vehicles, eps, prior, low, high, fine_n, eps > 0.0).0
 }
 
 fn random_vehicles(
@@ -149,13 +162,24 @@ fn random_vehicles(
 }
 
 fn check(name: &str, vehicles: &[Vehicle], eps: f64, prior: Prior, scan: f64) {
+    let reference = brute_force(vehicles, eps, &prior, scan);
+    check_against(name, vehicles, eps, prior, &reference);
+}
+
+/// Runs the estimator and checks it against `reference`; returns the estimate.
+fn check_against(
+    name: &str,
+    vehicles: &[Vehicle],
+    eps: f64,
+    prior: Prior,
+    reference: &Reference,
+) -> WeightedEstimate {
     let params = WeightedParams {
         prior,
         outlier_probability: eps,
         vehicle_outlier_probability: Vec::new(),
     };
     let estimate = estimate_weighted(vehicles, &params).unwrap();
-    let reference = brute_force(vehicles, eps, &prior, scan);
     let mean_error = (estimate.common_error - reference.mean).norm();
     let covariance_error =
         (estimate.covariance - reference.covariance).norm() / reference.covariance.norm();
@@ -200,6 +224,7 @@ fn check(name: &str, vehicles: &[Vehicle], eps: f64, prior: Prior, scan: f64) {
             );
         }
     }
+    estimate
 }
 
 fn prior(std_m: f64) -> Prior {
@@ -295,4 +320,98 @@ fn adaptive_path_is_exercised() {
         QuadratureRule::Adaptive { .. }
     ));
     assert!(estimate.diagnostics.converged);
+}
+
+/// A realised draw as `/accuracy` makes it (`traffic::realised`, rewritten here): the common
+/// error τ from the prior N(0, (10 m)² I), uniform normals, each vehicle on its lane centre
+/// with noise σ along its normal, one-sided lanes with w = 2 m.
+fn realised_vehicles(
+    rng: &mut ChaCha8Rng,
+    count: usize,
+    sigma: f64,
+) -> (Vec<Vehicle>, Vector2<f64>) {
+    let normal_draw = |rng: &mut ChaCha8Rng| rng.sample::<f64, _>(rand_distr::StandardNormal);
+    let truth = Vector2::new(10.0 * normal_draw(rng), 10.0 * normal_draw(rng));
+    let vehicles = (0..count)
+        .map(|i| {
+            let angle: f64 = rng.random_range(0.0..2.0 * PI);
+            let normal = Vector2::new(angle.cos(), angle.sin());
+            let fix = truth + normal * (sigma * normal_draw(rng));
+            Vehicle::new(
+                i,
+                [fix.x, fix.y],
+                [0.0, 0.0],
+                [normal.x, normal.y],
+                2.0,
+                sigma,
+                false,
+                &VehicleLimits::default(),
+            )
+            .unwrap()
+        })
+        .collect();
+    (vehicles, truth)
+}
+
+/// The expansion fast path (many vehicles, σ² = 0.5 m²: the default `/accuracy` draw) against
+/// brute force, with and without outliers; it must be the path taken there.
+#[test]
+fn many_vehicle_realised_draws_take_the_expansion_path() {
+    for (seed, count, eps) in [
+        (11, 2000, 0.01),
+        (12, 2000, 0.0),
+        (13, 1000, 0.01),
+        (15, 500, 0.0),
+        (16, 256, 0.01),
+        (17, 256, 0.0),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (vehicles, truth) = realised_vehicles(&mut rng, count, 0.5f64.sqrt());
+        let reference = brute_force_around(&vehicles, eps, &prior(10.0), truth, 3.0, 120, 240);
+        let name = format!("realised N = {count}, eps = {eps}");
+        let estimate = check_against(&name, &vehicles, eps, prior(10.0), &reference);
+        assert!(
+            matches!(estimate.diagnostics.rule, QuadratureRule::Expansion { .. }),
+            "{name}: {:?}",
+            estimate.diagnostics.rule
+        );
+    }
+}
+
+/// One sharp vehicle (σ = 2 cm) whose lane edge passes through the posterior of 2 000 soft
+/// ones: the fast path must evaluate it exactly (or refuse), never smooth it over.
+#[test]
+fn expansion_keeps_a_sharp_vehicle_exact() {
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let (mut vehicles, truth) = realised_vehicles(&mut rng, 2000, 0.5f64.sqrt());
+    let soft = brute_force_around(&vehicles, 0.01, &prior(10.0), truth, 3.0, 120, 240);
+    // A one-sided lane facing east whose edge (d = w) lies 1 cm east of the soft mean: it
+    // cuts the posterior in half.
+    let normal = Vector2::new(1.0, 0.0);
+    let edge = soft.mean.x + 0.01;
+    let fix = Vector2::new(edge + 2.0, soft.mean.y);
+    vehicles.push(
+        Vehicle::new(
+            vehicles.len(),
+            [fix.x, fix.y],
+            [0.0, 0.0],
+            [normal.x, normal.y],
+            2.0,
+            0.02,
+            false,
+            &VehicleLimits::default(),
+        )
+        .unwrap(),
+    );
+    let reference = brute_force_around(&vehicles, 0.01, &prior(10.0), truth, 3.0, 120, 400);
+    assert!(
+        (reference.mean - soft.mean).norm() > 5e-3,
+        "the sharp lane must move the mean: {:?} vs {:?}",
+        reference.mean,
+        soft.mean
+    );
+    let estimate = check_against("one sharp lane", &vehicles, 0.01, prior(10.0), &reference);
+    if let QuadratureRule::Expansion { sharp, .. } = estimate.diagnostics.rule {
+        assert!(sharp >= 1, "the sharp lane was expanded");
+    }
 }

@@ -31,7 +31,7 @@ pub fn log_ndtr(x: f64) -> f64 {
 
 /// Inverse Mills ratio `φ(x)/Φ(x)` given `log_cdf = ln Φ(x)`, stable for all finite `x`
 /// (≈ −x for x → −∞).
-fn inverse_mills(x: f64, log_cdf: f64) -> f64 {
+pub(super) fn inverse_mills(x: f64, log_cdf: f64) -> f64 {
     if x >= -5.0 {
         (-0.5 * x * x - LN_SQRT_2PI - log_cdf).exp()
     } else {
@@ -39,7 +39,7 @@ fn inverse_mills(x: f64, log_cdf: f64) -> f64 {
     }
 }
 
-fn log_phi(x: f64) -> f64 {
+pub(super) fn log_phi(x: f64) -> f64 {
     -0.5 * x * x - LN_SQRT_2PI
 }
 

@@ -72,15 +72,19 @@
 //! to 0.6 mm only.
 
 mod adaptive;
+mod expansion;
 mod gaussian;
 mod posterior;
 mod quadrature;
+mod taylor;
 mod validate;
 
 use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 
 use crate::cancel::CancelToken;
 use adaptive::{adaptive, outlier_expectation_cells};
+use expansion::estimate_by_expansion;
+pub use expansion::{LOWEST_EXPANDED_U, MIN_EXPANDED_GAP, SMOOTH_SPAN};
 pub use gaussian::{log_ndtr, log_ndtr_interval};
 use posterior::{newton, newton_limited, Posterior};
 use quadrature::{gauss_hermite, hermite_blind, relative_difference, Frame, Summary};
@@ -144,6 +148,9 @@ impl Default for WeightedParams {
 /// How the posterior moments were integrated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QuadratureRule {
+    /// The expansion fast path (`expansion.rs`): tensor Gauss–Hermite of this order over the
+    /// Taylor-collapsed posterior, with `sharp` vehicles evaluated exactly at every node.
+    Expansion { order: usize, sharp: usize },
     /// Tensor Gauss–Hermite of this order per axis in the Laplace frame.
     GaussHermite { order: usize },
     /// Adaptive tensor Gauss–Kronrod (3, 7) cells.
@@ -315,6 +322,32 @@ pub fn estimate_weighted_with(
         map: root,
     };
 
+    // The expansion fast path, where the posterior is near-Gaussian on every smooth
+    // factor's scale (many vehicles); `None` where it does not apply.
+    if !conflict {
+        if let Some(fast) = estimate_by_expansion(&posterior, &laplace, cancel)? {
+            let diagnostics = WeightedDiagnostics {
+                mode,
+                rule: QuadratureRule::Expansion {
+                    order: fast.order,
+                    sharp: fast.sharp,
+                },
+                mean_error_estimate_m: fast.mean_error_m,
+                covariance_relative_error_estimate: fast.covariance_error,
+                converged: true,
+                evaluations: fast.nodes,
+            };
+            return finish(
+                vehicles,
+                feasible,
+                fast.summary.mean,
+                fast.summary.covariance,
+                fast.outliers,
+                diagnostics,
+            );
+        }
+    }
+
     // Gauss–Hermite ladder.
     let mut evaluations = 0;
     let mut previous: Option<(Summary, Vec<f64>)> = None;
@@ -428,6 +461,25 @@ pub fn estimate_weighted_with(
             )
         };
 
+    finish(
+        vehicles,
+        feasible,
+        mean,
+        covariance,
+        outlier_probability,
+        diagnostics,
+    )
+}
+
+/// The per-vehicle margins at the mean and the final sanity check of a result.
+fn finish(
+    vehicles: &[Vehicle],
+    feasible: bool,
+    mean: Vector2<f64>,
+    covariance: Matrix2<f64>,
+    outlier_probability: Vec<f64>,
+    diagnostics: WeightedDiagnostics,
+) -> Result<WeightedEstimate, EstimatorError> {
     let constraint_margin_sigma = vehicles
         .iter()
         .map(|v| {

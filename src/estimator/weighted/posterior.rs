@@ -2,6 +2,9 @@
 
 use std::f64::consts::FRAC_1_SQRT_2;
 
+/// `1/√(2π)`.
+const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
 use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 
 use super::gaussian::{log_add_exp, log_interval_derivatives, log_ndtr, log_ndtr_interval};
@@ -157,15 +160,33 @@ impl Posterior {
         for i in 0..self.len() {
             let upper = self.standardized(i, tau);
             let lower = upper - self.gap[i];
-            let (g, mut d1, mut d2) = log_interval_derivatives(lower, upper);
-            let mut log_m = g;
-            if self.log_outlier[i] > f64::NEG_INFINITY {
-                let inlier = self.log_inlier[i] + g;
-                log_m = log_add_exp(inlier, self.log_outlier[i]);
-                let r = (inlier - log_m).exp();
-                d2 = r * d2 + r * (1.0 - r) * d1 * d1;
-                d1 *= r;
-            }
+            let outlier = self.outlier_weight[i];
+            let (log_m, d1, d2) = if outlier > 1e-200 {
+                // Linear space (M ≥ εc keeps it away from underflow): M = (1 − ε)L + εc,
+                // M′ = (1 − ε)(φ(u) − φ(l)), M″ = (1 − ε)(−uφ(u) + lφ(l)).
+                let inlier = self.inlier_weight[i];
+                let m = inlier * self.likelihood(i, upper) + outlier;
+                let pu = (-0.5 * upper * upper).exp() * FRAC_1_SQRT_2PI;
+                let pl = if lower == f64::NEG_INFINITY {
+                    0.0
+                } else {
+                    (-0.5 * lower * lower).exp() * FRAC_1_SQRT_2PI
+                };
+                let r1 = inlier * (pu - pl) / m;
+                let r2 = inlier * (-upper * pu + if pl > 0.0 { lower * pl } else { 0.0 }) / m;
+                (m.ln(), r1, r2 - r1 * r1)
+            } else {
+                let (g, mut d1, mut d2) = log_interval_derivatives(lower, upper);
+                let mut log_m = g;
+                if self.log_outlier[i] > f64::NEG_INFINITY {
+                    let inlier = self.log_inlier[i] + g;
+                    log_m = log_add_exp(inlier, self.log_outlier[i]);
+                    let r = (inlier - log_m).exp();
+                    d2 = r * d2 + r * (1.0 - r) * d1 * d1;
+                    d1 *= r;
+                }
+                (log_m, d1, d2)
+            };
             let a = Vector2::new(self.slope_east[i], self.slope_north[i]);
             value -= log_m;
             gradient -= a * d1;
@@ -219,6 +240,12 @@ pub(super) fn newton_limited(
             step
         };
         let slope = gradient.dot(&step);
+        // Converged: the predicted decrease `−slope/2` of the (clamped) Newton step is below
+        // 1e-12 nats. Without this test a converged start spends the 60 backtracking trials
+        // below on rounding noise.
+        if -slope < 2e-12 {
+            break;
+        }
         let mut t = 1.0;
         let mut accepted = None;
         for _ in 0..60 {

@@ -178,7 +178,7 @@ pub(super) fn gauss_hermite(
 /// Whitened radius inside which every constraint step must be seen by a Gauss–Hermite rule:
 /// the Gaussian weight beyond it is below 1e-8, so an unseen step there moves the mean by
 /// less than `φ(6)·6` ≈ 3.6e-8 Laplace scales.
-const HERMITE_SAFE_RADIUS: f64 = 6.0;
+pub(super) const HERMITE_SAFE_RADIUS: f64 = 6.0;
 /// Standardized distance from a constraint step at which its factor `Φ(u)` is within 1.4e-3
 /// of 1 (the flat side).
 const HERMITE_STEP_BAND: f64 = 3.0;
@@ -189,23 +189,37 @@ const HERMITE_STEP_BAND: f64 = 3.0;
 /// is `u_0 ± x_max(|g₁| + |g₂|)`, and over the disc `u_0 ± r|g|`). Two such rules agree with
 /// each other while both miss the constraint (seen: a lane 3.9 prior σ away, 1.9 mm off).
 pub(super) fn hermite_blind(posterior: &Posterior, frame: &Frame, order: usize) -> bool {
+    (0..posterior.len()).any(|i| vehicle_blind(posterior, frame, order, i))
+}
+
+/// [`hermite_blind`] restricted to the vehicles `indices`.
+pub(super) fn hermite_blind_among(
+    posterior: &Posterior,
+    frame: &Frame,
+    order: usize,
+    indices: &[usize],
+) -> bool {
+    indices
+        .iter()
+        .any(|&i| vehicle_blind(posterior, frame, order, i))
+}
+
+fn vehicle_blind(posterior: &Posterior, frame: &Frame, order: usize, i: usize) -> bool {
     let (nodes, _) = hermite_rule(order);
     let x_max = nodes.last().copied().unwrap_or(0.0).abs();
-    (0..posterior.len()).any(|i| {
-        let slope = Vector2::new(posterior.slope_east[i], posterior.slope_north[i]);
-        let g = frame.map.transpose() * slope;
-        let u0 = posterior.standardized(i, &frame.origin);
-        let grid = x_max * (g.x.abs() + g.y.abs());
-        let disc = HERMITE_SAFE_RADIUS * g.norm();
-        // The outer boundary (u = 0): the factor departs from 1 below u = 3.
-        let outer = u0 - grid > HERMITE_STEP_BAND && u0 - disc < HERMITE_STEP_BAND;
-        // The inner boundary of a two-sided lane (u = gap): it departs above u = gap − 3.
-        let gap = posterior.gap[i];
-        let inner = gap.is_finite()
-            && u0 + grid < gap - HERMITE_STEP_BAND
-            && u0 + disc > gap - HERMITE_STEP_BAND;
-        outer || inner
-    })
+    let slope = Vector2::new(posterior.slope_east[i], posterior.slope_north[i]);
+    let g = frame.map.transpose() * slope;
+    let u0 = posterior.standardized(i, &frame.origin);
+    let grid = x_max * (g.x.abs() + g.y.abs());
+    let disc = HERMITE_SAFE_RADIUS * g.norm();
+    // The outer boundary (u = 0): the factor departs from 1 below u = 3.
+    let outer = u0 - grid > HERMITE_STEP_BAND && u0 - disc < HERMITE_STEP_BAND;
+    // The inner boundary of a two-sided lane (u = gap): it departs above u = gap − 3.
+    let gap = posterior.gap[i];
+    let inner = gap.is_finite()
+        && u0 + grid < gap - HERMITE_STEP_BAND
+        && u0 + disc > gap - HERMITE_STEP_BAND;
+    outer || inner
 }
 
 pub(super) fn relative_difference(a: &Matrix2<f64>, b: &Matrix2<f64>) -> f64 {

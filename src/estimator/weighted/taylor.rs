@@ -1,0 +1,169 @@
+//! Taylor coefficients of one vehicle's log-factor `g(u) = ln M(u)` in its standardized
+//! offset `u`, to degree [`TAYLOR_DEGREE`]: the ingredient of the expansion fast path
+//! (`expansion.rs`).
+//!
+//! With `M(u) = (1 − ε)(Φ(u) − Φ(l)) + εc`, `l = u − gap` (`gap = ∞` for a one-sided lane,
+//! `ε c = 0` without outliers), the derivatives are `M⁽ᵏ⁾ = (1 − ε)(φ⁽ᵏ⁻¹⁾(u) − φ⁽ᵏ⁻¹⁾(l))` with
+//! `φ⁽ᵐ⁾(x) = (−1)ᵐ Heₘ(x) φ(x)` (probabilists' Hermite polynomials). The ratios
+//! `r_k = M⁽ᵏ⁾/M` are the raw moments of the "distribution" `s ↦ M(u + s)/M(u)`, so the
+//! derivatives of `ln M` are its cumulants: `g₁ = r₁`, `g₂ = r₂ − r₁²`, … (the standard
+//! moment-to-cumulant recursion, to order 8). The ratios `φ(u)/M` are formed
+//! stably: for a one-sided lane without outliers `φ(u)/Φ(u)` is the inverse Mills ratio, which
+//! stays finite for any `u`; elsewhere `M` is bounded away from underflow where the fast path
+//! uses these coefficients (it refuses `u < −6` without outliers, see `expansion.rs`).
+
+use super::gaussian::{inverse_mills, log_ndtr, log_ndtr_interval, log_phi};
+
+/// Highest derivative computed.
+pub(super) const TAYLOR_DEGREE: usize = 8;
+
+/// Probabilists' Hermite polynomials `He₀ … He_{D−1}` at `x`, by `He_{k+1} = x He_k − k He_{k−1}`.
+fn hermite(x: f64) -> [f64; TAYLOR_DEGREE] {
+    let mut he = [1.0; TAYLOR_DEGREE];
+    he[1] = x;
+    for k in 1..TAYLOR_DEGREE - 1 {
+        he[k + 1] = x * he[k] - k as f64 * he[k - 1];
+    }
+    he
+}
+
+/// Binomial coefficients `C(n, k)` for `n < TAYLOR_DEGREE`.
+const fn binomials() -> [[f64; TAYLOR_DEGREE]; TAYLOR_DEGREE] {
+    let mut c = [[0.0; TAYLOR_DEGREE]; TAYLOR_DEGREE];
+    let mut n = 0;
+    while n < TAYLOR_DEGREE {
+        c[n][0] = 1.0;
+        let mut k = 1;
+        while k <= n {
+            c[n][k] = c[n - 1][k - 1] + if k < n { c[n - 1][k] } else { 0.0 };
+            k += 1;
+        }
+        n += 1;
+    }
+    c
+}
+const BINOMIAL: [[f64; TAYLOR_DEGREE]; TAYLOR_DEGREE] = binomials();
+
+/// `[g(u), g′(u), …, g⁽⁸⁾(u)]` for `g = ln((1 − ε)(Φ(u) − Φ(u − gap)) + εc)`; `inlier = 1 − ε`,
+/// `outlier = εc` (0 without outliers), `gap = ∞` for a one-sided lane.
+pub(super) fn log_factor_taylor(
+    upper: f64,
+    gap: f64,
+    inlier: f64,
+    outlier: f64,
+) -> [f64; TAYLOR_DEGREE + 1] {
+    let lower = upper - gap;
+    let one_sided = gap.is_infinite();
+    // (ln M, (1 − ε)φ(u)/M, (1 − ε)φ(l)/M).
+    let (value, ratio_upper, ratio_lower) = if outlier == 0.0 {
+        if one_sided {
+            let log_cdf = log_ndtr(upper);
+            (log_cdf, inverse_mills(upper, log_cdf), 0.0)
+        } else {
+            let log_mass = log_ndtr_interval(lower, upper);
+            (
+                log_mass + inlier.ln(),
+                (log_phi(upper) - log_mass).exp(),
+                (log_phi(lower) - log_mass).exp(),
+            )
+        }
+    } else {
+        let mass = if one_sided {
+            log_ndtr(upper).exp()
+        } else {
+            log_ndtr_interval(lower, upper).exp()
+        };
+        let m = inlier * mass + outlier;
+        let pl = if one_sided { 0.0 } else { log_phi(lower).exp() };
+        (m.ln(), inlier * log_phi(upper).exp() / m, inlier * pl / m)
+    };
+    let hu = hermite(upper);
+    let hl = if one_sided {
+        [0.0; TAYLOR_DEGREE]
+    } else {
+        hermite(lower)
+    };
+    // Raw moments r_k = M⁽ᵏ⁾/M = (−1)^{k−1} (He_{k−1}(u) φ(u) − He_{k−1}(l) φ(l)) (1 − ε)/M.
+    let mut r = [0.0; TAYLOR_DEGREE + 1];
+    r[0] = 1.0;
+    for k in 1..=TAYLOR_DEGREE {
+        let sign = if k % 2 == 1 { 1.0 } else { -1.0 };
+        r[k] = sign * (hu[k - 1] * ratio_upper - hl[k - 1] * ratio_lower);
+    }
+    // Cumulants: κ_n = r_n − Σ_{m=1}^{n−1} C(n−1, m−1) κ_m r_{n−m}.
+    let mut g = [0.0; TAYLOR_DEGREE + 1];
+    g[0] = value;
+    for n in 1..=TAYLOR_DEGREE {
+        let mut kappa = r[n];
+        for m in 1..n {
+            kappa -= BINOMIAL[n - 1][m - 1] * g[m] * r[n - m];
+        }
+        g[n] = kappa;
+    }
+    g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `ln M(u)` evaluated directly, the reference.
+    fn log_factor(upper: f64, gap: f64, inlier: f64, outlier: f64) -> f64 {
+        let mass = if gap.is_infinite() {
+            log_ndtr(upper)
+        } else {
+            log_ndtr_interval(upper - gap, upper)
+        };
+        if outlier == 0.0 {
+            mass + if gap.is_infinite() { 0.0 } else { inlier.ln() }
+        } else {
+            (inlier * mass.exp() + outlier).ln()
+        }
+    }
+
+    /// The degree-8 Taylor polynomial against the function itself: the remainder is
+    /// `O(s⁹)`, so it must be tiny at `s = 0.02` and shrink about 2⁹ = 512× from `s = 0.16` to
+    /// `s = 0.08` (checked loosely: ≥ 150×, which a wrong coefficient of order ≤ 8 breaks:
+    /// that leaves an `O(s⁸)` remainder, 256×).
+    #[test]
+    fn taylor_polynomial_matches_the_log_factor() {
+        let cases = [
+            (f64::INFINITY, 1.0, 0.0),
+            (f64::INFINITY, 0.99, 0.001),
+            (f64::INFINITY, 0.95, 0.005),
+            (5.6, 1.0, 0.0),
+            (5.6, 0.99, 0.001),
+            (1.3, 1.0, 0.0),
+        ];
+        for &(gap, inlier, outlier) in &cases {
+            for u in [-5.5, -3.1, -1.0, 0.0, 0.7, 2.8, 4.0, 6.5] {
+                let g = log_factor_taylor(u, gap, inlier, outlier);
+                assert!(
+                    (g[0] - log_factor(u, gap, inlier, outlier)).abs() < 1e-12,
+                    "value at {u}"
+                );
+                let remainder = |s: f64| {
+                    let mut poly = 0.0;
+                    let mut term = 1.0;
+                    for (k, gk) in g.iter().enumerate() {
+                        if k > 0 {
+                            term *= s / k as f64;
+                        }
+                        poly += gk * term;
+                    }
+                    (poly - log_factor(u + s, gap, inlier, outlier)).abs()
+                };
+                let (far, near) = (remainder(0.16), remainder(0.08));
+                assert!(
+                    remainder(0.02) < 1e-10,
+                    "gap {gap} eps {outlier} u {u}: {}",
+                    remainder(0.02)
+                );
+                assert!(
+                    far < 1e-13 || far > 150.0 * near,
+                    "gap {gap} eps {outlier} u {u}: remainder {far:e} at 0.16, {near:e} at 0.08"
+                );
+            }
+        }
+    }
+}
