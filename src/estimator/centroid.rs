@@ -198,3 +198,18 @@ pub fn linearized_error(
         .collect();
     linearized_error_for(&vehicles)
 }
+
+/// The status and centroid of Ω alone (paper eq. 7), without the Jacobians, the covariance
+/// and eq. 24 on Ω₀ that [`estimate_centroid`] adds: what the weighted posterior's start and
+/// the realised centroid draws of `/accuracy` need, at about half the cost. Same status rules
+/// as [`estimate_centroid`].
+pub fn centroid_of_omega(vehicles: &[Vehicle]) -> (Status, Option<Vector2<f64>>) {
+    match intersect_half_planes(&feasible_set_half_planes(vehicles)) {
+        Intersection::Empty => (Status::Infeasible, None),
+        Intersection::Unbounded => (Status::Unbounded, None),
+        Intersection::Bounded(polygon) if !(polygon.area() >= MIN_AREA_M2) => {
+            (Status::Infeasible, None)
+        }
+        Intersection::Bounded(polygon) => (Status::Ok, Some(polygon.centroid())),
+    }
+}

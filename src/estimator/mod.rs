@@ -14,7 +14,8 @@ pub mod vehicle;
 pub mod weighted;
 
 pub use centroid::{
-    estimate_centroid, linearized_error, linearized_error_for, CentroidEstimate, LinearizedError,
+    centroid_of_omega, estimate_centroid, linearized_error, linearized_error_for, CentroidEstimate,
+    LinearizedError,
 };
 pub use vehicle::{Vehicle, VehicleLimits};
 

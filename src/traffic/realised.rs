@@ -14,8 +14,9 @@
 //!   uniform on (−w, w)), and reports the fix `x_i = p_i + (o_i + s_i) n_i + τ` with the
 //!   non-common error `s_i ~ N(0, σ²)` along its normal. Lanes are one-sided as in the paper's
 //!   eq. 4 (`(x_i − τ − p_i)·n_i < w`), each with `sigma = σ`. The vehicles go through the same
-//!   code as `POST /cmm/estimate` with its defaults (`estimate_centroid`, or `estimate_weighted`
-//!   with prior N(0, (10 m)² I) and ε = 0.01), and the draw's error is `e = |τ̂ − τ|`.
+//!   code as `POST /cmm/estimate` with its defaults (the Ω and centroid of `estimate_centroid`,
+//!   through `centroid_of_omega`, which skips its covariance, or `estimate_weighted` with
+//!   prior N(0, (10 m)² I) and ε = 0.01), and the draw's error is `e = |τ̂ − τ|`.
 //!
 //! Outcomes that give no error are counted by kind ([`Outcome`]); the statistics are in
 //! [`super::predict`].
@@ -30,7 +31,7 @@ use super::distribution::HEADING_BINS;
 use super::predict::{PredictParams, WithinBin};
 use crate::cancel::CancelToken;
 use crate::estimator::weighted::{estimate_weighted_with, WeightedParams};
-use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
+use crate::estimator::{centroid_of_omega, EstimatorError, Status, Vehicle, VehicleLimits};
 
 /// Most rejection tries for one truncated lateral offset before falling back to uniform.
 pub const MAX_LATERAL_TRIES: usize = 64;
@@ -211,9 +212,9 @@ pub fn one_draw(
     };
     let estimate = match params.estimator {
         Estimator::Centroid => {
-            let c = estimate_centroid(&vehicles);
-            match c.status {
-                Status::Ok => c.common_error,
+            let (status, centroid) = centroid_of_omega(&vehicles);
+            match status {
+                Status::Ok => centroid,
                 Status::Unbounded => return Outcome::Unbounded,
                 Status::Infeasible => return Outcome::Infeasible,
             }

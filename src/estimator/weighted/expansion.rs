@@ -36,7 +36,7 @@
 
 use nalgebra::{Matrix2, Vector2};
 
-use super::posterior::Posterior;
+use super::posterior::{Posterior, FLAT_U as FLAT_MARGIN};
 use super::quadrature::{
     hermite_blind_among, hermite_rule, relative_difference, Frame, Moments, Summary,
     HERMITE_SAFE_RADIUS,
@@ -49,8 +49,6 @@ use crate::cancel::{CancelToken, Cancelled};
 pub(super) const EXPANSION_ORDERS: [usize; 3] = [4, 6, 10];
 /// Largest change of `u_i` over the grid for which a vehicle's factor is expanded.
 pub const SMOOTH_SPAN: f64 = 2.5;
-/// Standardized distance beyond which a factor counts as constant.
-const FLAT_MARGIN: f64 = 8.5;
 /// Without outliers, factors whose `u` can fall below this are evaluated exactly.
 pub const LOWEST_EXPANDED_U: f64 = -6.0;
 /// Two-sided lanes with `2w/σ` below this are evaluated exactly.

@@ -93,7 +93,7 @@ pub use validate::{
     MAX_COORDINATE_M, MAX_LENGTH_M, MAX_PRIOR_STD_M, MIN_HALF_WIDTH_M, MIN_PRIOR_STD_M,
 };
 
-use super::{estimate_centroid, EstimatorError, Status, Vehicle};
+use super::{centroid_of_omega, EstimatorError, Status, Vehicle};
 
 /// Width `B` of the corridor of the broad (outlier) component, metres: `c_i = min(1, 2w_i/B)`.
 pub const BROAD_CORRIDOR_M: f64 = 40.0;
@@ -230,20 +230,20 @@ pub fn estimate_weighted_with(
 ) -> Result<WeightedEstimate, EstimatorError> {
     let epsilon = validate(vehicles, params)?;
     cancel.check()?;
-    let centroid = estimate_centroid(vehicles);
-    let feasible = centroid.status != Status::Infeasible;
+    let (status, centroid) = centroid_of_omega(vehicles);
+    let feasible = status != Status::Infeasible;
     let posterior = Posterior::new(vehicles, &params.prior, &epsilon);
 
     // Mode. With ε = 0 the posterior is log-concave: one start (the centroid of Ω when it
     // exists, else the prior mean). With ε > 0 start from the ε = 0 mode, the prior mean and
     // the centroid, and keep the best.
-    let first_start = centroid.common_error.unwrap_or(params.prior.mean);
+    let first_start = centroid.unwrap_or(params.prior.mean);
     let mut conflict = false;
     let mut local_modes: Vec<(Vector2<f64>, f64)> = Vec::new();
     let best = if posterior.any_outlier {
         // The centroid of Ω, when it exists, is already a consistent start; otherwise the
         // unique ε = 0 mode is.
-        let start = match centroid.common_error {
+        let start = match centroid {
             Some(c) => c,
             None => {
                 let zeros = vec![0.0; vehicles.len()];
@@ -264,7 +264,7 @@ pub fn estimate_weighted_with(
             // likely to be outliers the point nearest the prior mean on their lane centre
             // (`n_i·τ = d_i`), where a mode that trusts that vehicle would lie.
             let mut starts = vec![params.prior.mean];
-            starts.extend(centroid.common_error);
+            starts.extend(centroid);
             let mut suspects: Vec<(f64, usize)> = (0..posterior.len())
                 .map(|i| {
                     (

@@ -2,6 +2,10 @@
 
 use std::f64::consts::FRAC_1_SQRT_2;
 
+/// Standardized distance from a lane boundary beyond which a factor counts as flat
+/// (`1 − Φ(8.5) = 9.5e-18`).
+pub(super) const FLAT_U: f64 = 8.5;
+
 /// `1/√(2π)`.
 const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
@@ -27,6 +31,8 @@ pub(super) struct Posterior {
     pub(super) inlier_weight: Vec<f64>,
     pub(super) outlier_weight: Vec<f64>,
     pub(super) any_outlier: bool,
+    /// `ln(1 − ε_i + ε_i c_i)`: `ln M_i` where the factor is flat ([`Posterior::flat`]).
+    pub(super) log_flat: Vec<f64>,
     pub(super) prior_mean: Vector2<f64>,
     pub(super) prior_precision: f64,
 }
@@ -44,6 +50,7 @@ impl Posterior {
             inlier_weight: Vec::with_capacity(n),
             outlier_weight: Vec::with_capacity(n),
             any_outlier: epsilon.iter().any(|&e| e > 0.0),
+            log_flat: Vec::with_capacity(n),
             prior_mean: prior.mean,
             prior_precision: 1.0 / (prior.std_m * prior.std_m),
         };
@@ -62,6 +69,11 @@ impl Posterior {
             model.log_outlier.push((eps * broad).ln());
             model.inlier_weight.push(1.0 - eps);
             model.outlier_weight.push(eps * broad);
+            model.log_flat.push(if eps > 0.0 {
+                (1.0 - eps + eps * broad).ln()
+            } else {
+                0.0
+            });
         }
         model
     }
@@ -72,6 +84,14 @@ impl Posterior {
 
     pub(super) fn standardized(&self, i: usize, tau: &Vector2<f64>) -> f64 {
         self.intercept[i] + self.slope_east[i] * tau.x + self.slope_north[i] * tau.y
+    }
+
+    /// Whether vehicle `i`'s factor is flat at standardized `u`: `u >` [`FLAT_U`] and, for a
+    /// two-sided lane, `u − gap < −FLAT_U`. There `ln M_i` equals [`Posterior::log_flat`] to
+    /// within `2 (1 − Φ(8.5)) = 1.9e-17` and its derivatives vanish to the same order, so
+    /// they are not computed.
+    pub(super) fn flat(&self, i: usize, upper: f64) -> bool {
+        upper > FLAT_U && upper - self.gap[i] < -FLAT_U
     }
 
     /// `ln L_i` at standardized upper limit `u`.
@@ -125,14 +145,15 @@ impl Posterior {
     /// `ln p(τ)` up to an additive constant.
     pub(super) fn log_density(&self, tau: &Vector2<f64>) -> f64 {
         let mut total = self.log_prior(tau);
-        if self.any_outlier {
-            for i in 0..self.len() {
-                total += self.log_mixture(i, self.standardized(i, tau)).0;
-            }
-        } else {
-            for i in 0..self.len() {
-                total += self.log_likelihood(i, self.standardized(i, tau));
-            }
+        for i in 0..self.len() {
+            let upper = self.standardized(i, tau);
+            total += if self.flat(i, upper) {
+                self.log_flat[i]
+            } else if self.any_outlier {
+                self.log_mixture(i, upper).0
+            } else {
+                self.log_likelihood(i, upper)
+            };
         }
         total
     }
@@ -145,7 +166,15 @@ impl Posterior {
     ) -> f64 {
         let mut total = self.log_prior(tau);
         for (i, r) in responsibilities.iter_mut().enumerate() {
-            let (log_m, outlier) = self.log_mixture(i, self.standardized(i, tau));
+            let upper = self.standardized(i, tau);
+            let (log_m, outlier) = if self.flat(i, upper) {
+                (
+                    self.log_flat[i],
+                    (self.log_outlier[i] - self.log_flat[i]).exp(),
+                )
+            } else {
+                self.log_mixture(i, upper)
+            };
             total += log_m;
             *r = outlier;
         }
@@ -159,6 +188,10 @@ impl Posterior {
         let mut hessian = Matrix2::identity() * self.prior_precision;
         for i in 0..self.len() {
             let upper = self.standardized(i, tau);
+            if self.flat(i, upper) {
+                value -= self.log_flat[i];
+                continue;
+            }
             let lower = upper - self.gap[i];
             let outlier = self.outlier_weight[i];
             let (log_m, d1, d2) = if outlier > 1e-200 {
