@@ -235,9 +235,11 @@ pub fn estimate_weighted_with(
     let posterior = Posterior::new(vehicles, &params.prior, &epsilon);
 
     // Mode. With ε = 0 the posterior is log-concave: one start (the centroid of Ω when it
-    // exists, else the prior mean). With ε > 0 start from the ε = 0 mode, the prior mean and
-    // the centroid, and keep the best.
-    let first_start = centroid.unwrap_or(params.prior.mean);
+    // exists, else that of Ω widened by 3σ_i per lane, else the prior mean). With ε > 0 start
+    // from the ε = 0 mode, the prior mean and the centroid, and keep the best.
+    let first_start = centroid
+        .or_else(|| widened_centroid(vehicles))
+        .unwrap_or(params.prior.mean);
     let mut conflict = false;
     let mut local_modes: Vec<(Vector2<f64>, f64)> = Vec::new();
     let best = if posterior.any_outlier {
@@ -469,6 +471,24 @@ pub fn estimate_weighted_with(
         outlier_probability,
         diagnostics,
     )
+}
+
+/// Lanes widened by this many σ_i on each side for a start when Ω is empty.
+const START_WIDENING_SIGMAS: f64 = 3.0;
+
+/// The centroid of Ω with every half-width widened by [`START_WIDENING_SIGMAS`]·σ_i: when the
+/// noise has emptied Ω (most draws at N = 2 000, σ² = 0.5 m²) this is still the centre of the
+/// region every lane finds plausible, a Newton start near the mode that saves about half of
+/// Newton's evaluations against a start at the prior mean. `None` if that set is empty too.
+fn widened_centroid(vehicles: &[Vehicle]) -> Option<Vector2<f64>> {
+    let widened: Vec<Vehicle> = vehicles
+        .iter()
+        .map(|v| Vehicle {
+            half_width: v.half_width + START_WIDENING_SIGMAS * v.sigma.max(SIGMA_FLOOR_M),
+            ..*v
+        })
+        .collect();
+    centroid_of_omega(&widened).1
 }
 
 /// The per-vehicle margins at the mean and the final sanity check of a result.
