@@ -13,11 +13,9 @@
 //! - [`osm`]: traffic distributions from OpenStreetMap road geometry.
 //!
 //! [`cancel`] holds the cancellation token that long domain computations check between units
-//! of work. [`render`] turns domain results into PNG, GeoJSON and SVG. The HTTP service lives
+//! of work; [`seed`] the SplitMix64 mixing that derives per-draw seeds. [`render`] turns
+//! domain results into PNG, GeoJSON and SVG. The HTTP service lives
 //! in [`api`] only; [`cli`] holds the command-line front end.
-
-// `!(x > 0.0)` is the deliberate NaN-rejecting form throughout the numeric code.
-#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod api;
 pub mod cancel;
@@ -27,5 +25,6 @@ pub mod geodesy;
 pub mod geometry;
 pub mod osm;
 pub mod render;
+pub mod seed;
 pub mod theory;
 pub mod traffic;

@@ -1,6 +1,7 @@
 //! BsmP1 ingest: generated files with known counts (every invalid kind), DST boundaries in
 //! America/Detroit, thread-count independence, and the real shared files (skipped if absent).
 
+use std::io::Write;
 use std::path::Path;
 
 use cmm_accuracy::traffic::bsmp1::{ingest_files, IngestConfig};
@@ -205,7 +206,11 @@ fn a_fifo_is_streamed_like_a_file() {
     std::fs::remove_file(&fifo).ok();
     let made = std::process::Command::new("mkfifo").arg(&fifo).status();
     if !made.is_ok_and(|s| s.success()) {
-        eprintln!("skipping: mkfifo is not available");
+        // Straight to stderr: `eprintln!` is captured by the harness and shown only on failure.
+        let _ = writeln!(
+            std::io::stderr(),
+            "SKIPPED: a_fifo_is_streamed_like_a_file: mkfifo is not available"
+        );
         return;
     }
     let writer = {

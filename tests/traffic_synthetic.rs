@@ -49,7 +49,7 @@ fn hour_of_week_shape_matches_real_trip_starts() {
         // Straight to stderr: `eprintln!` is captured by the harness and shown only on failure.
         let _ = writeln!(
             std::io::stderr(),
-            "SKIP hour_of_week_shape_matches_real_trip_starts: {} is absent",
+            "SKIPPED: hour_of_week_shape_matches_real_trip_starts: {} is absent",
             path.display()
         );
         return;

@@ -4,6 +4,7 @@
 use cmm_accuracy::estimator::study::{
     fig5, outlier_study, particle_gap, Fig5Config, OutlierConfig, ParticleGapConfig, RoadLayout,
 };
+use cmm_accuracy::estimator::particle::ParticleParams;
 
 #[test]
 #[ignore = "long: cargo test --release --test weighted_study -- --ignored --nocapture"]
@@ -82,5 +83,26 @@ fn particle_gap_table() {
             r.weighted_rms_error_m,
             r.mean_effective_sample_size
         );
+    }
+    let particles = ParticleParams::default().particles as f64;
+    assert_eq!(rows.len(), ParticleGapConfig::default().counts.len());
+    for r in &rows {
+        // Minkowski's inequality for the RMS over trials, from the per-trial triangle
+        // inequality |p − t| ≤ |p − e| + |e − t|: each RMS error is within the gap of the other.
+        let slack = 1e-9 * (1.0 + r.particle_rms_error_m + r.weighted_rms_error_m);
+        assert!(
+            r.particle_rms_error_m <= r.rms_difference_m + r.weighted_rms_error_m + slack,
+            "{r:?}"
+        );
+        assert!(
+            r.weighted_rms_error_m <= r.rms_difference_m + r.particle_rms_error_m + slack,
+            "{r:?}"
+        );
+        // Kish's effective sample size (Σw)²/Σw² lies in [1, particles].
+        assert!(
+            (1.0..=particles).contains(&r.mean_effective_sample_size),
+            "{r:?}"
+        );
+        assert!(r.rms_difference_m.is_finite() && r.rms_difference_m >= 0.0);
     }
 }

@@ -373,7 +373,11 @@ async fn run_connection(
         let app = app.clone();
         async move {
             let _in_flight = in_flight;
-            tower::ServiceExt::oneshot(app, request).await
+            let mut app = app;
+            // `Router` is always ready (its error type is `Infallible`); polling it first
+            // keeps to the `Service` contract.
+            std::future::poll_fn(|cx| tower_service::Service::poll_ready(&mut app, cx)).await?;
+            tower_service::Service::call(&mut app, request).await
         }
     });
     let mut builder = hyper::server::conn::http1::Builder::new();

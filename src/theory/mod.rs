@@ -80,11 +80,6 @@ impl TheoryError {
 /// Per-sample seed derived from `(seed, index, stream)` by SplitMix64 mixing, so that every
 /// draw is reproducible on its own, whatever the thread count or evaluation order.
 pub fn sample_seed(seed: u64, index: u64, stream: u64) -> u64 {
-    fn mix(mut z: u64) -> u64 {
-        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
+    use crate::seed::splitmix64 as mix;
     mix(mix(mix(seed) ^ index) ^ stream.wrapping_mul(0xD6E8_FEB8_6659_FD93))
 }

@@ -45,6 +45,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::TrafficError;
+use crate::geodesy::{WGS84_A, WGS84_E2};
 
 pub mod file;
 mod observed;
@@ -64,10 +65,6 @@ pub const MONTH_HOUR_BINS: usize = 12 * 24;
 /// Default cell side, metres.
 pub const DEFAULT_CELL_SIZE_M: f64 = 200.0;
 
-/// WGS84 semi-major axis, metres.
-const WGS84_A: f64 = 6_378_137.0;
-/// WGS84 first eccentricity squared.
-const WGS84_E2: f64 = 6.694_379_990_14e-3;
 
 /// A latitude/longitude box, degrees (WGS84).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]

@@ -314,16 +314,9 @@ pub fn neighbourhood(
     }
 }
 
-/// SplitMix64 finaliser: decorrelates (seed, index) pairs.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
-/// The seed of draw `k`.
+/// The seed of draw `k`: SplitMix64 ([`crate::seed::splitmix64`]) of `mix(seed) ^ k`.
 pub fn draw_seed(seed: u64, k: u64) -> u64 {
+    use crate::seed::splitmix64 as mix;
     mix(mix(seed) ^ k)
 }
 

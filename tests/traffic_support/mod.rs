@@ -72,7 +72,7 @@ pub fn shared_data(test: &str) -> Option<PathBuf> {
     } else {
         let _ = writeln!(
             std::io::stderr(),
-            "SKIP {test}: {} is absent (see /work/shared/data/README.md)",
+            "SKIPPED: {test}: {} is absent (see /work/shared/data/README.md)",
             dir.display()
         );
         None
