@@ -88,7 +88,7 @@ fn predict(service: &AccuracyService, estimator: Estimator, n: u64, seed: u64) -
     service
         .predict(&query, &CancelToken::never())
         .unwrap()
-        .result
+        .as_ref()
         .clone()
 }
 

@@ -420,7 +420,7 @@ fn accuracy_from_osm_headings_against_bsm_alone() {
                             &cmm_accuracy::cancel::CancelToken::never(),
                         )
                         .unwrap()
-                        .result
+                        .as_ref()
                         .clone()
                 })
                 .collect()
@@ -439,7 +439,7 @@ fn accuracy_from_osm_headings_against_bsm_alone() {
                 &cmm_accuracy::cancel::CancelToken::never(),
             )
             .unwrap()
-            .result
+            .as_ref()
             .clone()];
         assert_eq!(a[0].n_vehicles, b[0].n_vehicles, "same presence, same N");
         assert!((a[0].equipped_in_range - b[0].equipped_in_range).abs() < 1e-9);

@@ -175,7 +175,7 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
                 &cmm_accuracy::cancel::CancelToken::never(),
             )
             .unwrap();
-        let r = &a.result;
+        let r = &*a;
         assert!(
             (r.rms_m.unwrap().powi(2) - orthogonal_m2).abs() < 1e-9,
             "{r:?}"
@@ -195,10 +195,10 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
             &cmm_accuracy::cancel::CancelToken::never(),
         )
         .unwrap();
-    assert_eq!(a.result.n_source, "distribution");
-    assert!(a.result.n_vehicles > 100, "{:?}", a.result);
-    assert_eq!(a.result.unobservable_fraction, 0.0);
-    assert!((a.result.rms_m.unwrap() - 0.5f64.sqrt()).abs() < 1e-9);
+    assert_eq!(a.n_source, "distribution");
+    assert!(a.n_vehicles > 100, "{:?}", a);
+    assert_eq!(a.unobservable_fraction, 0.0);
+    assert!((a.rms_m.unwrap() - 0.5f64.sqrt()).abs() < 1e-9);
     // The service's default places headings uniformly inside their 10° bins, so a perfect grid
     // reads as four 10° fans, which eq. 24 scores differently; print it for the README.
     let fan = service
@@ -211,7 +211,7 @@ fn manhattan_grid_gives_the_orthogonal_road_value() {
         "perfect grid, N = 40: rms {:.4} m at bin centres (σ = {:.4}), {:.4} m with uniform placement in 10° bins",
         0.5f64.sqrt(),
         0.5f64.sqrt(),
-        fan.result.rms_m.unwrap()
+        fan.rms_m.unwrap()
     );
 }
 
@@ -252,7 +252,7 @@ fn radial_city_gives_the_uniform_road_value() {
                 &cmm_accuracy::cancel::CancelToken::never(),
             )
             .unwrap();
-        let r = &a.result;
+        let r = &*a;
         // The same statistic on the theory's own uniform draws (eq. 24, exact geometry, same
         // cap of 3 m and the same exclusion of unbounded Ω₀).
         let request = ExpectedErrorRequest {

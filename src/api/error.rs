@@ -215,8 +215,7 @@ impl From<crate::traffic::TrafficError> for ApiError {
             | T::UnsupportedVersion { .. }
             | T::Truncated { .. }
             | T::ChecksumMismatch { .. }
-            | T::Malformed(_)
-            | T::Serialise(_) => return ApiError::internal(err.to_string()),
+            | T::Malformed(_) => return ApiError::internal(err.to_string()),
         };
         ApiError::new(status, err.code(), err.to_string())
     }

@@ -106,6 +106,13 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
     }
 }
 
+/// `serde_json::to_vec` for a response body. A failure is a bug: it is logged and answered
+/// as a generic 500 ([`ApiError::internal`]), never as an empty 200 body.
+pub fn encode<T: serde::Serialize>(value: &T) -> Result<Vec<u8>, ApiError> {
+    serde_json::to_vec(value)
+        .map_err(|e| ApiError::internal(format!("could not serialise the response: {e}")))
+}
+
 /// Deserialises a JSON body, mapping every failure to an [`ApiError`] (see the module docs).
 ///
 /// The fast path parses without tracking the JSON path; only a failed body is parsed again
@@ -232,6 +239,17 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Before: a failed serialisation became an empty 200 body (`unwrap_or_default`).
+    #[test]
+    fn a_failed_serialisation_is_a_generic_500_not_an_empty_body() {
+        // JSON object keys must be strings: a map keyed by pairs cannot be serialised.
+        let unserialisable: std::collections::BTreeMap<(u8, u8), u8> = [((1, 2), 3)].into();
+        let err = encode(&unserialisable).unwrap_err();
+        assert_eq!((err.status, err.code), (StatusCode::INTERNAL_SERVER_ERROR, "internal"));
+        assert_eq!(err.message, super::super::error::INTERNAL_MESSAGE);
+        assert_eq!(encode(&[1, 2]).unwrap(), b"[1,2]");
+    }
 
     #[derive(Debug, serde::Deserialize)]
     struct Seeded {

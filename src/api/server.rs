@@ -376,8 +376,10 @@ async fn run_connection(
             let mut app = app;
             // `Router` is always ready (its error type is `Infallible`); polling it first
             // keeps to the `Service` contract.
-            std::future::poll_fn(|cx| tower_service::Service::poll_ready(&mut app, cx)).await?;
-            tower_service::Service::call(&mut app, request).await
+            use tower_service::Service;
+            std::future::poll_fn(|cx| Service::<hyper::Request<Incoming>>::poll_ready(&mut app, cx))
+                .await?;
+            app.call(request).await
         }
     });
     let mut builder = hyper::server::conn::http1::Builder::new();

@@ -35,7 +35,12 @@ pub fn feature_collection(map: &AccuracyMap, scale: &ColourScale) -> serde_json:
         "features": features,
         "properties": {
             "distribution": map.distribution,
-            "time_bin": map.time_bin,
+            "time_bin": map.time_bin.as_ref().map(|t| serde_json::json!({
+                "hour_of_week": t.hour_of_week,
+                "weekday": t.weekday,
+                "local_hour": t.local_hour,
+                "time_zone": t.time_zone,
+            })),
             "cell_m": map.cell_m,
             "cap_m": map.cap_m,
             "scale_m": scale.max_m,

@@ -67,7 +67,7 @@ pub const DEFAULT_CELL_SIZE_M: f64 = 200.0;
 
 
 /// A latitude/longitude box, degrees (WGS84).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BoundingBox {
     pub min_lat: f64,
     pub min_lon: f64,

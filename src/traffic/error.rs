@@ -65,9 +65,6 @@ pub enum TrafficError {
     /// gone, or shutdown) before it finished.
     #[error("the computation was cancelled before it finished (time limit reached, client gone or server stopping)")]
     Cancelled,
-    /// A result could not be serialised (a bug).
-    #[error("could not serialise the result: {0}")]
-    Serialise(String),
 }
 
 impl From<crate::cancel::Cancelled> for TrafficError {
@@ -108,7 +105,6 @@ impl TrafficError {
             TrafficError::BatchTooLarge { .. } => "batch_too_large",
             TrafficError::TooExpensive { .. } => "too_expensive",
             TrafficError::Cancelled => "request_timeout",
-            TrafficError::Serialise(_) => "internal",
         }
     }
 
@@ -123,7 +119,6 @@ impl TrafficError {
                 | TrafficError::ChecksumMismatch { .. }
                 | TrafficError::Malformed(_)
                 | TrafficError::Cancelled
-                | TrafficError::Serialise(_)
         )
     }
 }

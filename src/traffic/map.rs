@@ -6,8 +6,6 @@
 //! draws are unobservable. This module computes the field only; `crate::render` draws it
 //! (PNG) or encodes it (GeoJSON).
 
-use serde::Serialize;
-
 use super::cost::{admit, map_cells, map_side, n_bound, prediction_cost, RequestShape, MAX_CELL_M};
 use super::distribution::{BoundingBox, TimeBin};
 use super::predict::PredictParams;
@@ -41,7 +39,7 @@ pub fn default_map_params() -> PredictParams {
 }
 
 /// One map cell.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone)]
 pub struct MapCell {
     pub col: u32,
     pub row: u32,
@@ -57,7 +55,7 @@ pub struct MapCell {
 }
 
 /// A computed map: `cols × rows` cells, row 0 in the south, column 0 in the west.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone)]
 pub struct AccuracyMap {
     pub cols: u32,
     pub rows: u32,

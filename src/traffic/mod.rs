@@ -25,6 +25,4 @@ pub mod synthetic;
 
 pub use distribution::{BoundingBox, TrafficDistribution};
 pub use error::TrafficError;
-pub use service::{
-    AccuracyQuery, AccuracyResult, AccuracyService, Answer, CacheStats, TimeBinInfo,
-};
+pub use service::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TimeBinInfo};

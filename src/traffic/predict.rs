@@ -75,7 +75,7 @@ pub enum WithinBin {
 }
 
 /// Prediction parameters (echoed in responses).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PredictParams {
     /// Radio range, metres.
     pub radius_m: f64,
@@ -99,7 +99,6 @@ pub struct PredictParams {
     /// Stop drawing once `rms_stderr_m ≤ target_rel_stderr · rms_m` (0 = run all K).
     pub target_rel_stderr: f64,
     #[serde(skip)]
-    #[schema(ignore)]
     pub within_bin: WithinBin,
 }
 
@@ -217,7 +216,7 @@ impl PredictParams {
 }
 
 /// Shares of the draws that gave no error, by cause (they sum to `unobservable_fraction`).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct Unobservable {
     /// N < 3: every draw.
     pub under_three_vehicles: f64,

@@ -36,9 +36,7 @@ use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, Vehic
 pub const MAX_LATERAL_TRIES: usize = 64;
 
 /// Which estimator a prediction describes.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, utoipa::ToSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Estimator {
     /// The weighted posterior mean of `POST /cmm/estimate` (`method: weighted`), realised.

@@ -4,8 +4,6 @@ use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
 use chrono::{DateTime, FixedOffset, Timelike};
-use serde::Serialize;
-
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
@@ -27,7 +25,7 @@ pub struct AccuracyQuery {
 }
 
 /// The time bin a query fell in.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TimeBinInfo {
     /// `24·(ISO weekday − 1) + local hour`; 0 is Monday 00:00–01:00.
     pub hour_of_week: u16,
@@ -40,7 +38,7 @@ pub struct TimeBinInfo {
 }
 
 /// A prediction.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct AccuracyResult {
     /// `sqrt(mean e_k²)` over observable draws, metres; `null` when none is observable.
     pub rms_m: Option<f64>,
@@ -77,30 +75,8 @@ pub struct AccuracyResult {
     pub distribution: String,
 }
 
-/// A prediction with its JSON serialisation (cached together, so a cache hit costs no
-/// serialisation).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Answer {
-    pub result: AccuracyResult,
-    /// `serde_json::to_vec(&result)`.
-    pub json: Vec<u8>,
-}
-
-impl Answer {
-    fn new(result: AccuracyResult) -> Result<Self, TrafficError> {
-        let json = encode(&result)?;
-        Ok(Self { result, json })
-    }
-}
-
-/// `serde_json::to_vec`, with a failure as [`TrafficError::Serialise`] (a 500), never an
-/// empty body.
-pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>, TrafficError> {
-    serde_json::to_vec(value).map_err(|e| TrafficError::Serialise(e.to_string()))
-}
-
 /// Hit and miss counters of the result cache.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CacheStats {
     pub entries: u64,
     pub capacity: u64,
@@ -137,7 +113,7 @@ fn quantise(value: f64, scale: f64) -> i64 {
 pub struct AccuracyService {
     distribution: TrafficDistribution,
     limits: PredictLimits,
-    cache: ResultCache<CacheKey, Arc<Answer>>,
+    cache: ResultCache<CacheKey, Arc<AccuracyResult>>,
     threads: usize,
     /// FNV-1a 64 (16 hex digits) of the distribution file: its checksum line when loaded
     /// from a file, else of [`TrafficDistribution::to_bytes`], computed on first use.
@@ -293,7 +269,10 @@ impl AccuracyService {
 
     /// The cached answer, if any (validates the query; counts a hit only when found, so a
     /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
-    pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<Answer>>, TrafficError> {
+    pub fn cached(
+        &self,
+        query: &AccuracyQuery,
+    ) -> Result<Option<Arc<AccuracyResult>>, TrafficError> {
         let (key, _) = self.cache_key(query)?;
         Ok(self.cache.lookup(&key))
     }
@@ -325,11 +304,11 @@ impl AccuracyService {
         &self,
         query: &AccuracyQuery,
         cancel: &CancelToken,
-    ) -> Result<Arc<Answer>, TrafficError> {
+    ) -> Result<Arc<AccuracyResult>, TrafficError> {
         let (key, bin) = self.cache_key(query)?;
         self.cache.get_or_compute(&key, cancel, || {
             let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-            Ok(Arc::new(Answer::new(self.compute(
+            Ok(Arc::new(self.compute(
                 table,
                 query.lat,
                 query.lon,
@@ -338,7 +317,7 @@ impl AccuracyService {
                 bin,
                 self.threads,
                 cancel,
-            )?)?))
+            )?))
         })
     }
 
@@ -350,7 +329,7 @@ impl AccuracyService {
         &self,
         queries: Vec<Result<AccuracyQuery, TrafficError>>,
         cancel: &CancelToken,
-    ) -> Result<Vec<Result<Arc<Answer>, TrafficError>>, TrafficError> {
+    ) -> Result<Vec<Result<Arc<AccuracyResult>, TrafficError>>, TrafficError> {
         if queries.len() > self.limits.max_batch {
             return Err(TrafficError::BatchTooLarge {
                 count: queries.len(),
@@ -481,18 +460,6 @@ mod tests {
         }
     }
 
-    /// Before: a failed serialisation became an empty 200 body (`unwrap_or_default`).
-    #[test]
-    fn a_failed_serialisation_is_an_error_not_an_empty_body() {
-        // JSON object keys must be strings: a map keyed by pairs cannot be serialised.
-        let unserialisable: std::collections::BTreeMap<(u8, u8), u8> = [((1, 2), 3)].into();
-        let err = encode(&unserialisable).unwrap_err();
-        assert_eq!(err.code(), "internal");
-        assert!(matches!(err, TrafficError::Serialise(_)));
-        assert!(!err.is_client_error());
-        assert!(!encode(&[1, 2]).unwrap().is_empty());
-    }
-
     #[test]
     fn cache_is_bounded_and_evicts() {
         let service = AccuracyService::embedded_default()
@@ -591,18 +558,15 @@ mod tests {
         // Few vehicles: many draws are unbounded or above the cap. Capping keeps rms_m and
         // the unobservable fraction stable from seed to seed.
         let service = AccuracyService::embedded_default().unwrap();
-        let runs: Vec<Arc<Answer>> = (1..=4)
+        let runs: Vec<Arc<AccuracyResult>> = (1..=4)
             .map(|seed| {
                 service
                     .predict(&linearized(Some(8), seed, 1500), &never())
                     .unwrap()
             })
             .collect();
-        let rms: Vec<f64> = runs.iter().map(|a| a.result.rms_m.unwrap()).collect();
-        let unobs: Vec<f64> = runs
-            .iter()
-            .map(|a| a.result.unobservable_fraction)
-            .collect();
+        let rms: Vec<f64> = runs.iter().map(|a| a.rms_m.unwrap()).collect();
+        let unobs: Vec<f64> = runs.iter().map(|a| a.unobservable_fraction).collect();
         let mean = rms.iter().sum::<f64>() / 4.0;
         for (r, u) in rms.iter().zip(&unobs) {
             assert!((r / mean - 1.0).abs() < 0.06, "{rms:?}");

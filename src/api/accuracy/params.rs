@@ -1,67 +1,17 @@
-//! `/accuracy`: predicted CMM accuracy by place and time from the loaded traffic distribution.
-//!
-//! Handlers only parse and validate, then run [`crate::traffic::AccuracyService`] on the
-//! compute pool. Every answer names the distribution that produced it.
+//! The query strings of `GET /accuracy` and `GET /accuracy/map` and the batch body's
+//! queries, translated into the domain's [`AccuracyQuery`] and [`MapQuery`]. Values arrive as
+//! text and are parsed here with stable error codes; ranges are the domain's to check
+//! (`AccuracyService::validate`, `PredictParams::validate`).
 
-use std::sync::Arc;
+use serde::Deserialize;
+use utoipa::IntoParams;
 
-use axum::extract::State;
-use axum::http::{header, HeaderValue, StatusCode};
-use axum::response::{IntoResponse, Response};
-use axum::routing::get;
-use axum::{Json, Router};
-use serde::{Deserialize, Serialize};
-use utoipa::{IntoParams, ToSchema};
-
-use super::error::{ApiError, ErrorBody};
-use super::json::{parse_json, JsonBytes};
-use super::query::ApiQuery;
-use super::state::AppState;
-use crate::render::png::{check_px_per_cell, map_png, MapPngOptions};
-use crate::render::{geojson, ColourScale};
+use super::schema::{BatchQuery, Estimator as EstimatorSchema, MapFormat};
+use crate::api::error::ApiError;
 use crate::traffic::map::{default_map_params, parse_bbox, MapQuery, DEFAULT_MAP_CELL_M};
-use crate::traffic::predict::{PredictParams, Unobservable};
+use crate::traffic::predict::PredictParams;
 use crate::traffic::realised::Estimator;
-use crate::traffic::service::encode;
-use crate::traffic::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TrafficError};
-
-/// The `/accuracy` routes.
-pub fn routes() -> Router<AppState> {
-    Router::new()
-        .route("/accuracy", get(get_accuracy).post(post_accuracy))
-        .route("/accuracy/map", get(get_map))
-        .route("/accuracy/cache", get(get_cache))
-}
-
-/// OpenAPI description of the `/accuracy` routes.
-#[derive(utoipa::OpenApi)]
-#[openapi(
-    paths(get_accuracy, post_accuracy, get_map, get_cache),
-    components(schemas(
-        AccuracyResult,
-        BatchRequest,
-        BatchQuery,
-        BatchResponse,
-        BatchItem,
-        CacheStats,
-        PredictParams,
-        Estimator,
-        Unobservable,
-        MapFormat,
-        crate::traffic::TimeBinInfo
-    ))
-)]
-pub struct AccuracyApi;
-
-fn service(state: &AppState) -> Result<Arc<AccuracyService>, ApiError> {
-    state.traffic.clone().ok_or_else(|| {
-        ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "not_ready",
-            "no traffic distribution is loaded yet",
-        )
-    })
-}
+use crate::traffic::{AccuracyQuery, TrafficError};
 
 /// Query string of `GET /accuracy` (with [`PredictionParams`]). Values are read as text and
 /// parsed with stable error codes.
@@ -119,7 +69,7 @@ pub struct PredictionParams {
     /// eq. 24 on the noise-free polygon; reproduces the paper's tables, describes no
     /// estimator that runs; the default of `/accuracy/map`, where a realised whole-city map
     /// is over the cost budget).
-    #[param(value_type = Option<Estimator>)]
+    #[param(value_type = Option<EstimatorSchema>)]
     pub estimator: Option<String>,
     /// Standard deviation of each vehicle's lateral offset from its lane centre, metres, in
     /// [0, 100], truncated to the lane (default 0: vehicles on their lane centres).
@@ -135,7 +85,7 @@ pub struct PredictionParams {
 
 /// Parses a number; an integer parameter may be written with a zero fraction (`7.0`), as
 /// JSON Schema's `integer` allows.
-fn parse_num<T: std::str::FromStr>(
+pub fn parse_num<T: std::str::FromStr>(
     name: &'static str,
     value: &Option<String>,
 ) -> Result<Option<T>, TrafficError> {
@@ -282,7 +232,8 @@ impl PredictionInput {
     }
 }
 
-fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<AccuracyQuery, ApiError> {
+/// The query of `GET /accuracy`.
+pub fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<AccuracyQuery, ApiError> {
     let lat = required_coordinate("lat", &p.lat, "invalid_latitude", "[-90, 90]")?;
     let lon = required_coordinate("lon", &p.lon, "invalid_longitude", "[-180, 180]")?;
     let time = required_time(&p.time)?;
@@ -296,109 +247,8 @@ fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<Accurac
     })
 }
 
-/// Predicted CMM accuracy at one place and time.
-#[utoipa::path(
-    get,
-    path = "/accuracy",
-    params(AccuracyParams, PredictionParams),
-    responses(
-        (status = 200, description = "Prediction", body = AccuracyResult),
-        (status = 400, description = "`invalid_latitude`, `invalid_longitude`, `invalid_time`, `invalid_parameter`, `unknown_parameter`, `duplicate_parameter`", body = ErrorBody),
-        (status = 422, description = "`outside_coverage`, `n_too_large`, `k_too_large`, `too_expensive`", body = ErrorBody),
-        (status = 503, description = "`not_ready`, `overloaded`, `request_timeout` or `shutting_down`", body = ErrorBody),
-    ),
-    tag = "accuracy"
-)]
-pub async fn get_accuracy(
-    State(state): State<AppState>,
-    ApiQuery((params, prediction)): ApiQuery<(AccuracyParams, PredictionParams)>,
-) -> Result<Response, ApiError> {
-    let service = service(&state)?;
-    let query = query_from_params(&params, &prediction)?;
-    // Cache hits are answered here, without a hop to the blocking pool.
-    let answer = match service.cached(&query)? {
-        Some(hit) => hit,
-        None => {
-            service.admit(&query)?;
-            state
-                .pool
-                .run_cancellable(move |cancel| service.predict(&query, cancel))
-                .await??
-        }
-    };
-    Ok((
-        [(header::CONTENT_TYPE, "application/json")],
-        answer.json.clone(),
-    )
-        .into_response())
-}
-
-/// One query of a batch: the GET parameters as JSON, with their units and defaults. A value
-/// out of its range is not a request error: that item's answer is its own `error` (the
-/// others are answered).
-#[derive(Debug, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct BatchQuery {
-    /// Latitude, degrees north (WGS84), in [-90, 90] and inside the coverage.
-    pub lat: f64,
-    /// Longitude, degrees east (WGS84), in [-180, 180] and inside the coverage.
-    pub lon: f64,
-    /// RFC 3339 time with offset, e.g. `2013-04-15T08:30:00-04:00`.
-    pub time: String,
-    /// Connected vehicles within range (default: from the distribution).
-    #[serde(default, deserialize_with = "super::json::optional_integer")]
-    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
-    pub n: Option<u64>,
-    /// Radio range, metres (default 1609.344).
-    pub radius_m: Option<f64>,
-    /// Non-common error variance along the lane normal, m² (default 0.5).
-    pub sigma2_m2: Option<f64>,
-    /// Lane half-width, metres (default 2).
-    pub half_width_m: Option<f64>,
-    /// Fleet penetration, a share in (0, 1] (default 0.03).
-    pub penetration: Option<f64>,
-    /// Draws K (default 200).
-    #[serde(default, deserialize_with = "super::json::optional_integer")]
-    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
-    pub k: Option<u64>,
-    /// Unobservable above this RMS, metres (default 3).
-    pub cap_m: Option<f64>,
-    /// Seed, 0 to 2⁶⁴ − 1 (default 0).
-    #[serde(default, deserialize_with = "super::json::optional_integer")]
-    #[schema(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
-    pub seed: Option<u64>,
-    /// `weighted` (default), `centroid` or `linearized` (as for `GET /accuracy`).
-    pub estimator: Option<Estimator>,
-    /// Lateral offset standard deviation inside the lane, metres, in [0, 100] (default 0).
-    pub lateral_std_m: Option<f64>,
-    /// Adaptive-K target relative standard error of `rms_m`, in [0, 1] (default 0.05).
-    pub target_rel_stderr: Option<f64>,
-}
-
-/// Body of `POST /accuracy`.
-#[derive(Debug, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct BatchRequest {
-    /// At most `--accuracy-max-batch` queries (default 10 000).
-    #[schema(max_items = 10000)]
-    pub queries: Vec<BatchQuery>,
-}
-
-/// One answer of a batch: a result, or an error for that query alone.
-#[derive(Debug, Serialize, ToSchema)]
-#[serde(untagged)]
-pub enum BatchItem {
-    Ok(Box<AccuracyResult>),
-    Err { error: super::error::ErrorDetail },
-}
-
-/// Response of `POST /accuracy`, in query order.
-#[derive(Debug, Serialize, ToSchema)]
-pub struct BatchResponse {
-    pub results: Vec<BatchItem>,
-}
-
-fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
+/// The query of one batch item (its ranges are checked when it is answered).
+pub fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
     let input = PredictionInput {
         radius_m: q.radius_m,
         sigma2_m2: q.sigma2_m2,
@@ -407,7 +257,7 @@ fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
         k: q.k,
         cap_m: q.cap_m,
         seed: q.seed,
-        estimator: q.estimator,
+        estimator: q.estimator.map(Estimator::from),
         lateral_std_m: q.lateral_std_m,
         target_rel_stderr: q.target_rel_stderr,
     };
@@ -418,53 +268,6 @@ fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
         n: q.n,
         params: input.resolve(PredictParams::default())?,
     })
-}
-
-/// A batch of up to 10 000 queries; each answer is a result or that query's own error.
-#[utoipa::path(
-    post,
-    path = "/accuracy",
-    request_body = BatchRequest,
-    responses(
-        (status = 200, description = "Results in query order", body = BatchResponse),
-        (status = 400, description = "`malformed_json`", body = ErrorBody),
-        (status = 413, description = "`payload_too_large`", body = ErrorBody),
-        (status = 415, description = "`unsupported_media_type`", body = ErrorBody),
-        (status = 422, description = "`batch_too_large`, `too_expensive`, or a schema error (`unknown_field`, `missing_field`, `invalid_type`, `non_finite`)", body = ErrorBody),
-        (status = 503, description = "`not_ready`, `overloaded`, `request_timeout` or `shutting_down`", body = ErrorBody),
-    ),
-    tag = "accuracy"
-)]
-pub async fn post_accuracy(
-    State(state): State<AppState>,
-    JsonBytes(body): JsonBytes,
-) -> Result<Json<BatchResponse>, ApiError> {
-    let service = service(&state)?;
-    let results = state
-        .pool
-        .run_cancellable(move |cancel| -> Result<Vec<BatchItem>, ApiError> {
-            // Parsed on the pool: a 10 000-query body is a few megabytes.
-            let request: BatchRequest = parse_json(&body)?;
-            let queries = request.queries.iter().map(batch_query).collect();
-            let answers = service.predict_batch(queries, cancel)?;
-            Ok(answers
-                .into_iter()
-                .map(|answer| match answer {
-                    Ok(r) => BatchItem::Ok(Box::new(r.result.clone())),
-                    Err(e) => {
-                        let api = ApiError::from(e);
-                        BatchItem::Err {
-                            error: super::error::ErrorDetail {
-                                code: api.code.to_string(),
-                                message: api.message,
-                            },
-                        }
-                    }
-                })
-                .collect())
-        })
-        .await??;
-    Ok(Json(BatchResponse { results }))
 }
 
 /// Query string of `GET /accuracy/map` (with [`PredictionParams`]).
@@ -495,38 +298,17 @@ pub struct MapParams {
     pub px_per_cell: Option<String>,
 }
 
-/// Output format of `/accuracy/map`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum MapFormat {
-    Png,
-    Geojson,
-}
-
-/// The RMS field over a box (paper Fig. 9): colour scale, black where unobservable.
-#[utoipa::path(
-    get,
-    path = "/accuracy/map",
-    params(MapParams, PredictionParams),
-    responses(
-        (status = 200, description = "PNG image (`image/png`: a title with the distribution, local time and estimator, the map north up with its edge coordinates, a scale bar and a colour legend in metres) or GeoJSON FeatureCollection (`application/geo+json`)",
-         content(("image/png"), ("application/geo+json"))),
-        (status = 400, description = "`invalid_time`, `invalid_bbox`, `invalid_latitude`, `invalid_longitude`, `invalid_format`, `invalid_parameter`, `unknown_parameter`, `duplicate_parameter`", body = ErrorBody),
-        (status = 422, description = "`bbox_too_large`, `outside_coverage`, `k_too_large`, `too_expensive`", body = ErrorBody),
-        (status = 503, description = "`not_ready`, `overloaded`, `request_timeout` or `shutting_down`", body = ErrorBody),
-    ),
-    tag = "accuracy"
-)]
-pub async fn get_map(
-    State(state): State<AppState>,
-    ApiQuery((p, prediction)): ApiQuery<(MapParams, PredictionParams)>,
-) -> Result<Response, ApiError> {
-    let service = service(&state)?;
+/// The map query and its output format; `scale_m` and `px_per_cell` are rendering options,
+/// checked by `crate::render`.
+pub fn map_query(
+    p: &MapParams,
+    prediction: &PredictionParams,
+) -> Result<(MapQuery, MapFormat), ApiError> {
     let query = MapQuery {
         time: required_time(&p.time)?,
         bbox: p.bbox.as_deref().map(parse_bbox).transpose()?,
         cell_m: parse_num("cell_m", &p.cell_m)?.unwrap_or(DEFAULT_MAP_CELL_M),
-        params: PredictionInput::from_query(&prediction)?.resolve(default_map_params())?,
+        params: PredictionInput::from_query(prediction)?.resolve(default_map_params())?,
     };
     let format = match p.format.as_deref().unwrap_or("png") {
         "png" => MapFormat::Png,
@@ -538,61 +320,5 @@ pub async fn get_map(
             ))
         }
     };
-    let scale_m: Option<f64> = parse_num("scale_m", &p.scale_m)?;
-    if let Some(scale_m) = scale_m {
-        ColourScale::check_top(scale_m)?;
-    }
-    let px_per_cell: Option<u32> = parse_num("px_per_cell", &p.px_per_cell)?;
-    if let Some(px) = px_per_cell {
-        check_px_per_cell(px, 1, 1)?;
-    }
-    let (bytes, distribution) = state
-        .pool
-        .run_cancellable(move |cancel| -> Result<(Vec<u8>, String), ApiError> {
-            let map = service.map(&query, cancel)?;
-            let scale = match scale_m {
-                Some(scale_m) => ColourScale::fixed(scale_m, &map)?,
-                None => ColourScale::auto(&map),
-            };
-            let bytes = match format {
-                MapFormat::Png => map_png(
-                    &map,
-                    &MapPngOptions {
-                        px_per_cell,
-                        scale,
-                        estimator: Some(map.params.estimator.name().to_string()),
-                    },
-                )?,
-                MapFormat::Geojson => encode(&geojson::feature_collection(&map, &scale))?,
-            };
-            Ok((bytes, map.distribution))
-        })
-        .await??;
-    let content_type = match format {
-        MapFormat::Png => "image/png",
-        MapFormat::Geojson => "application/geo+json",
-    };
-    let name = HeaderValue::from_str(&distribution).unwrap_or(HeaderValue::from_static("unnamed"));
-    Ok((
-        [
-            (header::HeaderName::from_static("x-distribution"), name),
-            (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
-        ],
-        bytes,
-    )
-        .into_response())
-}
-
-/// Result-cache counters.
-#[utoipa::path(
-    get,
-    path = "/accuracy/cache",
-    responses(
-        (status = 200, description = "Cache counters", body = CacheStats),
-        (status = 503, description = "`not_ready`", body = ErrorBody),
-    ),
-    tag = "accuracy"
-)]
-pub async fn get_cache(State(state): State<AppState>) -> Result<Json<CacheStats>, ApiError> {
-    Ok(Json(service(&state)?.cache_stats()))
+    Ok((query, format))
 }
