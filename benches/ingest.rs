@@ -16,7 +16,8 @@
 //!
 //! Run: `cargo bench --bench ingest`. Ratios are printed after criterion's own output;
 //! `cargo bench --bench ingest -- ratios-only` (a filter matching no criterion bench) prints
-//! only the ratios.
+//! only the ratios; `-- accuracy-only` only the `/accuracy` ones, and what the API layer's
+//! byte cache saves per hit (serialising a cached result against reading its stored bytes).
 
 use std::hint::black_box;
 use std::io::Write;
@@ -27,6 +28,7 @@ use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::http::Request;
+use cmm_accuracy::api::accuracy::schema::AccuracyResult as AccuracyResultBody;
 use cmm_accuracy::api::pool::ComputePool;
 use cmm_accuracy::api::state::{AppState, Limits};
 use cmm_accuracy::cancel::CancelToken;
@@ -131,6 +133,21 @@ async fn call(app: &axum::Router, uri: &str) {
 const CACHED: &str =
     "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T08:30:00-04:00&k=50&seed=1";
 
+/// The query of [`CACHED`].
+fn cached_query() -> AccuracyQuery {
+    AccuracyQuery {
+        lat: 42.2808,
+        lon: -83.7430,
+        time: "2013-04-15T08:30:00-04:00".into(),
+        n: None,
+        params: PredictParams {
+            k: 50,
+            seed: 1,
+            ..PredictParams::default()
+        },
+    }
+}
+
 fn uncached_query() -> AccuracyQuery {
     AccuracyQuery {
         lat: 42.2808,
@@ -175,7 +192,14 @@ fn bench_accuracy(c: &mut Criterion) {
 }
 
 /// Ratios from medians measured here, one after the other.
-fn ratios() {
+fn ratios(only_accuracy: bool) {
+    if !only_accuracy {
+        ingest_ratios();
+    }
+    accuracy_ratios(only_accuracy);
+}
+
+fn ingest_ratios() {
     for (label, (name, copies)) in [("sparse", SPARSE), ("dense", DENSE)] {
         let path = bench_file(name, copies);
         // Interleaved, so that both see the same machine; medians of 9.
@@ -209,6 +233,9 @@ fn ratios() {
             wc.as_secs_f64() / ing.as_secs_f64()
         );
     }
+}
+
+fn accuracy_ratios(only_accuracy: bool) {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let st = state();
     let app = cmm_accuracy::api::router(st.clone());
@@ -237,6 +264,27 @@ fn ratios() {
         stats.as_secs_f64() / base.as_secs_f64()
     );
     let service = st.traffic.clone().unwrap();
+    // What the API layer's byte cache saves on each hit: serialising the cached result.
+    let query = cached_query();
+    let hit = service.cached(&query).unwrap().unwrap();
+    let serialise = median_time(
+        || {
+            let body = AccuracyResultBody::from(&*hit);
+            black_box(serde_json::to_vec(&body).unwrap());
+        },
+        2001,
+    );
+    let stored = median_time(|| drop(black_box(st.accuracy_json.json(&hit).unwrap())), 2001);
+    println!(
+        "accuracy: serialising a cached result {:.2} µs ({:.2} of /healthz) against {:.2} µs \
+         for its stored bytes",
+        serialise.as_secs_f64() * 1e6,
+        serialise.as_secs_f64() / base.as_secs_f64(),
+        stored.as_secs_f64() * 1e6
+    );
+    if only_accuracy {
+        return;
+    }
     let mut seed = 1000;
     let uncached = median_time(
         || {
@@ -291,7 +339,9 @@ fn ratios() {
 criterion_group!(benches, bench_ingest, bench_accuracy);
 
 fn main() {
+    // `cargo bench --bench ingest -- accuracy-only`: the /accuracy ratios alone (seconds).
+    let only_accuracy = std::env::args().any(|a| a == "accuracy-only");
     benches();
     Criterion::default().configure_from_args().final_summary();
-    ratios();
+    ratios(only_accuracy);
 }

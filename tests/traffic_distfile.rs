@@ -4,7 +4,7 @@
 //! inconsistency the loader checks. Each refusal says what is wrong.
 
 use cmm_accuracy::traffic::distribution::TrafficDistribution;
-use cmm_accuracy::traffic::{AccuracyService, TrafficError};
+use cmm_accuracy::traffic::{AccuracyService, DistributionError};
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 
@@ -19,7 +19,7 @@ fn sample_bytes() -> Vec<u8> {
     out.distribution.to_bytes().unwrap()
 }
 
-fn load(bytes: &[u8]) -> Result<TrafficDistribution, TrafficError> {
+fn load(bytes: &[u8]) -> Result<TrafficDistribution, DistributionError> {
     TrafficDistribution::from_bytes(bytes)
 }
 
@@ -48,7 +48,7 @@ fn the_issue_tamperings_are_refused() {
         let edited = replace_once(&bytes, from, to);
         assert_eq!(edited.len(), bytes.len());
         match load(&edited) {
-            Err(e @ TrafficError::ChecksumMismatch { .. }) => {
+            Err(e @ DistributionError::ChecksumMismatch { .. }) => {
                 assert_eq!(e.code(), "checksum_mismatch");
                 assert!(e.to_string().contains("checksum mismatch"), "{e}");
             }
@@ -64,7 +64,7 @@ fn the_issue_tamperings_are_refused() {
     .unwrap();
     assert!(matches!(
         AccuracyService::load(&path),
-        Err(TrafficError::ChecksumMismatch { .. })
+        Err(DistributionError::ChecksumMismatch { .. })
     ));
     std::fs::remove_file(path).ok();
 }
@@ -416,6 +416,6 @@ fn a_version_1_file_is_refused_with_a_rebuild_hint() {
         .into_bytes();
     assert!(matches!(
         load(&unsealed),
-        Err(TrafficError::Truncated { .. })
+        Err(DistributionError::Truncated { .. })
     ));
 }

@@ -191,9 +191,9 @@ impl From<crate::render::RenderError> for ApiError {
     }
 }
 
-impl From<crate::traffic::TrafficError> for ApiError {
-    fn from(err: crate::traffic::TrafficError) -> Self {
-        use crate::traffic::TrafficError as T;
+impl From<crate::traffic::QueryError> for ApiError {
+    fn from(err: crate::traffic::QueryError) -> Self {
+        use crate::traffic::QueryError as T;
         let status = match &err {
             T::InvalidLatitude(_)
             | T::InvalidLongitude(_)
@@ -209,14 +209,122 @@ impl From<crate::traffic::TrafficError> for ApiError {
             // The token is cancelled when the request timed out or the client left, so this
             // answer is rarely read; at shutdown the pool answers `shutting_down` instead.
             T::Cancelled => StatusCode::SERVICE_UNAVAILABLE,
-            // A bad distribution file or a failed serialisation is the server's fault.
-            T::Io { .. }
-            | T::BadMagic
-            | T::UnsupportedVersion { .. }
-            | T::Truncated { .. }
-            | T::ChecksumMismatch { .. }
-            | T::Malformed(_) => return ApiError::internal(err.to_string()),
         };
         ApiError::new(status, err.code(), err.to_string())
+    }
+}
+
+impl From<crate::traffic::DistributionError> for ApiError {
+    /// A distribution that cannot be read or built is the server's fault: a logged 500.
+    fn from(err: crate::traffic::DistributionError) -> Self {
+        use crate::traffic::DistributionError as D;
+        match &err {
+            D::Io { .. }
+            | D::BadMagic
+            | D::UnsupportedVersion { .. }
+            | D::Truncated { .. }
+            | D::ChecksumMismatch { .. }
+            | D::Malformed(_) => ApiError::internal(err.to_string()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::traffic::{BoundingBox, DistributionError, QueryError};
+
+    /// Every file error is the server's fault: a generic 500 whose message names no path
+    /// and no detail (they go to the log).
+    #[test]
+    fn a_distribution_error_is_a_generic_500() {
+        let errors = [
+            DistributionError::Io {
+                path: "/secret/path.dist".into(),
+                source: std::io::Error::other("disk on fire"),
+            },
+            DistributionError::BadMagic,
+            DistributionError::UnsupportedVersion {
+                found: 9,
+                supported: 2,
+            },
+            DistributionError::Truncated {
+                detail: "secret".into(),
+            },
+            DistributionError::ChecksumMismatch {
+                expected: "secret".into(),
+                found: "secret".into(),
+            },
+            DistributionError::Malformed("secret".into()),
+        ];
+        for err in errors {
+            let api = ApiError::from(err);
+            assert_eq!(
+                (api.status, api.code, api.message.as_str()),
+                (StatusCode::INTERNAL_SERVER_ERROR, "internal", INTERNAL_MESSAGE)
+            );
+        }
+    }
+
+    /// The status of every query error, as the README's error tables state them.
+    #[test]
+    fn query_errors_keep_their_codes_and_statuses() {
+        let coverage = BoundingBox {
+            min_lat: 0.0,
+            min_lon: 0.0,
+            max_lat: 1.0,
+            max_lon: 1.0,
+        };
+        let cases = [
+            (QueryError::InvalidLatitude(91.0), 400, "invalid_latitude"),
+            (QueryError::InvalidLongitude(181.0), 400, "invalid_longitude"),
+            (QueryError::InvalidTime("x".into()), 400, "invalid_time"),
+            (QueryError::InvalidBbox("x".into()), 400, "invalid_bbox"),
+            (
+                QueryError::InvalidParameter {
+                    name: "k",
+                    message: "x".into(),
+                },
+                400,
+                "invalid_parameter",
+            ),
+            (
+                QueryError::OutsideCoverage {
+                    lat: 2.0,
+                    lon: 2.0,
+                    coverage,
+                },
+                422,
+                "outside_coverage",
+            ),
+            (QueryError::NTooLarge { n: 9, limit: 1 }, 422, "n_too_large"),
+            (QueryError::KTooLarge { k: 9, limit: 1 }, 422, "k_too_large"),
+            (
+                QueryError::BboxTooLarge { cells: 9, limit: 1 },
+                422,
+                "bbox_too_large",
+            ),
+            (
+                QueryError::BatchTooLarge { count: 9, limit: 1 },
+                422,
+                "batch_too_large",
+            ),
+            (
+                QueryError::TooExpensive {
+                    cost: 9,
+                    budget: 1,
+                    fits: "less".into(),
+                },
+                422,
+                "too_expensive",
+            ),
+            (QueryError::Cancelled, 503, "request_timeout"),
+        ];
+        for (err, status, code) in cases {
+            let message = err.to_string();
+            let api = ApiError::from(err);
+            assert_eq!((api.status.as_u16(), api.code), (status, code));
+            assert_eq!(api.message, message, "4xx and 503 messages say what was wrong");
+        }
     }
 }

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use tokio::sync::watch;
 
+use super::accuracy::encoded::EncodedAnswers;
 use super::metrics::Metrics;
 use super::pool::ComputePool;
 use super::stats::Counters;
@@ -89,6 +90,8 @@ pub struct AppState {
     pub stuck_after: Duration,
     /// This app's own Prometheus recorder (`/metrics`).
     pub metrics: Arc<Metrics>,
+    /// The JSON of cached `/accuracy` answers, as large as the traffic service's cache.
+    pub accuracy_json: Arc<EncodedAnswers>,
 }
 
 impl AppState {
@@ -114,7 +117,9 @@ impl AppState {
     ) -> Self {
         let counters = Arc::new(Counters::default());
         let stuck_after = default_stuck_after(limits.request_timeout_ms);
+        let answers = traffic.as_ref().map_or(1, |t| t.cache_stats().capacity as usize);
         Self {
+            accuracy_json: Arc::new(EncodedAnswers::new(answers)),
             limits: Arc::new(limits),
             pool: pool.with_counters(Arc::clone(&counters)),
             traffic,

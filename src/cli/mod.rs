@@ -16,7 +16,9 @@ pub enum CliError {
     #[error(transparent)]
     Io(#[from] std::io::Error),
     #[error(transparent)]
-    Traffic(#[from] crate::traffic::TrafficError),
+    Distribution(#[from] crate::traffic::DistributionError),
+    #[error(transparent)]
+    Query(#[from] crate::traffic::QueryError),
     #[error(transparent)]
     Theory(#[from] crate::theory::TheoryError),
     #[error(transparent)]

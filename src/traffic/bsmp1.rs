@@ -73,7 +73,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::distribution::{BoundingBox, Grid, TrafficDistribution, DEFAULT_CELL_SIZE_M};
-use super::TrafficError;
+use super::DistributionError;
 
 mod aggregate;
 mod build;
@@ -195,12 +195,12 @@ fn scan_range(
     end: u64,
     ctx: &Context<'_>,
     progress: &AtomicU64,
-) -> Result<Partial, TrafficError> {
+) -> Result<Partial, DistributionError> {
     let mut partial = Partial::new(ctx);
     source::scan_lines(path, start, end, ctx.memory_map, progress, |line| {
         partial.line(line, ctx)
     })
-    .map_err(|source| TrafficError::Io {
+    .map_err(|source| DistributionError::Io {
         path: path.display().to_string(),
         source,
     })?;
@@ -216,7 +216,7 @@ pub fn ingest_files(
     paths: &[PathBuf],
     config: &IngestConfig,
     mut progress: impl FnMut(u64, u64),
-) -> Result<IngestOutcome, TrafficError> {
+) -> Result<IngestOutcome, DistributionError> {
     let grid = Grid::new(&config.coverage, config.cell_size_m);
     let ctx = Context {
         grid: &grid,
@@ -231,7 +231,7 @@ pub fn ingest_files(
     };
     let mut sizes = Vec::with_capacity(paths.len());
     for path in paths {
-        let meta = std::fs::metadata(path).map_err(|source| TrafficError::Io {
+        let meta = std::fs::metadata(path).map_err(|source| DistributionError::Io {
             path: path.display().to_string(),
             source,
         })?;

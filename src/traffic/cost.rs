@@ -30,7 +30,7 @@
 use super::distribution::TimeBin;
 use super::predict::PredictParams;
 use super::realised::Estimator;
-use super::TrafficError;
+use super::QueryError;
 
 /// Default budget, vehicle-draws per request.
 ///
@@ -102,7 +102,7 @@ pub fn prediction_cost(params: &PredictParams, n_bound: u64) -> u64 {
     u64::from(params.k).saturating_mul(draw_cost(params, n_bound))
 }
 
-/// What a request is, for the hint of [`TrafficError::TooExpensive`].
+/// What a request is, for the hint of [`QueryError::TooExpensive`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RequestShape {
     /// One `GET /accuracy` query.
@@ -132,7 +132,7 @@ pub fn map_side(length: f64, cell_m: f64) -> u64 {
 /// Largest accepted map cell side, metres.
 pub const MAX_CELL_M: f64 = 10_000.0;
 
-/// Refuses `cost` over `budget` with [`TrafficError::TooExpensive`], naming what would fit.
+/// Refuses `cost` over `budget` with [`QueryError::TooExpensive`], naming what would fit.
 /// `per_prediction` is the cost of one prediction (for the hints).
 pub fn admit(
     shape: RequestShape,
@@ -140,7 +140,7 @@ pub fn admit(
     per_prediction: u64,
     k: u32,
     budget: u64,
-) -> Result<(), TrafficError> {
+) -> Result<(), QueryError> {
     if cost <= budget {
         return Ok(());
     }
@@ -196,7 +196,7 @@ pub fn admit(
             format!("{} would fit", options.join(", or "))
         }
     };
-    Err(TrafficError::TooExpensive { cost, budget, fits })
+    Err(QueryError::TooExpensive { cost, budget, fits })
 }
 
 #[cfg(test)]

@@ -44,7 +44,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::TrafficError;
+use super::DistributionError;
 use crate::geodesy::{WGS84_A, WGS84_E2};
 
 pub mod file;
@@ -254,8 +254,8 @@ pub struct TrafficDistribution {
     pub provenance: Vec<Provenance>,
 }
 
-fn malformed(message: impl Into<String>) -> TrafficError {
-    TrafficError::Malformed(message.into())
+fn malformed(message: impl Into<String>) -> DistributionError {
+    DistributionError::Malformed(message.into())
 }
 
 /// Whether `x` is a whole number (to the rounding of a quotient of integers below 2⁵⁰).
@@ -279,7 +279,7 @@ impl TrafficDistribution {
         heading_profiles: Vec<Vec<f64>>,
         hour_of_week: Vec<TimeBin>,
         month_hour: Vec<TimeBin>,
-    ) -> Result<Self, TrafficError> {
+    ) -> Result<Self, DistributionError> {
         let chars = metadata.name.chars().count();
         if chars == 0 || chars > MAX_NAME_CHARS || metadata.name.chars().any(char::is_control) {
             return Err(malformed(format!(
@@ -417,7 +417,7 @@ impl TrafficDistribution {
         mut self,
         utc_hours: HourRanges,
         provenance: Vec<Provenance>,
-    ) -> Result<Self, TrafficError> {
+    ) -> Result<Self, DistributionError> {
         let days = DaysObserved::of_hours(&utc_hours, &self.time_zone)
             .ok_or_else(|| malformed("an observed hour is outside the calendar"))?;
         for (name, bins, expected) in [
@@ -527,11 +527,11 @@ mod tests {
         bad_magic[0] = b'X';
         assert!(matches!(
             TrafficDistribution::from_bytes(&bad_magic),
-            Err(TrafficError::BadMagic)
+            Err(DistributionError::BadMagic)
         ));
         assert!(matches!(
             TrafficDistribution::from_bytes(b""),
-            Err(TrafficError::BadMagic)
+            Err(DistributionError::BadMagic)
         ));
         // Cut anywhere after the magic line: truncated (or, cut inside the header, not JSON).
         for cut in [
@@ -544,7 +544,7 @@ mod tests {
             assert!(
                 matches!(
                     result,
-                    Err(TrafficError::Truncated { .. }) | Err(TrafficError::Malformed(_))
+                    Err(DistributionError::Truncated { .. }) | Err(DistributionError::Malformed(_))
                 ),
                 "cut at {cut}: {result:?}"
             );
@@ -556,7 +556,7 @@ mod tests {
             flipped[pos] ^= 1;
             assert!(matches!(
                 TrafficDistribution::from_bytes(&flipped),
-                Err(TrafficError::ChecksumMismatch { .. })
+                Err(DistributionError::ChecksumMismatch { .. })
             ));
         }
     }

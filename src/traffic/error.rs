@@ -1,10 +1,14 @@
-//! The traffic layer's error type.
+//! The traffic layer's two error types: [`DistributionError`] for a distribution that cannot
+//! be read, written or built (the server's fault when serving), and [`QueryError`] for a
+//! query that cannot be answered (the caller's fault, or a cancellation). Each variant has a
+//! stable `code()`; `api::error` maps both to HTTP, variant by variant.
 
 use super::distribution::BoundingBox;
 
-/// Errors of the traffic layer. Each variant has a stable [`TrafficError::code`].
+/// A distribution file or build that failed. Each variant has a stable
+/// [`DistributionError::code`].
 #[derive(Debug, thiserror::Error)]
-pub enum TrafficError {
+pub enum DistributionError {
     #[error("{path}: {source}")]
     Io {
         path: String,
@@ -29,6 +33,16 @@ pub enum TrafficError {
     ChecksumMismatch { expected: String, found: String },
     #[error("malformed distribution: {0}")]
     Malformed(String),
+}
+
+/// The file error under its name before the split, for code outside this layer that still
+/// names it (`src/osm`); new code names [`DistributionError`].
+pub type TrafficError = DistributionError;
+
+/// A query (`/accuracy`, a map, the appendix report) that cannot be answered. Each variant
+/// has a stable [`QueryError::code`].
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
     #[error("latitude must be a finite number in [-90, 90], got {0}")]
     InvalidLatitude(f64),
     #[error("longitude must be a finite number in [-180, 180], got {0}")]
@@ -67,9 +81,9 @@ pub enum TrafficError {
     Cancelled,
 }
 
-impl From<crate::cancel::Cancelled> for TrafficError {
+impl From<crate::cancel::Cancelled> for QueryError {
     fn from(_: crate::cancel::Cancelled) -> Self {
-        TrafficError::Cancelled
+        QueryError::Cancelled
     }
 }
 
@@ -83,42 +97,36 @@ fn version_hint(found: u64, supported: u32) -> &'static str {
     }
 }
 
-impl TrafficError {
+impl DistributionError {
     /// Stable machine-readable error code.
     pub fn code(&self) -> &'static str {
         match self {
-            TrafficError::Io { .. } => "io_error",
-            TrafficError::BadMagic => "bad_magic",
-            TrafficError::UnsupportedVersion { .. } => "unsupported_version",
-            TrafficError::Truncated { .. } => "truncated",
-            TrafficError::ChecksumMismatch { .. } => "checksum_mismatch",
-            TrafficError::Malformed(_) => "malformed_distribution",
-            TrafficError::InvalidLatitude(_) => "invalid_latitude",
-            TrafficError::InvalidLongitude(_) => "invalid_longitude",
-            TrafficError::OutsideCoverage { .. } => "outside_coverage",
-            TrafficError::InvalidTime(_) => "invalid_time",
-            TrafficError::NTooLarge { .. } => "n_too_large",
-            TrafficError::KTooLarge { .. } => "k_too_large",
-            TrafficError::BboxTooLarge { .. } => "bbox_too_large",
-            TrafficError::InvalidBbox(_) => "invalid_bbox",
-            TrafficError::InvalidParameter { .. } => "invalid_parameter",
-            TrafficError::BatchTooLarge { .. } => "batch_too_large",
-            TrafficError::TooExpensive { .. } => "too_expensive",
-            TrafficError::Cancelled => "request_timeout",
+            DistributionError::Io { .. } => "io_error",
+            DistributionError::BadMagic => "bad_magic",
+            DistributionError::UnsupportedVersion { .. } => "unsupported_version",
+            DistributionError::Truncated { .. } => "truncated",
+            DistributionError::ChecksumMismatch { .. } => "checksum_mismatch",
+            DistributionError::Malformed(_) => "malformed_distribution",
         }
     }
+}
 
-    /// Whether the error is the caller's fault (bad query) rather than a bad file.
-    pub fn is_client_error(&self) -> bool {
-        !matches!(
-            self,
-            TrafficError::Io { .. }
-                | TrafficError::BadMagic
-                | TrafficError::UnsupportedVersion { .. }
-                | TrafficError::Truncated { .. }
-                | TrafficError::ChecksumMismatch { .. }
-                | TrafficError::Malformed(_)
-                | TrafficError::Cancelled
-        )
+impl QueryError {
+    /// Stable machine-readable error code.
+    pub fn code(&self) -> &'static str {
+        match self {
+            QueryError::InvalidLatitude(_) => "invalid_latitude",
+            QueryError::InvalidLongitude(_) => "invalid_longitude",
+            QueryError::OutsideCoverage { .. } => "outside_coverage",
+            QueryError::InvalidTime(_) => "invalid_time",
+            QueryError::NTooLarge { .. } => "n_too_large",
+            QueryError::KTooLarge { .. } => "k_too_large",
+            QueryError::BboxTooLarge { .. } => "bbox_too_large",
+            QueryError::InvalidBbox(_) => "invalid_bbox",
+            QueryError::InvalidParameter { .. } => "invalid_parameter",
+            QueryError::BatchTooLarge { .. } => "batch_too_large",
+            QueryError::TooExpensive { .. } => "too_expensive",
+            QueryError::Cancelled => "request_timeout",
+        }
     }
 }

@@ -11,7 +11,7 @@ use super::distribution::{BoundingBox, TimeBin};
 use super::predict::PredictParams;
 use super::realised::Estimator;
 use super::service::{AccuracyResult, AccuracyService, TimeBinInfo};
-use super::TrafficError;
+use super::QueryError;
 use crate::cancel::CancelToken;
 
 /// Default map cell side, metres.
@@ -74,31 +74,31 @@ pub struct AccuracyMap {
 }
 
 /// Parses `minlon,minlat,maxlon,maxlat`.
-pub fn parse_bbox(text: &str) -> Result<BoundingBox, TrafficError> {
+pub fn parse_bbox(text: &str) -> Result<BoundingBox, QueryError> {
     let parts: Vec<f64> = text
         .split(',')
         .map(|p| p.trim().parse::<f64>())
         .collect::<Result<_, _>>()
         .map_err(|_| {
-            TrafficError::InvalidBbox(format!("{text:?}: expected minlon,minlat,maxlon,maxlat"))
+            QueryError::InvalidBbox(format!("{text:?}: expected minlon,minlat,maxlon,maxlat"))
         })?;
     let [min_lon, min_lat, max_lon, max_lat] = parts[..] else {
-        return Err(TrafficError::InvalidBbox(format!(
+        return Err(QueryError::InvalidBbox(format!(
             "{text:?}: expected 4 numbers minlon,minlat,maxlon,maxlat"
         )));
     };
     for lat in [min_lat, max_lat] {
         if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
-            return Err(TrafficError::InvalidLatitude(lat));
+            return Err(QueryError::InvalidLatitude(lat));
         }
     }
     for lon in [min_lon, max_lon] {
         if !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
-            return Err(TrafficError::InvalidLongitude(lon));
+            return Err(QueryError::InvalidLongitude(lon));
         }
     }
     if min_lat >= max_lat || min_lon >= max_lon {
-        return Err(TrafficError::InvalidBbox(format!(
+        return Err(QueryError::InvalidBbox(format!(
             "{text:?}: min must be below max"
         )));
     }
@@ -136,9 +136,9 @@ pub fn map_grid(
     service: &AccuracyService,
     bbox: &BoundingBox,
     cell_m: f64,
-) -> Result<MapGrid, TrafficError> {
+) -> Result<MapGrid, QueryError> {
     if !(cell_m.is_finite() && (50.0..=MAX_CELL_M).contains(&cell_m)) {
-        return Err(TrafficError::InvalidParameter {
+        return Err(QueryError::InvalidParameter {
             name: "cell_m",
             message: format!("must be in [50, 10000] m, got {cell_m}"),
         });
@@ -152,7 +152,7 @@ pub fn map_grid(
         max_lon: bbox.max_lon.min(coverage.max_lon),
     };
     if clipped.min_lat >= clipped.max_lat || clipped.min_lon >= clipped.max_lon {
-        return Err(TrafficError::OutsideCoverage {
+        return Err(QueryError::OutsideCoverage {
             lat: bbox.min_lat,
             lon: bbox.min_lon,
             coverage,
@@ -165,7 +165,7 @@ pub fn map_grid(
     let cells = map_cells(extent_m, cell_m);
     let max_cells = service.limits().max_map_cells;
     if cells > max_cells {
-        return Err(TrafficError::BboxTooLarge {
+        return Err(QueryError::BboxTooLarge {
             cells,
             limit: max_cells,
         });
@@ -192,7 +192,7 @@ pub fn compute_map(
     params: &PredictParams,
     threads: usize,
     cancel: &CancelToken,
-) -> Result<AccuracyMap, TrafficError> {
+) -> Result<AccuracyMap, QueryError> {
     let map = map_grid(service, bbox, cell_m)?;
     evaluate_map(service, table, time_bin, &map, params, threads, cancel)
 }
@@ -207,7 +207,7 @@ fn evaluate_map(
     params: &PredictParams,
     threads: usize,
     cancel: &CancelToken,
-) -> Result<AccuracyMap, TrafficError> {
+) -> Result<AccuracyMap, QueryError> {
     let distribution = service.distribution();
     let grid = &distribution.grid;
     let info = time_bin.clone().unwrap_or(TimeBinInfo {
@@ -224,7 +224,7 @@ fn evaluate_map(
         y0,
         ..
     } = *map;
-    let evaluate = |index: u32| -> Result<MapCell, TrafficError> {
+    let evaluate = |index: u32| -> Result<MapCell, QueryError> {
         let (col, row) = (index % cols, index / cols);
         let (sx, sy) = (x0 + f64::from(col) * cell_m, y0 + f64::from(row) * cell_m);
         let (min_lat, min_lon) = grid.to_geodetic(sx, sy);
@@ -277,14 +277,14 @@ pub fn evaluate_parallel<T, F>(
     threads: usize,
     cancel: &CancelToken,
     evaluate: F,
-) -> Result<Vec<T>, TrafficError>
+) -> Result<Vec<T>, QueryError>
 where
     T: Send,
-    F: Fn(u32) -> Result<T, TrafficError> + Sync,
+    F: Fn(u32) -> Result<T, QueryError> + Sync,
 {
     let threads = threads.clamp(1, 64) as u32;
     let failed = std::sync::atomic::AtomicBool::new(false);
-    let worker = |t: u32| -> Result<Vec<(u32, T)>, TrafficError> {
+    let worker = |t: u32| -> Result<Vec<(u32, T)>, QueryError> {
         let mut out = Vec::new();
         for i in (t..total).step_by(threads as usize) {
             if failed.load(std::sync::atomic::Ordering::Relaxed) {
@@ -301,7 +301,7 @@ where
         }
         Ok(out)
     };
-    let results: Vec<Result<Vec<(u32, T)>, TrafficError>> = std::thread::scope(|scope| {
+    let results: Vec<Result<Vec<(u32, T)>, QueryError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (1..threads)
             .map(|t| {
                 let worker = &worker;
@@ -350,7 +350,7 @@ pub struct MapPlan {
 
 impl AccuracyService {
     /// Validates a map query and estimates its cost; no draw is made.
-    pub fn plan_map(&self, query: &MapQuery) -> Result<MapPlan, TrafficError> {
+    pub fn plan_map(&self, query: &MapQuery) -> Result<MapPlan, QueryError> {
         let time_bin = self.time_bin(&query.time)?;
         query.params.validate(self.limits())?;
         let bbox = query.bbox.unwrap_or(self.distribution().metadata.coverage);
@@ -366,9 +366,9 @@ impl AccuracyService {
         })
     }
 
-    /// Validates a map query, refuses it with [`TrafficError::TooExpensive`] when its cost
+    /// Validates a map query, refuses it with [`QueryError::TooExpensive`] when its cost
     /// is over the budget, then evaluates it on the service's threads.
-    pub fn map(&self, query: &MapQuery, cancel: &CancelToken) -> Result<AccuracyMap, TrafficError> {
+    pub fn map(&self, query: &MapQuery, cancel: &CancelToken) -> Result<AccuracyMap, QueryError> {
         let plan = self.plan_map(query)?;
         admit(
             RequestShape::Map {
@@ -430,7 +430,7 @@ mod tests {
             }
             Ok(i)
         });
-        assert!(matches!(result, Err(TrafficError::Cancelled)));
+        assert!(matches!(result, Err(QueryError::Cancelled)));
         assert!(evaluated.into_inner() < 20);
     }
 }

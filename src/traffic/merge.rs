@@ -44,7 +44,7 @@ use super::distribution::{
     hour_text, CellStats, DaysObserved, HourRanges, Metadata, Provenance, TimeBin,
     TrafficDistribution, HEADING_BINS,
 };
-use super::TrafficError;
+use super::DistributionError;
 
 /// One input of a merge.
 #[derive(Debug, Clone)]
@@ -74,7 +74,7 @@ pub enum MergeError {
     #[error("{a} and {b} both hold records of the UTC hour starting {hour}: a vehicle seen in both could be counted twice, so overlapping shards are refused (split shards on hour, day or month boundaries)")]
     OverlappingHours { a: String, b: String, hour: String },
     #[error("the merged distribution is invalid: {0}")]
-    Invalid(#[from] TrafficError),
+    Invalid(#[from] DistributionError),
 }
 
 impl MergeError {
@@ -102,7 +102,7 @@ pub fn merge(inputs: &[MergeInput], name: &str) -> Result<TrafficDistribution, M
     let hours = check_compatible(inputs)?;
     let d0 = &first.distribution;
     let days = DaysObserved::of_hours(&hours, &d0.time_zone).ok_or_else(|| {
-        MergeError::Invalid(TrafficError::Malformed(
+        MergeError::Invalid(DistributionError::Malformed(
             "an observed hour is outside the calendar".into(),
         ))
     })?;

@@ -24,5 +24,5 @@ pub mod service;
 pub mod synthetic;
 
 pub use distribution::{BoundingBox, TrafficDistribution};
-pub use error::TrafficError;
+pub use error::{DistributionError, QueryError, TrafficError};
 pub use service::{AccuracyQuery, AccuracyResult, AccuracyService, CacheStats, TimeBinInfo};

@@ -40,7 +40,7 @@ use serde::Serialize;
 
 use super::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
 use super::realised::{heading_cdf, one_draw, Estimator, Outcome};
-use super::TrafficError;
+use super::QueryError;
 use crate::cancel::{CancelToken, Cancelled};
 
 /// The paper's radio range: 1 mile, metres.
@@ -149,9 +149,9 @@ impl Default for PredictLimits {
 
 impl PredictParams {
     /// Checks ranges; `limits` bound K.
-    pub fn validate(&self, limits: &PredictLimits) -> Result<(), TrafficError> {
+    pub fn validate(&self, limits: &PredictLimits) -> Result<(), QueryError> {
         let bad = |name: &'static str, message: String| {
-            Err(TrafficError::InvalidParameter { name, message })
+            Err(QueryError::InvalidParameter { name, message })
         };
         if !(self.radius_m.is_finite() && self.radius_m > 0.0 && self.radius_m <= 20_000.0) {
             return bad(
@@ -206,7 +206,7 @@ impl PredictParams {
             return bad("k", "must be at least 1".into());
         }
         if u64::from(self.k) > limits.max_k {
-            return Err(TrafficError::KTooLarge {
+            return Err(QueryError::KTooLarge {
                 k: u64::from(self.k),
                 limit: limits.max_k,
             });

@@ -18,7 +18,7 @@ use serde::Serialize;
 use super::distribution::TimeBin;
 use super::predict::PredictParams;
 use super::service::AccuracyService;
-use super::TrafficError;
+use super::QueryError;
 
 /// The paper's appendix table (mean, std in metres), hours 1..24.
 pub const PAPER_HOUR: [(f64, f64); 24] = [
@@ -112,7 +112,7 @@ pub fn area_average(
     spacing_m: f64,
     params: &PredictParams,
     threads: usize,
-) -> Result<BinAverage, TrafficError> {
+) -> Result<BinAverage, QueryError> {
     let d = service.distribution();
     let map = super::map::compute_map(
         service,
@@ -150,7 +150,7 @@ pub fn appendix_table(
     service: &AccuracyService,
     config: &ReportConfig,
     mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<Row>, TrafficError> {
+) -> Result<Vec<Row>, QueryError> {
     let d = service.distribution();
     let total = d.hour_of_week.len() + d.month_hour.len();
     let mut how = Vec::with_capacity(d.hour_of_week.len());

@@ -9,7 +9,7 @@ use std::time::Duration;
 use quick_cache::sync::GuardResult;
 
 use super::service::CacheStats;
-use super::TrafficError;
+use super::QueryError;
 use crate::cancel::CancelToken;
 
 /// Longest a prediction waits for a concurrent computation of the same key before it
@@ -98,8 +98,8 @@ impl<K: Eq + Hash + Clone, V: Clone> ResultCache<K, V> {
         &self,
         key: &K,
         cancel: &CancelToken,
-        compute: impl FnOnce() -> Result<V, TrafficError>,
-    ) -> Result<V, TrafficError> {
+        compute: impl FnOnce() -> Result<V, QueryError>,
+    ) -> Result<V, QueryError> {
         let rounds = SINGLE_FLIGHT_WAIT.as_millis() / SINGLE_FLIGHT_POLL.as_millis();
         for _ in 0..rounds {
             match self.store.get_value_or_guard(key, Some(SINGLE_FLIGHT_POLL)) {
@@ -178,8 +178,8 @@ mod tests {
         let cache: ResultCache<u64, Arc<u32>> = ResultCache::new(16);
         let answer = Arc::new(42u32);
         let key = 7u64;
-        let failed = cache.get_or_compute(&key, &never(), || Err(TrafficError::Cancelled));
-        assert!(matches!(failed, Err(TrafficError::Cancelled)));
+        let failed = cache.get_or_compute(&key, &never(), || Err(QueryError::Cancelled));
+        assert!(matches!(failed, Err(QueryError::Cancelled)));
         assert_eq!(cache.stats().entries, 0);
         let second = cache
             .get_or_compute(&key, &never(), || Ok(Arc::clone(&answer)))
@@ -209,7 +209,7 @@ mod tests {
             cancelled.cancel();
             let waited = std::time::Instant::now();
             let err = cache.get_or_compute(key, &cancelled, || unreachable!("single flight"));
-            assert!(matches!(err, Err(TrafficError::Cancelled)), "{err:?}");
+            assert!(matches!(err, Err(QueryError::Cancelled)), "{err:?}");
             // One poll interval, not the other computation's duration.
             assert!(waited.elapsed() < Duration::from_secs(2));
             release_tx.send(()).unwrap();

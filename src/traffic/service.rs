@@ -10,7 +10,7 @@ use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams, Unobservable};
 use super::realised::Estimator;
 use super::result_cache::ResultCache;
-use super::{synthetic, TrafficError};
+use super::{synthetic, DistributionError, QueryError};
 use crate::cancel::CancelToken;
 
 /// One accuracy query. `time` must be RFC 3339 with an offset.
@@ -125,13 +125,13 @@ pub const DEFAULT_CACHE_CAPACITY: usize = 100_000;
 
 impl AccuracyService {
     /// The embedded default distribution, `synthetic-ann-arbor-v1`.
-    pub fn embedded_default() -> Result<Self, TrafficError> {
+    pub fn embedded_default() -> Result<Self, DistributionError> {
         Ok(Self::new(synthetic::ann_arbor_v1()?))
     }
 
     /// Loads a distribution file written by `cmm-accuracy ingest`.
-    pub fn load(path: &Path) -> Result<Self, TrafficError> {
-        let bytes = std::fs::read(path).map_err(|source| TrafficError::Io {
+    pub fn load(path: &Path) -> Result<Self, DistributionError> {
+        let bytes = std::fs::read(path).map_err(|source| DistributionError::Io {
             path: path.display().to_string(),
             source,
         })?;
@@ -201,24 +201,24 @@ impl AccuracyService {
     }
 
     /// Validates latitude, longitude and coverage.
-    pub fn check_location(&self, lat: f64, lon: f64) -> Result<(), TrafficError> {
+    pub fn check_location(&self, lat: f64, lon: f64) -> Result<(), QueryError> {
         if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
-            return Err(TrafficError::InvalidLatitude(lat));
+            return Err(QueryError::InvalidLatitude(lat));
         }
         if !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
-            return Err(TrafficError::InvalidLongitude(lon));
+            return Err(QueryError::InvalidLongitude(lon));
         }
         let coverage = self.distribution.metadata.coverage;
         if !coverage.contains(lat, lon) {
-            return Err(TrafficError::OutsideCoverage { lat, lon, coverage });
+            return Err(QueryError::OutsideCoverage { lat, lon, coverage });
         }
         Ok(())
     }
 
     /// Parses an RFC 3339 time with offset into the distribution's hour-of-week bin.
-    pub fn time_bin(&self, time: &str) -> Result<TimeBinInfo, TrafficError> {
+    pub fn time_bin(&self, time: &str) -> Result<TimeBinInfo, QueryError> {
         let t: DateTime<FixedOffset> = DateTime::parse_from_rfc3339(time.trim())
-            .map_err(|e| TrafficError::InvalidTime(format!("{time:?}: {e}")))?;
+            .map_err(|e| QueryError::InvalidTime(format!("{time:?}: {e}")))?;
         let local = t.with_timezone(&self.distribution.time_zone);
         let bin = hour_of_week_bin(&local);
         Ok(TimeBinInfo {
@@ -230,13 +230,13 @@ impl AccuracyService {
     }
 
     /// Validates a whole query without computing; returns its time bin.
-    pub fn validate(&self, query: &AccuracyQuery) -> Result<TimeBinInfo, TrafficError> {
+    pub fn validate(&self, query: &AccuracyQuery) -> Result<TimeBinInfo, QueryError> {
         self.check_location(query.lat, query.lon)?;
         let bin = self.time_bin(&query.time)?;
         query.params.validate(&self.limits)?;
         if let Some(n) = query.n {
             if n > self.limits.max_n {
-                return Err(TrafficError::NTooLarge {
+                return Err(QueryError::NTooLarge {
                     n,
                     limit: self.limits.max_n,
                 });
@@ -245,7 +245,7 @@ impl AccuracyService {
         Ok(bin)
     }
 
-    fn cache_key(&self, query: &AccuracyQuery) -> Result<(CacheKey, TimeBinInfo), TrafficError> {
+    fn cache_key(&self, query: &AccuracyQuery) -> Result<(CacheKey, TimeBinInfo), QueryError> {
         let bin = self.validate(query)?;
         let p = &query.params;
         let key = CacheKey {
@@ -272,7 +272,7 @@ impl AccuracyService {
     pub fn cached(
         &self,
         query: &AccuracyQuery,
-    ) -> Result<Option<Arc<AccuracyResult>>, TrafficError> {
+    ) -> Result<Option<Arc<AccuracyResult>>, QueryError> {
         let (key, _) = self.cache_key(query)?;
         Ok(self.cache.lookup(&key))
     }
@@ -284,9 +284,9 @@ impl AccuracyService {
         prediction_cost(&query.params, n)
     }
 
-    /// Validates a query and refuses it with [`TrafficError::TooExpensive`] when its cost is
+    /// Validates a query and refuses it with [`QueryError::TooExpensive`] when its cost is
     /// over the budget. Cheap: one pass over the time bin's cells, no draw.
-    pub fn admit(&self, query: &AccuracyQuery) -> Result<(), TrafficError> {
+    pub fn admit(&self, query: &AccuracyQuery) -> Result<(), QueryError> {
         let bin = self.validate(query)?;
         let cost = self.query_cost(query, &bin);
         admit(
@@ -304,7 +304,7 @@ impl AccuracyService {
         &self,
         query: &AccuracyQuery,
         cancel: &CancelToken,
-    ) -> Result<Arc<AccuracyResult>, TrafficError> {
+    ) -> Result<Arc<AccuracyResult>, QueryError> {
         let (key, bin) = self.cache_key(query)?;
         self.cache.get_or_compute(&key, cancel, || {
             let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
@@ -323,15 +323,15 @@ impl AccuracyService {
 
     /// A batch: every query is validated and its cost estimated first (cached ones cost
     /// nothing); a batch over the budget is refused whole with
-    /// [`TrafficError::TooExpensive`]. Then each query is answered in order, or gets its
+    /// [`QueryError::TooExpensive`]. Then each query is answered in order, or gets its
     /// own error. Cancellation stops the whole batch with `Err(Cancelled)`.
     pub fn predict_batch(
         &self,
-        queries: Vec<Result<AccuracyQuery, TrafficError>>,
+        queries: Vec<Result<AccuracyQuery, QueryError>>,
         cancel: &CancelToken,
-    ) -> Result<Vec<Result<Arc<AccuracyResult>, TrafficError>>, TrafficError> {
+    ) -> Result<Vec<Result<Arc<AccuracyResult>, QueryError>>, QueryError> {
         if queries.len() > self.limits.max_batch {
-            return Err(TrafficError::BatchTooLarge {
+            return Err(QueryError::BatchTooLarge {
                 count: queries.len(),
                 limit: self.limits.max_batch,
             });
@@ -364,8 +364,8 @@ impl AccuracyService {
                 Ok(query) => self.predict(&query, cancel),
                 Err(err) => Err(err),
             };
-            if let Err(TrafficError::Cancelled) = answer {
-                return Err(TrafficError::Cancelled);
+            if let Err(QueryError::Cancelled) = answer {
+                return Err(QueryError::Cancelled);
             }
             answers.push(answer);
         }
@@ -384,7 +384,7 @@ impl AccuracyService {
         time_bin: TimeBinInfo,
         threads: usize,
         cancel: &CancelToken,
-    ) -> Result<AccuracyResult, TrafficError> {
+    ) -> Result<AccuracyResult, QueryError> {
         let (east, north) = self.distribution.grid.to_local(lat, lon);
         let hood = neighbourhood(&self.distribution, table, east, north, params.radius_m);
         let (n_vehicles, n_source) = match n {

@@ -37,7 +37,7 @@ use super::distribution::{
     CellStats, Metadata, TimeBin, TrafficDistribution, DEFAULT_CELL_SIZE_M, HEADING_BINS,
     HOURS_PER_WEEK, MONTH_HOUR_BINS,
 };
-use super::TrafficError;
+use super::DistributionError;
 
 /// Name of the embedded default.
 pub const NAME: &str = "synthetic-ann-arbor-v1";
@@ -118,7 +118,7 @@ impl SyntheticCity {
     }
 
     /// Builds the distribution.
-    pub fn build(&self) -> Result<TrafficDistribution, TrafficError> {
+    pub fn build(&self) -> Result<TrafficDistribution, DistributionError> {
         let coverage = ANN_ARBOR;
         let cell = DEFAULT_CELL_SIZE_M;
         let grid = super::distribution::Grid::new(&coverage, cell);
@@ -247,7 +247,7 @@ impl SyntheticCity {
 }
 
 /// The embedded default distribution.
-pub fn ann_arbor_v1() -> Result<TrafficDistribution, TrafficError> {
+pub fn ann_arbor_v1() -> Result<TrafficDistribution, DistributionError> {
     SyntheticCity::ann_arbor_v1().build()
 }
 

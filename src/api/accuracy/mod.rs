@@ -5,6 +5,7 @@
 //! pool, and [`schema`] turns domain results into the JSON (and OpenAPI schemas) of the
 //! responses. Every answer names the distribution that produced it.
 
+pub mod encoded;
 pub mod params;
 pub mod schema;
 
@@ -100,7 +101,8 @@ pub async fn get_accuracy(
                 .await??
         }
     };
-    json_response(&AccuracyResult::from(&*answer))
+    let json = state.accuracy_json.json(&answer)?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response())
 }
 
 /// `200 application/json` with `value`; a serialisation failure is a 500 (see [`encode`]).

@@ -11,7 +11,7 @@ use crate::api::error::ApiError;
 use crate::traffic::map::{default_map_params, parse_bbox, MapQuery, DEFAULT_MAP_CELL_M};
 use crate::traffic::predict::PredictParams;
 use crate::traffic::realised::Estimator;
-use crate::traffic::{AccuracyQuery, TrafficError};
+use crate::traffic::{AccuracyQuery, QueryError};
 
 /// Query string of `GET /accuracy` (with [`PredictionParams`]). Values are read as text and
 /// parsed with stable error codes.
@@ -88,7 +88,7 @@ pub struct PredictionParams {
 pub fn parse_num<T: std::str::FromStr>(
     name: &'static str,
     value: &Option<String>,
-) -> Result<Option<T>, TrafficError> {
+) -> Result<Option<T>, QueryError> {
     let integral = |text: &str| {
         let x: f64 = text.parse().ok()?;
         (x.is_finite() && x.fract() == 0.0 && x.abs() < 1.8e19)
@@ -104,7 +104,7 @@ pub fn parse_num<T: std::str::FromStr>(
             .or_else(|| integral(text.trim()))
             .ok_or(())
             .map(Some)
-            .map_err(|_| TrafficError::InvalidParameter {
+            .map_err(|_| QueryError::InvalidParameter {
                 name,
                 message: if text.trim().is_empty() {
                     "is empty; give a number or leave the parameter out".to_string()
@@ -123,7 +123,7 @@ fn required_coordinate(
     code: &'static str,
     range: &str,
 ) -> Result<f64, ApiError> {
-    let text = value.as_ref().ok_or(TrafficError::InvalidParameter {
+    let text = value.as_ref().ok_or(QueryError::InvalidParameter {
         name,
         message: "is required".into(),
     })?;
@@ -143,10 +143,10 @@ fn required_coordinate(
 /// The required `time`: missing is `invalid_time`; a space where an offset's sign belongs
 /// (`…08:30:00 02:00`, what an unencoded `+02:00` becomes in a query string) gets a hint to
 /// encode the `+` as `%2B`.
-fn required_time(value: &Option<String>) -> Result<String, TrafficError> {
+fn required_time(value: &Option<String>) -> Result<String, QueryError> {
     let text = value
         .clone()
-        .ok_or_else(|| TrafficError::InvalidTime("time is required".into()))?;
+        .ok_or_else(|| QueryError::InvalidTime("time is required".into()))?;
     if let Some((head, offset)) = text.trim_end().rsplit_once(' ') {
         let b = offset.as_bytes();
         let looks_like_offset = b.len() == 5
@@ -154,7 +154,7 @@ fn required_time(value: &Option<String>) -> Result<String, TrafficError> {
             && [0, 1, 3, 4].iter().all(|&i| b[i].is_ascii_digit())
             && head.ends_with(|c: char| c.is_ascii_digit());
         if looks_like_offset {
-            return Err(TrafficError::InvalidTime(format!(
+            return Err(QueryError::InvalidTime(format!(
                 "{text:?} has a space where the offset's sign belongs: in a URL query a `+` \
                  means a space, so send `+{offset}` as `%2B{offset}`"
             )));
@@ -164,10 +164,10 @@ fn required_time(value: &Option<String>) -> Result<String, TrafficError> {
 }
 
 /// The estimator named in a query.
-fn parse_estimator(value: Option<&str>) -> Result<Option<Estimator>, TrafficError> {
+fn parse_estimator(value: Option<&str>) -> Result<Option<Estimator>, QueryError> {
     value
         .map(|text| {
-            Estimator::parse(text.trim()).ok_or_else(|| TrafficError::InvalidParameter {
+            Estimator::parse(text.trim()).ok_or_else(|| QueryError::InvalidParameter {
                 name: "estimator",
                 message: format!("must be weighted, centroid or linearized, got {text:?}"),
             })
@@ -192,7 +192,7 @@ struct PredictionInput {
 
 impl PredictionInput {
     /// From the shared query parameters.
-    fn from_query(p: &PredictionParams) -> Result<Self, TrafficError> {
+    fn from_query(p: &PredictionParams) -> Result<Self, QueryError> {
         Ok(Self {
             radius_m: parse_num("radius_m", &p.radius_m)?,
             sigma2_m2: parse_num("sigma2_m2", &p.sigma2_m2)?,
@@ -208,10 +208,10 @@ impl PredictionInput {
     }
 
     /// [`PredictParams`] with `defaults` where a value is not given.
-    fn resolve(self, d: PredictParams) -> Result<PredictParams, TrafficError> {
+    fn resolve(self, d: PredictParams) -> Result<PredictParams, QueryError> {
         let k = match self.k {
             None => d.k,
-            Some(k) => u32::try_from(k).map_err(|_| TrafficError::KTooLarge {
+            Some(k) => u32::try_from(k).map_err(|_| QueryError::KTooLarge {
                 k,
                 limit: u64::from(u32::MAX),
             })?,
@@ -248,7 +248,7 @@ pub fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<Acc
 }
 
 /// The query of one batch item (its ranges are checked when it is answered).
-pub fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, TrafficError> {
+pub fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, QueryError> {
     let input = PredictionInput {
         radius_m: q.radius_m,
         sigma2_m2: q.sigma2_m2,

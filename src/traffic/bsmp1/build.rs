@@ -12,7 +12,7 @@ use crate::traffic::distribution::{
     CellStats, DaysObserved, Grid, HourRanges, LocalHour, Metadata, TimeBin, TrafficDistribution,
     HEADING_BINS,
 };
-use crate::traffic::TrafficError;
+use crate::traffic::DistributionError;
 
 /// A table built by [`bin_table`]: its bins, whose `heading_profile`s index `profiles`, the
 /// distinct heading histograms, and the index of those.
@@ -88,10 +88,10 @@ pub(super) fn build_distribution(
     config: &IngestConfig,
     paths: &[PathBuf],
     bytes: u64,
-) -> Result<IngestOutcome, TrafficError> {
+) -> Result<IngestOutcome, DistributionError> {
     let local_days: FxHashSet<i32> = merged.hours.values().map(|h| h.local_day).collect();
     let days = DaysObserved::of_local_days(local_days)
-        .ok_or_else(|| TrafficError::Malformed("date out of range".into()))?;
+        .ok_or_else(|| DistributionError::Malformed("date out of range".into()))?;
     let (how_days, mh_days) = (&days.hour_of_week, &days.month_hour);
     // The two tables are independent: one thread each.
     let (how, mh) = std::thread::scope(|scope| {

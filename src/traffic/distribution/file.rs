@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use super::{
     BoundingBox, HourRanges, Metadata, Provenance, TimeBin, TrafficDistribution, HEADING_BINS,
 };
-use crate::traffic::TrafficError;
+use crate::traffic::DistributionError;
 
 /// Magic first line of a distribution file.
 pub const MAGIC: &str = "CMM-TRAFFIC-DISTRIBUTION";
@@ -80,8 +80,8 @@ struct Payload {
     month_hour: Vec<TimeBin>,
 }
 
-fn malformed(message: impl Into<String>) -> TrafficError {
-    TrafficError::Malformed(message.into())
+fn malformed(message: impl Into<String>) -> DistributionError {
+    DistributionError::Malformed(message.into())
 }
 
 /// The checksum a sealed file's last line states, and the bytes it covers; `None` when the
@@ -115,7 +115,7 @@ fn describe(value: &serde_json::Value) -> String {
 }
 
 /// The format version of a header, or an error that says what is wrong with it.
-fn header_version(header: &serde_json::Value) -> Result<u64, TrafficError> {
+fn header_version(header: &serde_json::Value) -> Result<u64, DistributionError> {
     let object = header.as_object().ok_or_else(|| {
         malformed(format!(
             "the header is {}, not a JSON object",
@@ -135,7 +135,7 @@ fn header_version(header: &serde_json::Value) -> Result<u64, TrafficError> {
 
 impl TrafficDistribution {
     /// Serialises to the version-2 file format.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, TrafficError> {
+    pub fn to_bytes(&self) -> Result<Vec<u8>, DistributionError> {
         let payload = serde_json::to_vec(&Payload {
             heading_profiles: self.heading_profiles.clone(),
             hour_of_week: self.hour_of_week.clone(),
@@ -174,16 +174,16 @@ impl TrafficDistribution {
     /// Parses the version-2 file format: magic, checksum, version, header, payload, then the
     /// consistency checks of [`TrafficDistribution::new`] and
     /// [`TrafficDistribution::with_observation`].
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self, TrafficError> {
-        let magic_end = memchr::memchr(b'\n', bytes).ok_or(TrafficError::BadMagic)?;
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, DistributionError> {
+        let magic_end = memchr::memchr(b'\n', bytes).ok_or(DistributionError::BadMagic)?;
         if &bytes[..magic_end] != MAGIC.as_bytes() {
-            return Err(TrafficError::BadMagic);
+            return Err(DistributionError::BadMagic);
         }
         let seal = file_seal(bytes);
         if let Some((expected, covered)) = seal {
             let found = fnv1a64(covered);
             if found != expected {
-                return Err(TrafficError::ChecksumMismatch {
+                return Err(DistributionError::ChecksumMismatch {
                     expected: format!("{expected:016x}"),
                     found: format!("{found:016x}"),
                 });
@@ -193,20 +193,20 @@ impl TrafficDistribution {
             Some((_, covered)) => &covered[magic_end + 1..],
             None => &bytes[magic_end + 1..],
         };
-        let header_end = memchr::memchr(b'\n', body).ok_or_else(|| TrafficError::Truncated {
+        let header_end = memchr::memchr(b'\n', body).ok_or_else(|| DistributionError::Truncated {
             detail: "the file ends inside the header line".into(),
         })?;
         let header_value: serde_json::Value = serde_json::from_slice(&body[..header_end])
             .map_err(|e| malformed(format!("the header line is not JSON: {e}")))?;
         let version = header_version(&header_value)?;
         if version != u64::from(FORMAT_VERSION) {
-            return Err(TrafficError::UnsupportedVersion {
+            return Err(DistributionError::UnsupportedVersion {
                 found: version,
                 supported: FORMAT_VERSION,
             });
         }
         if seal.is_none() {
-            return Err(TrafficError::Truncated {
+            return Err(DistributionError::Truncated {
                 detail: "the file does not end in its checksum line (`fnv1a64 <16 hex digits>`); \
                          it was cut short or not written by cmm-accuracy"
                     .into(),
@@ -225,7 +225,7 @@ impl TrafficDistribution {
         // The covered body ends with the payload's newline.
         let payload = &body[header_end + 1..body.len().saturating_sub(1).max(header_end + 1)];
         if payload.len() as u64 != header.payload_bytes || body.last() != Some(&b'\n') {
-            return Err(TrafficError::Truncated {
+            return Err(DistributionError::Truncated {
                 detail: format!(
                     "payload of {} bytes, the header says {}",
                     payload.len(),
@@ -286,16 +286,16 @@ impl TrafficDistribution {
     }
 
     /// Writes the file.
-    pub fn write(&self, path: &Path) -> Result<(), TrafficError> {
-        std::fs::write(path, self.to_bytes()?).map_err(|source| TrafficError::Io {
+    pub fn write(&self, path: &Path) -> Result<(), DistributionError> {
+        std::fs::write(path, self.to_bytes()?).map_err(|source| DistributionError::Io {
             path: path.display().to_string(),
             source,
         })
     }
 
     /// Reads a file written by [`TrafficDistribution::write`].
-    pub fn read(path: &Path) -> Result<Self, TrafficError> {
-        let bytes = std::fs::read(path).map_err(|source| TrafficError::Io {
+    pub fn read(path: &Path) -> Result<Self, DistributionError> {
+        let bytes = std::fs::read(path).map_err(|source| DistributionError::Io {
             path: path.display().to_string(),
             source,
         })?;
