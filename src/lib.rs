@@ -13,7 +13,8 @@
 //! - [`osm`]: traffic distributions from OpenStreetMap road geometry.
 //!
 //! [`cancel`] holds the cancellation token that long domain computations check between units
-//! of work; [`seed`] the SplitMix64 mixing that derives per-draw seeds. [`render`] turns
+//! of work; [`seed`] the SplitMix64 mixing that derives per-draw seeds;
+//! [`parallelism`] the one thread budget sized at start-up. [`render`] turns
 //! domain results into PNG, GeoJSON and SVG. The HTTP service lives
 //! in [`api`] only; [`cli`] holds the command-line front end.
 
@@ -24,6 +25,7 @@ pub mod estimator;
 pub mod geodesy;
 pub mod geometry;
 pub mod osm;
+pub mod parallelism;
 pub mod render;
 pub mod seed;
 pub mod theory;

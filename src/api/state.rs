@@ -90,6 +90,8 @@ pub struct AppState {
     pub stuck_after: Duration,
     /// This app's own Prometheus recorder (`/metrics`).
     pub metrics: Arc<Metrics>,
+    /// Threads one pool job may use (see [`crate::parallelism`]); set at start-up.
+    pub job_threads: usize,
     /// The JSON of cached `/accuracy` answers, as large as the traffic service's cache.
     pub accuracy_json: Arc<EncodedAnswers>,
 }
@@ -120,6 +122,9 @@ impl AppState {
         let answers = traffic.as_ref().map_or(1, |t| t.cache_stats().capacity as usize);
         Self {
             accuracy_json: Arc::new(EncodedAnswers::new(answers)),
+            job_threads: traffic
+                .as_ref()
+                .map_or_else(crate::parallelism::available, |t| t.threads()),
             limits: Arc::new(limits),
             pool: pool.with_counters(Arc::clone(&counters)),
             traffic,

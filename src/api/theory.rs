@@ -12,7 +12,7 @@ use super::error::{ApiError, ErrorBody};
 use super::json::ApiJson;
 use super::state::AppState;
 use crate::theory::simulate::expected_error_full;
-use crate::theory::simulate::{default_threads, SimulationLimits};
+use crate::theory::simulate::SimulationLimits;
 use crate::theory::{ExpectedError, ExpectedErrorRequest, RoadModel, Summary};
 
 /// Default `samples` when the request omits it.
@@ -207,7 +207,7 @@ pub async fn expected_error_handler(
     let request = to_request(input)?;
     let limits = SimulationLimits::default();
     request.validate(&limits)?;
-    let threads = default_threads().min(MAX_THREADS_PER_REQUEST);
+    let threads = state.job_threads.min(MAX_THREADS_PER_REQUEST);
     let result = state
         .pool
         .run_cancellable(move |cancel| {

@@ -225,7 +225,7 @@ pub fn run(args: ReportArgs) -> Result<(), CliError> {
     };
     std::fs::create_dir_all(&args.out)?;
     let threads = if args.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        crate::parallelism::available()
     } else {
         args.threads
     };

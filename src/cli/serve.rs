@@ -49,6 +49,11 @@ pub struct ServeArgs {
     /// Retry-After sent with 503 overloaded, seconds.
     #[arg(long, env = "CMM_RETRY_AFTER_S", default_value_t = DEFAULT_RETRY_AFTER_S)]
     pub retry_after_s: u64,
+    /// Threads one computation may use inside its pool job (a prediction's draws, a map's
+    /// cells, a simulation's samples; `POST /theory/expected-error` uses at most 4)
+    /// [default: number of CPUs]. At most --pool-threads × --job-threads compute threads run.
+    #[arg(long, env = "CMM_JOB_THREADS")]
+    pub job_threads: Option<usize>,
     /// Async worker threads (I/O and routing) [default: number of CPUs].
     #[arg(long, env = "CMM_WORKER_THREADS")]
     pub worker_threads: Option<usize>,
@@ -104,9 +109,7 @@ pub struct ServeArgs {
 }
 
 fn default_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(2)
+    crate::parallelism::available()
 }
 
 /// Installs the global tracing subscriber (stdout; RUST_LOG filter, default `info`). Text
@@ -138,10 +141,15 @@ pub fn build_state(args: &ServeArgs) -> Result<AppState, CliError> {
     if pool_threads == 0 {
         return Err(CliError::Failed("--pool-threads must be at least 1".into()));
     }
+    let job_threads = args.job_threads.unwrap_or_else(default_threads);
+    if job_threads == 0 {
+        return Err(CliError::Failed("--job-threads must be at least 1".into()));
+    }
     let traffic = match &args.traffic {
         Some(path) => AccuracyService::load(path)?,
         None => AccuracyService::embedded_default()?,
     }
+    .with_threads(job_threads)
     .with_limits(PredictLimits {
         max_n: args.accuracy_max_n,
         max_k: args.accuracy_max_k,
@@ -161,6 +169,7 @@ pub fn build_state(args: &ServeArgs) -> Result<AppState, CliError> {
         pool,
         Some(Arc::new(traffic)),
     );
+    state.job_threads = job_threads;
     if let Some(ms) = args.stuck_job_ms {
         state.stuck_after = Duration::from_millis(ms);
     }
@@ -254,5 +263,32 @@ async fn shutdown_signal() {
     tokio::select! {
         _ = interrupt => {},
         _ = terminate => {},
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::{Cli, Command};
+
+    fn state(args: &[&str]) -> Result<AppState, CliError> {
+        let cli = Cli::parse_from(["cmm-accuracy", "serve"].iter().chain(args));
+        let Command::Serve(args) = cli.command else {
+            unreachable!("parsed as serve")
+        };
+        build_state(&args)
+    }
+
+    /// One thread budget, set at start-up, reaches both the pool jobs and the predictor.
+    #[test]
+    fn job_threads_are_sized_once_and_passed_down() {
+        let s = state(&["--job-threads", "3"]).unwrap();
+        assert_eq!(s.job_threads, 3);
+        assert_eq!(s.traffic.as_ref().unwrap().threads(), 3);
+        let s = state(&[]).unwrap();
+        assert_eq!(s.job_threads, crate::parallelism::available());
+        assert!(state(&["--job-threads", "0"]).is_err());
     }
 }

@@ -355,7 +355,7 @@ pub fn simulate_draws_full(
 
 /// Threads to use by default: the machine's available parallelism.
 pub fn default_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+    crate::parallelism::available()
 }
 
 /// The paper's asymptotic mean square error (m²) for a model, where it has one:

@@ -225,7 +225,7 @@ pub fn ingest_files(
         memory_map: config.memory_map,
     };
     let threads = if config.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        crate::parallelism::available()
     } else {
         config.threads
     };

@@ -149,7 +149,7 @@ impl AccuracyService {
             distribution,
             limits: PredictLimits::default(),
             cache: ResultCache::new(DEFAULT_CACHE_CAPACITY),
-            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            threads: crate::parallelism::available(),
             checksum: OnceLock::new(),
         }
     }
