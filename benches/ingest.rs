@@ -274,7 +274,10 @@ fn accuracy_ratios(only_accuracy: bool) {
         },
         2001,
     );
-    let stored = median_time(|| drop(black_box(st.accuracy_json.json(&hit).unwrap())), 2001);
+    let stored = median_time(
+        || drop(black_box(st.accuracy_json.json(&hit).unwrap())),
+        2001,
+    );
     println!(
         "accuracy: serialising a cached result {:.2} µs ({:.2} of /healthz) against {:.2} µs \
          for its stored bytes",

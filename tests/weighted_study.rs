@@ -1,10 +1,10 @@
 //! The Fig. 5, outlier and particle-gap studies at their default sizes. Long: run with
 //! `cargo test --release --test weighted_study -- --ignored --nocapture`.
 
+use cmm_accuracy::estimator::particle::ParticleParams;
 use cmm_accuracy::estimator::study::{
     fig5, outlier_study, particle_gap, Fig5Config, OutlierConfig, ParticleGapConfig, RoadLayout,
 };
-use cmm_accuracy::estimator::particle::ParticleParams;
 
 #[test]
 #[ignore = "long: cargo test --release --test weighted_study -- --ignored --nocapture"]

@@ -261,7 +261,11 @@ mod tests {
             let api = ApiError::from(err);
             assert_eq!(
                 (api.status, api.code, api.message.as_str()),
-                (StatusCode::INTERNAL_SERVER_ERROR, "internal", INTERNAL_MESSAGE)
+                (
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "internal",
+                    INTERNAL_MESSAGE
+                )
             );
         }
     }
@@ -277,7 +281,11 @@ mod tests {
         };
         let cases = [
             (QueryError::InvalidLatitude(91.0), 400, "invalid_latitude"),
-            (QueryError::InvalidLongitude(181.0), 400, "invalid_longitude"),
+            (
+                QueryError::InvalidLongitude(181.0),
+                400,
+                "invalid_longitude",
+            ),
             (QueryError::InvalidTime("x".into()), 400, "invalid_time"),
             (QueryError::InvalidBbox("x".into()), 400, "invalid_bbox"),
             (
@@ -324,7 +332,10 @@ mod tests {
             let message = err.to_string();
             let api = ApiError::from(err);
             assert_eq!((api.status.as_u16(), api.code), (status, code));
-            assert_eq!(api.message, message, "4xx and 503 messages say what was wrong");
+            assert_eq!(
+                api.message, message,
+                "4xx and 503 messages say what was wrong"
+            );
         }
     }
 }

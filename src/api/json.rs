@@ -246,7 +246,10 @@ mod tests {
         // JSON object keys must be strings: a map keyed by pairs cannot be serialised.
         let unserialisable: std::collections::BTreeMap<(u8, u8), u8> = [((1, 2), 3)].into();
         let err = encode(&unserialisable).unwrap_err();
-        assert_eq!((err.status, err.code), (StatusCode::INTERNAL_SERVER_ERROR, "internal"));
+        assert_eq!(
+            (err.status, err.code),
+            (StatusCode::INTERNAL_SERVER_ERROR, "internal")
+        );
         assert_eq!(err.message, super::super::error::INTERNAL_MESSAGE);
         assert_eq!(encode(&[1, 2]).unwrap(), b"[1,2]");
     }

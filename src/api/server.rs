@@ -377,8 +377,10 @@ async fn run_connection(
             // `Router` is always ready (its error type is `Infallible`); polling it first
             // keeps to the `Service` contract.
             use tower_service::Service;
-            std::future::poll_fn(|cx| Service::<hyper::Request<Incoming>>::poll_ready(&mut app, cx))
-                .await?;
+            std::future::poll_fn(|cx| {
+                Service::<hyper::Request<Incoming>>::poll_ready(&mut app, cx)
+            })
+            .await?;
             app.call(request).await
         }
     });

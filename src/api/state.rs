@@ -119,7 +119,9 @@ impl AppState {
     ) -> Self {
         let counters = Arc::new(Counters::default());
         let stuck_after = default_stuck_after(limits.request_timeout_ms);
-        let answers = traffic.as_ref().map_or(1, |t| t.cache_stats().capacity as usize);
+        let answers = traffic
+            .as_ref()
+            .map_or(1, |t| t.cache_stats().capacity as usize);
         Self {
             accuracy_json: Arc::new(EncodedAnswers::new(answers)),
             job_threads: traffic

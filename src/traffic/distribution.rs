@@ -65,7 +65,6 @@ pub const MONTH_HOUR_BINS: usize = 12 * 24;
 /// Default cell side, metres.
 pub const DEFAULT_CELL_SIZE_M: f64 = 200.0;
 
-
 /// A latitude/longitude box, degrees (WGS84).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BoundingBox {

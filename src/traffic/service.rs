@@ -3,7 +3,6 @@
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
-use chrono::{DateTime, FixedOffset, Timelike};
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
@@ -12,6 +11,7 @@ use super::realised::Estimator;
 use super::result_cache::ResultCache;
 use super::{synthetic, DistributionError, QueryError};
 use crate::cancel::CancelToken;
+use chrono::{DateTime, FixedOffset, Timelike};
 
 /// One accuracy query. `time` must be RFC 3339 with an offset.
 #[derive(Debug, Clone, PartialEq)]
@@ -269,10 +269,7 @@ impl AccuracyService {
 
     /// The cached answer, if any (validates the query; counts a hit only when found, so a
     /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
-    pub fn cached(
-        &self,
-        query: &AccuracyQuery,
-    ) -> Result<Option<Arc<AccuracyResult>>, QueryError> {
+    pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<AccuracyResult>>, QueryError> {
         let (key, _) = self.cache_key(query)?;
         Ok(self.cache.lookup(&key))
     }

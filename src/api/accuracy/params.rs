@@ -233,7 +233,10 @@ impl PredictionInput {
 }
 
 /// The query of `GET /accuracy`.
-pub fn query_from_params(p: &AccuracyParams, q: &PredictionParams) -> Result<AccuracyQuery, ApiError> {
+pub fn query_from_params(
+    p: &AccuracyParams,
+    q: &PredictionParams,
+) -> Result<AccuracyQuery, ApiError> {
     let lat = required_coordinate("lat", &p.lat, "invalid_latitude", "[-90, 90]")?;
     let lon = required_coordinate("lon", &p.lon, "invalid_longitude", "[-180, 180]")?;
     let time = required_time(&p.time)?;

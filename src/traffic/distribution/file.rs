@@ -193,9 +193,10 @@ impl TrafficDistribution {
             Some((_, covered)) => &covered[magic_end + 1..],
             None => &bytes[magic_end + 1..],
         };
-        let header_end = memchr::memchr(b'\n', body).ok_or_else(|| DistributionError::Truncated {
-            detail: "the file ends inside the header line".into(),
-        })?;
+        let header_end =
+            memchr::memchr(b'\n', body).ok_or_else(|| DistributionError::Truncated {
+                detail: "the file ends inside the header line".into(),
+            })?;
         let header_value: serde_json::Value = serde_json::from_slice(&body[..header_end])
             .map_err(|e| malformed(format!("the header line is not JSON: {e}")))?;
         let version = header_version(&header_value)?;
