@@ -373,7 +373,15 @@ async fn run_connection(
         let app = app.clone();
         async move {
             let _in_flight = in_flight;
-            tower::ServiceExt::oneshot(app, request).await
+            let mut app = app;
+            // `Router` is always ready (its error type is `Infallible`); polling it first
+            // keeps to the `Service` contract.
+            use tower_service::Service;
+            std::future::poll_fn(|cx| {
+                Service::<hyper::Request<Incoming>>::poll_ready(&mut app, cx)
+            })
+            .await?;
+            app.call(request).await
         }
     });
     let mut builder = hyper::server::conn::http1::Builder::new();

@@ -44,7 +44,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::TrafficError;
+use super::DistributionError;
+use crate::geodesy::{WGS84_A, WGS84_E2};
 
 pub mod file;
 mod observed;
@@ -64,13 +65,8 @@ pub const MONTH_HOUR_BINS: usize = 12 * 24;
 /// Default cell side, metres.
 pub const DEFAULT_CELL_SIZE_M: f64 = 200.0;
 
-/// WGS84 semi-major axis, metres.
-const WGS84_A: f64 = 6_378_137.0;
-/// WGS84 first eccentricity squared.
-const WGS84_E2: f64 = 6.694_379_990_14e-3;
-
 /// A latitude/longitude box, degrees (WGS84).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BoundingBox {
     pub min_lat: f64,
     pub min_lon: f64,
@@ -257,8 +253,8 @@ pub struct TrafficDistribution {
     pub provenance: Vec<Provenance>,
 }
 
-fn malformed(message: impl Into<String>) -> TrafficError {
-    TrafficError::Malformed(message.into())
+fn malformed(message: impl Into<String>) -> DistributionError {
+    DistributionError::Malformed(message.into())
 }
 
 /// Whether `x` is a whole number (to the rounding of a quotient of integers below 2⁵⁰).
@@ -282,7 +278,7 @@ impl TrafficDistribution {
         heading_profiles: Vec<Vec<f64>>,
         hour_of_week: Vec<TimeBin>,
         month_hour: Vec<TimeBin>,
-    ) -> Result<Self, TrafficError> {
+    ) -> Result<Self, DistributionError> {
         let chars = metadata.name.chars().count();
         if chars == 0 || chars > MAX_NAME_CHARS || metadata.name.chars().any(char::is_control) {
             return Err(malformed(format!(
@@ -420,7 +416,7 @@ impl TrafficDistribution {
         mut self,
         utc_hours: HourRanges,
         provenance: Vec<Provenance>,
-    ) -> Result<Self, TrafficError> {
+    ) -> Result<Self, DistributionError> {
         let days = DaysObserved::of_hours(&utc_hours, &self.time_zone)
             .ok_or_else(|| malformed("an observed hour is outside the calendar"))?;
         for (name, bins, expected) in [
@@ -530,11 +526,11 @@ mod tests {
         bad_magic[0] = b'X';
         assert!(matches!(
             TrafficDistribution::from_bytes(&bad_magic),
-            Err(TrafficError::BadMagic)
+            Err(DistributionError::BadMagic)
         ));
         assert!(matches!(
             TrafficDistribution::from_bytes(b""),
-            Err(TrafficError::BadMagic)
+            Err(DistributionError::BadMagic)
         ));
         // Cut anywhere after the magic line: truncated (or, cut inside the header, not JSON).
         for cut in [
@@ -547,7 +543,7 @@ mod tests {
             assert!(
                 matches!(
                     result,
-                    Err(TrafficError::Truncated { .. }) | Err(TrafficError::Malformed(_))
+                    Err(DistributionError::Truncated { .. }) | Err(DistributionError::Malformed(_))
                 ),
                 "cut at {cut}: {result:?}"
             );
@@ -559,7 +555,7 @@ mod tests {
             flipped[pos] ^= 1;
             assert!(matches!(
                 TrafficDistribution::from_bytes(&flipped),
-                Err(TrafficError::ChecksumMismatch { .. })
+                Err(DistributionError::ChecksumMismatch { .. })
             ));
         }
     }

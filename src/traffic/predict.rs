@@ -40,7 +40,7 @@ use serde::Serialize;
 
 use super::distribution::{TimeBin, TrafficDistribution, HEADING_BINS};
 use super::realised::{heading_cdf, one_draw, Estimator, Outcome};
-use super::TrafficError;
+use super::QueryError;
 use crate::cancel::{CancelToken, Cancelled};
 
 /// The paper's radio range: 1 mile, metres.
@@ -75,7 +75,7 @@ pub enum WithinBin {
 }
 
 /// Prediction parameters (echoed in responses).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PredictParams {
     /// Radio range, metres.
     pub radius_m: f64,
@@ -99,7 +99,6 @@ pub struct PredictParams {
     /// Stop drawing once `rms_stderr_m ≤ target_rel_stderr · rms_m` (0 = run all K).
     pub target_rel_stderr: f64,
     #[serde(skip)]
-    #[schema(ignore)]
     pub within_bin: WithinBin,
 }
 
@@ -150,9 +149,9 @@ impl Default for PredictLimits {
 
 impl PredictParams {
     /// Checks ranges; `limits` bound K.
-    pub fn validate(&self, limits: &PredictLimits) -> Result<(), TrafficError> {
+    pub fn validate(&self, limits: &PredictLimits) -> Result<(), QueryError> {
         let bad = |name: &'static str, message: String| {
-            Err(TrafficError::InvalidParameter { name, message })
+            Err(QueryError::InvalidParameter { name, message })
         };
         if !(self.radius_m.is_finite() && self.radius_m > 0.0 && self.radius_m <= 20_000.0) {
             return bad(
@@ -207,7 +206,7 @@ impl PredictParams {
             return bad("k", "must be at least 1".into());
         }
         if u64::from(self.k) > limits.max_k {
-            return Err(TrafficError::KTooLarge {
+            return Err(QueryError::KTooLarge {
                 k: u64::from(self.k),
                 limit: limits.max_k,
             });
@@ -217,7 +216,7 @@ impl PredictParams {
 }
 
 /// Shares of the draws that gave no error, by cause (they sum to `unobservable_fraction`).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct Unobservable {
     /// N < 3: every draw.
     pub under_three_vehicles: f64,
@@ -314,16 +313,9 @@ pub fn neighbourhood(
     }
 }
 
-/// SplitMix64 finaliser: decorrelates (seed, index) pairs.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
-/// The seed of draw `k`.
+/// The seed of draw `k`: SplitMix64 ([`crate::seed::splitmix64`]) of `mix(seed) ^ k`.
 pub fn draw_seed(seed: u64, k: u64) -> u64 {
+    use crate::seed::splitmix64 as mix;
     mix(mix(seed) ^ k)
 }
 

@@ -3,17 +3,15 @@
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
-use chrono::{DateTime, FixedOffset, Timelike};
-use serde::Serialize;
-
 use super::cost::{admit, n_bound, prediction_cost, RequestShape};
 use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams, Unobservable};
 use super::realised::Estimator;
 use super::result_cache::ResultCache;
-use super::{synthetic, TrafficError};
+use super::{synthetic, DistributionError, QueryError};
 use crate::cancel::CancelToken;
+use chrono::{DateTime, FixedOffset, Timelike};
 
 /// One accuracy query. `time` must be RFC 3339 with an offset.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,7 +25,7 @@ pub struct AccuracyQuery {
 }
 
 /// The time bin a query fell in.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TimeBinInfo {
     /// `24·(ISO weekday − 1) + local hour`; 0 is Monday 00:00–01:00.
     pub hour_of_week: u16,
@@ -40,7 +38,7 @@ pub struct TimeBinInfo {
 }
 
 /// A prediction.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct AccuracyResult {
     /// `sqrt(mean e_k²)` over observable draws, metres; `null` when none is observable.
     pub rms_m: Option<f64>,
@@ -77,30 +75,8 @@ pub struct AccuracyResult {
     pub distribution: String,
 }
 
-/// A prediction with its JSON serialisation (cached together, so a cache hit costs no
-/// serialisation).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Answer {
-    pub result: AccuracyResult,
-    /// `serde_json::to_vec(&result)`.
-    pub json: Vec<u8>,
-}
-
-impl Answer {
-    fn new(result: AccuracyResult) -> Result<Self, TrafficError> {
-        let json = encode(&result)?;
-        Ok(Self { result, json })
-    }
-}
-
-/// `serde_json::to_vec`, with a failure as [`TrafficError::Serialise`] (a 500), never an
-/// empty body.
-pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>, TrafficError> {
-    serde_json::to_vec(value).map_err(|e| TrafficError::Serialise(e.to_string()))
-}
-
 /// Hit and miss counters of the result cache.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CacheStats {
     pub entries: u64,
     pub capacity: u64,
@@ -137,7 +113,7 @@ fn quantise(value: f64, scale: f64) -> i64 {
 pub struct AccuracyService {
     distribution: TrafficDistribution,
     limits: PredictLimits,
-    cache: ResultCache<CacheKey, Arc<Answer>>,
+    cache: ResultCache<CacheKey, Arc<AccuracyResult>>,
     threads: usize,
     /// FNV-1a 64 (16 hex digits) of the distribution file: its checksum line when loaded
     /// from a file, else of [`TrafficDistribution::to_bytes`], computed on first use.
@@ -149,13 +125,13 @@ pub const DEFAULT_CACHE_CAPACITY: usize = 100_000;
 
 impl AccuracyService {
     /// The embedded default distribution, `synthetic-ann-arbor-v1`.
-    pub fn embedded_default() -> Result<Self, TrafficError> {
+    pub fn embedded_default() -> Result<Self, DistributionError> {
         Ok(Self::new(synthetic::ann_arbor_v1()?))
     }
 
     /// Loads a distribution file written by `cmm-accuracy ingest`.
-    pub fn load(path: &Path) -> Result<Self, TrafficError> {
-        let bytes = std::fs::read(path).map_err(|source| TrafficError::Io {
+    pub fn load(path: &Path) -> Result<Self, DistributionError> {
+        let bytes = std::fs::read(path).map_err(|source| DistributionError::Io {
             path: path.display().to_string(),
             source,
         })?;
@@ -173,7 +149,7 @@ impl AccuracyService {
             distribution,
             limits: PredictLimits::default(),
             cache: ResultCache::new(DEFAULT_CACHE_CAPACITY),
-            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            threads: crate::parallelism::available(),
             checksum: OnceLock::new(),
         }
     }
@@ -225,24 +201,24 @@ impl AccuracyService {
     }
 
     /// Validates latitude, longitude and coverage.
-    pub fn check_location(&self, lat: f64, lon: f64) -> Result<(), TrafficError> {
+    pub fn check_location(&self, lat: f64, lon: f64) -> Result<(), QueryError> {
         if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
-            return Err(TrafficError::InvalidLatitude(lat));
+            return Err(QueryError::InvalidLatitude(lat));
         }
         if !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
-            return Err(TrafficError::InvalidLongitude(lon));
+            return Err(QueryError::InvalidLongitude(lon));
         }
         let coverage = self.distribution.metadata.coverage;
         if !coverage.contains(lat, lon) {
-            return Err(TrafficError::OutsideCoverage { lat, lon, coverage });
+            return Err(QueryError::OutsideCoverage { lat, lon, coverage });
         }
         Ok(())
     }
 
     /// Parses an RFC 3339 time with offset into the distribution's hour-of-week bin.
-    pub fn time_bin(&self, time: &str) -> Result<TimeBinInfo, TrafficError> {
+    pub fn time_bin(&self, time: &str) -> Result<TimeBinInfo, QueryError> {
         let t: DateTime<FixedOffset> = DateTime::parse_from_rfc3339(time.trim())
-            .map_err(|e| TrafficError::InvalidTime(format!("{time:?}: {e}")))?;
+            .map_err(|e| QueryError::InvalidTime(format!("{time:?}: {e}")))?;
         let local = t.with_timezone(&self.distribution.time_zone);
         let bin = hour_of_week_bin(&local);
         Ok(TimeBinInfo {
@@ -254,13 +230,13 @@ impl AccuracyService {
     }
 
     /// Validates a whole query without computing; returns its time bin.
-    pub fn validate(&self, query: &AccuracyQuery) -> Result<TimeBinInfo, TrafficError> {
+    pub fn validate(&self, query: &AccuracyQuery) -> Result<TimeBinInfo, QueryError> {
         self.check_location(query.lat, query.lon)?;
         let bin = self.time_bin(&query.time)?;
         query.params.validate(&self.limits)?;
         if let Some(n) = query.n {
             if n > self.limits.max_n {
-                return Err(TrafficError::NTooLarge {
+                return Err(QueryError::NTooLarge {
                     n,
                     limit: self.limits.max_n,
                 });
@@ -269,7 +245,7 @@ impl AccuracyService {
         Ok(bin)
     }
 
-    fn cache_key(&self, query: &AccuracyQuery) -> Result<(CacheKey, TimeBinInfo), TrafficError> {
+    fn cache_key(&self, query: &AccuracyQuery) -> Result<(CacheKey, TimeBinInfo), QueryError> {
         let bin = self.validate(query)?;
         let p = &query.params;
         let key = CacheKey {
@@ -293,7 +269,7 @@ impl AccuracyService {
 
     /// The cached answer, if any (validates the query; counts a hit only when found, so a
     /// following [`AccuracyService::predict`] counts the miss). Cheap: no computation.
-    pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<Answer>>, TrafficError> {
+    pub fn cached(&self, query: &AccuracyQuery) -> Result<Option<Arc<AccuracyResult>>, QueryError> {
         let (key, _) = self.cache_key(query)?;
         Ok(self.cache.lookup(&key))
     }
@@ -305,9 +281,9 @@ impl AccuracyService {
         prediction_cost(&query.params, n)
     }
 
-    /// Validates a query and refuses it with [`TrafficError::TooExpensive`] when its cost is
+    /// Validates a query and refuses it with [`QueryError::TooExpensive`] when its cost is
     /// over the budget. Cheap: one pass over the time bin's cells, no draw.
-    pub fn admit(&self, query: &AccuracyQuery) -> Result<(), TrafficError> {
+    pub fn admit(&self, query: &AccuracyQuery) -> Result<(), QueryError> {
         let bin = self.validate(query)?;
         let cost = self.query_cost(query, &bin);
         admit(
@@ -325,11 +301,11 @@ impl AccuracyService {
         &self,
         query: &AccuracyQuery,
         cancel: &CancelToken,
-    ) -> Result<Arc<Answer>, TrafficError> {
+    ) -> Result<Arc<AccuracyResult>, QueryError> {
         let (key, bin) = self.cache_key(query)?;
         self.cache.get_or_compute(&key, cancel, || {
             let table = &self.distribution.hour_of_week[usize::from(bin.hour_of_week)];
-            Ok(Arc::new(Answer::new(self.compute(
+            Ok(Arc::new(self.compute(
                 table,
                 query.lat,
                 query.lon,
@@ -338,21 +314,21 @@ impl AccuracyService {
                 bin,
                 self.threads,
                 cancel,
-            )?)?))
+            )?))
         })
     }
 
     /// A batch: every query is validated and its cost estimated first (cached ones cost
     /// nothing); a batch over the budget is refused whole with
-    /// [`TrafficError::TooExpensive`]. Then each query is answered in order, or gets its
+    /// [`QueryError::TooExpensive`]. Then each query is answered in order, or gets its
     /// own error. Cancellation stops the whole batch with `Err(Cancelled)`.
     pub fn predict_batch(
         &self,
-        queries: Vec<Result<AccuracyQuery, TrafficError>>,
+        queries: Vec<Result<AccuracyQuery, QueryError>>,
         cancel: &CancelToken,
-    ) -> Result<Vec<Result<Arc<Answer>, TrafficError>>, TrafficError> {
+    ) -> Result<Vec<Result<Arc<AccuracyResult>, QueryError>>, QueryError> {
         if queries.len() > self.limits.max_batch {
-            return Err(TrafficError::BatchTooLarge {
+            return Err(QueryError::BatchTooLarge {
                 count: queries.len(),
                 limit: self.limits.max_batch,
             });
@@ -385,8 +361,8 @@ impl AccuracyService {
                 Ok(query) => self.predict(&query, cancel),
                 Err(err) => Err(err),
             };
-            if let Err(TrafficError::Cancelled) = answer {
-                return Err(TrafficError::Cancelled);
+            if let Err(QueryError::Cancelled) = answer {
+                return Err(QueryError::Cancelled);
             }
             answers.push(answer);
         }
@@ -405,7 +381,7 @@ impl AccuracyService {
         time_bin: TimeBinInfo,
         threads: usize,
         cancel: &CancelToken,
-    ) -> Result<AccuracyResult, TrafficError> {
+    ) -> Result<AccuracyResult, QueryError> {
         let (east, north) = self.distribution.grid.to_local(lat, lon);
         let hood = neighbourhood(&self.distribution, table, east, north, params.radius_m);
         let (n_vehicles, n_source) = match n {
@@ -479,18 +455,6 @@ mod tests {
                 ..PredictParams::default()
             },
         }
-    }
-
-    /// Before: a failed serialisation became an empty 200 body (`unwrap_or_default`).
-    #[test]
-    fn a_failed_serialisation_is_an_error_not_an_empty_body() {
-        // JSON object keys must be strings: a map keyed by pairs cannot be serialised.
-        let unserialisable: std::collections::BTreeMap<(u8, u8), u8> = [((1, 2), 3)].into();
-        let err = encode(&unserialisable).unwrap_err();
-        assert_eq!(err.code(), "internal");
-        assert!(matches!(err, TrafficError::Serialise(_)));
-        assert!(!err.is_client_error());
-        assert!(!encode(&[1, 2]).unwrap().is_empty());
     }
 
     #[test]
@@ -591,18 +555,15 @@ mod tests {
         // Few vehicles: many draws are unbounded or above the cap. Capping keeps rms_m and
         // the unobservable fraction stable from seed to seed.
         let service = AccuracyService::embedded_default().unwrap();
-        let runs: Vec<Arc<Answer>> = (1..=4)
+        let runs: Vec<Arc<AccuracyResult>> = (1..=4)
             .map(|seed| {
                 service
                     .predict(&linearized(Some(8), seed, 1500), &never())
                     .unwrap()
             })
             .collect();
-        let rms: Vec<f64> = runs.iter().map(|a| a.result.rms_m.unwrap()).collect();
-        let unobs: Vec<f64> = runs
-            .iter()
-            .map(|a| a.result.unobservable_fraction)
-            .collect();
+        let rms: Vec<f64> = runs.iter().map(|a| a.rms_m.unwrap()).collect();
+        let unobs: Vec<f64> = runs.iter().map(|a| a.unobservable_fraction).collect();
         let mean = rms.iter().sum::<f64>() / 4.0;
         for (r, u) in rms.iter().zip(&unobs) {
             assert!((r / mean - 1.0).abs() < 0.06, "{rms:?}");
