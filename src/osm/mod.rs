@@ -3,7 +3,8 @@
 //! `serve --traffic roads.ctd` answers `/accuracy` from them as it does from BSM data.
 //!
 //! - [`tags`]: which ways are roads, their directions of travel, class weights and lane widths.
-//! - [`xml`] and [`pbf`]: readers for `.osm` (quick-xml) and `.osm.pbf` (osmpbf, in parallel).
+//! - [`xml`] and [`pbf`]: readers for `.osm` (quick-xml) and `.osm.pbf` (a hand-written
+//!   protobuf scan over [`protobuf`], blobs decoded in parallel).
 //! - [`network`]: the node table and drivable ways they produce.
 //! - [`raster`]: way segmentation into the cells' heading histograms.
 //! - [`build`]: the distribution, with presence from a road-class model or from a BSM-built
@@ -22,6 +23,9 @@
 pub mod build;
 pub mod network;
 pub mod pbf;
+mod pbf_block;
+mod pbf_osmpbf;
+pub mod protobuf;
 pub mod raster;
 pub mod tags;
 pub mod xml;

@@ -6,7 +6,7 @@ use super::tags::{RoadAttrs, TagCounts};
 use crate::traffic::BoundingBox;
 
 /// Node coordinates sorted by id, in units of 1e-7 degree (OSM's own precision).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct NodeTable {
     ids: Vec<i64>,
     lat_e7: Vec<i32>,
@@ -121,7 +121,7 @@ pub enum OsmFormat {
 }
 
 /// The drivable road network of an OSM file.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RoadNetwork {
     pub format: OsmFormat,
     pub nodes: NodeTable,

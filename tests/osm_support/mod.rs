@@ -47,6 +47,21 @@ pub struct OsmMap {
     /// Real extracts hold a sparse subset of the planet's ids, which makes their PBF larger.
     pub id_spread: u64,
     pub last_node_id: i64,
+    /// Relations: id and tags (no members; readers only count them).
+    pub relations: Vec<(i64, Tags)>,
+    /// How the PBF writer stores coordinates and nodes.
+    pub encoding: PbfEncoding,
+}
+
+/// PBF writer options beyond the defaults (dense nodes, granularity 100, no offsets).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct PbfEncoding {
+    /// Write plain `Node` messages instead of `DenseNodes`.
+    pub plain_nodes: bool,
+    /// `PrimitiveBlock.granularity` in nanodegrees (0: not written, the default 100).
+    pub granularity: i64,
+    /// `lat_offset` and `lon_offset`, nanodegrees.
+    pub offset_nano: (i64, i64),
 }
 
 pub fn tags(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
@@ -140,17 +155,26 @@ impl OsmMap {
         }
         bytes_field(&mut header, 16, b"cmm-accuracy tests");
         write_blob(&mut out, "OSMHeader", &header, level);
+        let e = self.encoding;
         for chunk in self.nodes.chunks(8000) {
-            write_blob(&mut out, "OSMData", &dense_block(chunk), level);
+            let block = if e.plain_nodes {
+                node_block(chunk, e)
+            } else {
+                dense_block(chunk, e)
+            };
+            write_blob(&mut out, "OSMData", &block, level);
         }
         for chunk in self.ways.chunks(8000) {
-            write_blob(&mut out, "OSMData", &way_block(chunk), level);
+            write_blob(&mut out, "OSMData", &way_block(chunk, e), level);
+        }
+        for chunk in self.relations.chunks(8000) {
+            write_blob(&mut out, "OSMData", &relation_block(chunk, e), level);
         }
         out
     }
 }
 
-fn varint(buf: &mut Vec<u8>, mut v: u64) {
+pub fn varint(buf: &mut Vec<u8>, mut v: u64) {
     while v >= 0x80 {
         buf.push((v as u8) | 0x80);
         v >>= 7;
@@ -162,26 +186,26 @@ fn zigzag(v: i64) -> u64 {
     ((v << 1) ^ (v >> 63)) as u64
 }
 
-fn key(buf: &mut Vec<u8>, field: u32, wire: u8) {
+pub fn key(buf: &mut Vec<u8>, field: u32, wire: u8) {
     varint(buf, (u64::from(field) << 3) | u64::from(wire));
 }
 
-fn uint_field(buf: &mut Vec<u8>, field: u32, v: u64) {
+pub fn uint_field(buf: &mut Vec<u8>, field: u32, v: u64) {
     key(buf, field, 0);
     varint(buf, v);
 }
 
-fn sint_field(buf: &mut Vec<u8>, field: u32, v: i64) {
+pub fn sint_field(buf: &mut Vec<u8>, field: u32, v: i64) {
     uint_field(buf, field, zigzag(v));
 }
 
-fn bytes_field(buf: &mut Vec<u8>, field: u32, data: &[u8]) {
+pub fn bytes_field(buf: &mut Vec<u8>, field: u32, data: &[u8]) {
     key(buf, field, 2);
     varint(buf, data.len() as u64);
     buf.extend_from_slice(data);
 }
 
-fn packed(buf: &mut Vec<u8>, field: u32, values: impl Iterator<Item = u64>) {
+pub fn packed(buf: &mut Vec<u8>, field: u32, values: impl Iterator<Item = u64>) {
     let mut body = Vec::new();
     for v in values {
         varint(&mut body, v);
@@ -200,13 +224,23 @@ fn deltas(values: impl Iterator<Item = i64>) -> Vec<u64> {
         .collect()
 }
 
-fn write_blob(out: &mut Vec<u8>, kind: &str, raw: &[u8], level: u32) {
+/// zlib of `raw` at `level`.
+pub fn zlib(raw: &[u8], level: u32) -> Vec<u8> {
     let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::new(level));
     z.write_all(raw).unwrap();
-    let compressed = z.finish().unwrap();
+    z.finish().unwrap()
+}
+
+/// One frame: a `Blob` of `raw` zlib-compressed at `level`, with its `raw_size`.
+pub fn write_blob(out: &mut Vec<u8>, kind: &str, raw: &[u8], level: u32) {
     let mut blob = Vec::new();
     uint_field(&mut blob, 2, raw.len() as u64);
-    bytes_field(&mut blob, 3, &compressed);
+    bytes_field(&mut blob, 3, &zlib(raw, level));
+    write_frame(out, kind, &blob);
+}
+
+/// One frame around an already encoded `Blob` message.
+pub fn write_frame(out: &mut Vec<u8>, kind: &str, blob: &[u8]) {
     let mut header = Vec::new();
     bytes_field(&mut header, 1, kind.as_bytes());
     uint_field(&mut header, 3, blob.len() as u64);
@@ -246,14 +280,63 @@ impl Strings {
     }
 }
 
-fn block(strings: &Strings, group: &[u8]) -> Vec<u8> {
+fn block(strings: &Strings, group: &[u8], e: PbfEncoding) -> Vec<u8> {
     let mut b = Vec::new();
     bytes_field(&mut b, 1, &strings.encode());
     bytes_field(&mut b, 2, group);
+    if e.granularity != 0 {
+        uint_field(&mut b, 17, e.granularity as u64);
+    }
+    if e.offset_nano != (0, 0) {
+        uint_field(&mut b, 19, e.offset_nano.0 as u64);
+        uint_field(&mut b, 20, e.offset_nano.1 as u64);
+    }
     b
 }
 
-fn dense_block(nodes: &[Node]) -> Vec<u8> {
+/// A coordinate in the block's units: `(nano − offset) / granularity`, rounded (by default
+/// `round(x · 1e7)`, as the XML writer's 7 decimals).
+fn stored(x: f64, offset: i64, e: PbfEncoding) -> i64 {
+    if e.granularity == 0 && offset == 0 {
+        return (x * 1e7).round() as i64;
+    }
+    let g = if e.granularity == 0 { 100 } else { e.granularity };
+    ((x * 1e9 - offset as f64) / g as f64).round() as i64
+}
+
+/// Plain `Node` messages with their tags.
+fn node_block(nodes: &[Node], e: PbfEncoding) -> Vec<u8> {
+    let mut strings = Strings::new();
+    let mut group = Vec::new();
+    for (id, lat, lon, t) in nodes {
+        let mut n = Vec::new();
+        sint_field(&mut n, 1, *id);
+        if !t.is_empty() {
+            packed(&mut n, 2, t.iter().map(|(k, _)| strings.get(k)).collect::<Vec<_>>().into_iter());
+            packed(&mut n, 3, t.iter().map(|(_, v)| strings.get(v)).collect::<Vec<_>>().into_iter());
+        }
+        sint_field(&mut n, 8, stored(*lat, e.offset_nano.0, e));
+        sint_field(&mut n, 9, stored(*lon, e.offset_nano.1, e));
+        bytes_field(&mut group, 1, &n);
+    }
+    block(&strings, &group, e)
+}
+
+/// Relations with tags and no members.
+fn relation_block(relations: &[(i64, Tags)], e: PbfEncoding) -> Vec<u8> {
+    let mut strings = Strings::new();
+    let mut group = Vec::new();
+    for (id, t) in relations {
+        let mut r = Vec::new();
+        uint_field(&mut r, 1, *id as u64);
+        packed(&mut r, 2, t.iter().map(|(k, _)| strings.get(k)).collect::<Vec<_>>().into_iter());
+        packed(&mut r, 3, t.iter().map(|(_, v)| strings.get(v)).collect::<Vec<_>>().into_iter());
+        bytes_field(&mut group, 4, &r);
+    }
+    block(&strings, &group, e)
+}
+
+fn dense_block(nodes: &[Node], e: PbfEncoding) -> Vec<u8> {
     let mut strings = Strings::new();
     let mut keys_vals = Vec::new();
     for (_, _, _, t) in nodes {
@@ -263,7 +346,6 @@ fn dense_block(nodes: &[Node]) -> Vec<u8> {
         }
         keys_vals.push(0);
     }
-    let e7 = |x: f64| (x * 1e7).round() as i64;
     let mut dense = Vec::new();
     packed(&mut dense, 1, deltas(nodes.iter().map(|n| n.0)).into_iter());
     let mut info = Vec::new();
@@ -282,22 +364,22 @@ fn dense_block(nodes: &[Node]) -> Vec<u8> {
     packed(
         &mut dense,
         8,
-        deltas(nodes.iter().map(|n| e7(n.1))).into_iter(),
+        deltas(nodes.iter().map(|n| stored(n.1, e.offset_nano.0, e))).into_iter(),
     );
     packed(
         &mut dense,
         9,
-        deltas(nodes.iter().map(|n| e7(n.2))).into_iter(),
+        deltas(nodes.iter().map(|n| stored(n.2, e.offset_nano.1, e))).into_iter(),
     );
     if keys_vals.iter().any(|&k| k != 0) {
         packed(&mut dense, 10, keys_vals.into_iter());
     }
     let mut group = Vec::new();
     bytes_field(&mut group, 2, &dense);
-    block(&strings, &group)
+    block(&strings, &group, e)
 }
 
-fn way_block(ways: &[Way]) -> Vec<u8> {
+fn way_block(ways: &[Way], e: PbfEncoding) -> Vec<u8> {
     let mut strings = Strings::new();
     let mut group = Vec::new();
     for (id, refs, t) in ways {
@@ -317,7 +399,7 @@ fn way_block(ways: &[Way]) -> Vec<u8> {
         packed(&mut w, 8, deltas(refs.iter().copied()).into_iter());
         bytes_field(&mut group, 3, &w);
     }
-    block(&strings, &group)
+    block(&strings, &group, e)
 }
 
 /// A perfect Manhattan grid of two-way residential streets: `streets` north–south and
@@ -488,6 +570,74 @@ pub fn city(lat0: f64, lon0: f64, side_km: f64, buildings: usize, seed: u64) -> 
                     tags(&[("amenity", "cafe"), ("name", "Cafe")]),
                 );
             }
+        }
+    }
+    map
+}
+
+/// Reads OSM XML into a map, keeping ids, tags, relations and the bounds (for writing a real
+/// extract as PBF). Nodes without coordinates are dropped.
+pub fn from_xml(text: &str) -> OsmMap {
+    use quick_xml::events::{BytesStart, Event};
+    let attr = |e: &BytesStart<'_>, name: &str| -> Option<String> {
+        e.attributes()
+            .flatten()
+            .find(|a| a.key.as_ref() == name)
+            .map(|a| a.value.into_owned())
+    };
+    let num = |e: &BytesStart<'_>, name: &str| attr(e, name).and_then(|v| v.parse::<f64>().ok());
+    let mut map = OsmMap::default();
+    let mut reader = quick_xml::Reader::from_str(text);
+    // The element being read: 0 none, 1 node, 2 way, 3 relation.
+    let mut current = 0;
+    loop {
+        let (e, empty) = match reader.read_event().expect("XML") {
+            Event::Start(e) => (e, false),
+            Event::Empty(e) => (e, true),
+            Event::End(_) => {
+                current = 0;
+                continue;
+            }
+            Event::Eof => break,
+            _ => continue,
+        };
+        let id = || attr(&e, "id").and_then(|v| v.parse::<i64>().ok()).unwrap_or(0);
+        match e.name().as_ref() {
+            "bounds" => {
+                let b = ["minlat", "minlon", "maxlat", "maxlon"].map(|k| num(&e, k).unwrap());
+                map.bounds = Some(b);
+            }
+            "node" => {
+                if let (Some(lat), Some(lon)) = (num(&e, "lat"), num(&e, "lon")) {
+                    map.nodes.push((id(), lat, lon, Vec::new()));
+                    current = 1;
+                }
+            }
+            "way" => {
+                map.ways.push((id(), Vec::new(), Vec::new()));
+                current = 2;
+            }
+            "relation" => {
+                map.relations.push((id(), Vec::new()));
+                current = 3;
+            }
+            "nd" if current == 2 => {
+                let r = attr(&e, "ref").and_then(|v| v.parse().ok()).unwrap();
+                map.ways.last_mut().unwrap().1.push(r);
+            }
+            "tag" => {
+                let kv = (attr(&e, "k").unwrap(), attr(&e, "v").unwrap());
+                match current {
+                    1 => map.nodes.last_mut().unwrap().3.push(kv),
+                    2 => map.ways.last_mut().unwrap().2.push(kv),
+                    3 => map.relations.last_mut().unwrap().1.push(kv),
+                    _ => {}
+                }
+            }
+            _ => {}
+        }
+        if empty && matches!(e.name().as_ref(), "node" | "way" | "relation") {
+            current = 0;
         }
     }
     map
