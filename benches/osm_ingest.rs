@@ -5,22 +5,27 @@
 //! addresses and POIs, so roads are a minority of the content as in real extracts) and
 //! written once into the temp dir. Interleaved runs, medians of 5:
 //!
-//! - **baseline**: read the file and zlib-inflate every blob (the same flate2 build osmpbf
-//!   uses) on the same number of threads: the cost no PBF reader can avoid;
-//! - **read**: `osm::read_network` (blob decode, protobuf parse, nodes, tag interpretation);
+//! - **baseline**: read the file and zlib-inflate every blob into a buffer of its `raw_size`
+//!   (flate2 with the zlib-rs backend, as the reader does) on the same number of threads: the
+//!   cost no PBF reader can avoid;
+//! - **read**: `osm::read_network` (framing, inflate, the hand-written block scan, nodes, tag
+//!   interpretation);
+//! - **read (osmpbf)**: `osm::pbf::read_pbf_osmpbf`, the reference reader through the osmpbf
+//!   crate (rust-protobuf messages), for comparison;
 //! - **ingest**: `osm::ingest` with the presence model (read + segmentation + distribution);
 //! - **serialise**: `TrafficDistribution::to_bytes` of that distribution (what `--out` writes).
 //!
-//! Run: `cargo bench --bench osm_ingest` (`CITY_KM=…` changes the city's side, default 24 km).
+//! Run: `cargo bench --bench osm_ingest` (`CITY_KM=…` changes the city's side, default 24 km;
+//! `READ_ONLY=n` only runs `read_network` n times, for a profiler).
 
 #[path = "../tests/osm_support/mod.rs"]
 mod osm_support;
 
-use std::io::Read;
 use std::path::PathBuf;
 use std::time::Instant;
 
 use cmm_accuracy::cancel::CancelToken;
+use cmm_accuracy::osm::pbf::read_pbf_osmpbf;
 use cmm_accuracy::osm::{ingest, read_network, ClassWeights, OsmIngestConfig, Presence};
 
 const THREADS: usize = 2;
@@ -60,31 +65,75 @@ fn varint(b: &[u8], at: &mut usize) -> u64 {
     v
 }
 
-/// The length-delimited field `field` of a message (first occurrence).
-fn bytes_field(message: &[u8], field: u64) -> Option<&[u8]> {
+/// The first varint field `field` and the first length-delimited field `bytes` of a message.
+fn fields(message: &[u8], field: u64, bytes: u64) -> (u64, &[u8]) {
+    let (mut value, mut data) = (0, &message[..0]);
     let mut at = 0;
     while at < message.len() {
         let key = varint(message, &mut at);
         match key & 7 {
             0 => {
-                varint(message, &mut at);
+                let v = varint(message, &mut at);
+                if key >> 3 == field {
+                    value = v;
+                }
             }
             2 => {
                 let len = varint(message, &mut at) as usize;
-                if key >> 3 == field {
-                    return Some(&message[at..at + len]);
+                if key >> 3 == bytes {
+                    data = &message[at..at + len];
                 }
                 at += len;
             }
-            _ => return None,
+            _ => break,
         }
     }
-    None
+    (value, data)
 }
 
 /// Baseline: read the file, frame its blobs, inflate each on `THREADS` threads. Returns the
 /// inflated byte count.
+/// The zlib inflaters compared; the reader uses the first.
+#[derive(Clone, Copy, Debug)]
+enum Inflater {
+    /// flate2 with the zlib-rs backend, `Decompress::decompress_vec` into `raw_size` bytes.
+    Flate2ZlibRs,
+    /// miniz_oxide's `decompress_slice_iter_to_slice`-free one-shot API.
+    MinizOxide,
+    /// libdeflate (C, through libdeflater), whole-buffer `zlib_decompress`.
+    Libdeflate,
+}
+
+fn inflate_with(kind: Inflater, zlib: &[u8], raw_size: usize, out: &mut Vec<u8>) -> usize {
+    match kind {
+        Inflater::Flate2ZlibRs => {
+            let mut z = flate2::Decompress::new(true);
+            out.clear();
+            out.reserve_exact(raw_size);
+            let status = z
+                .decompress_vec(zlib, out, flate2::FlushDecompress::Finish)
+                .unwrap();
+            assert_eq!(status, flate2::Status::StreamEnd);
+            out.len()
+        }
+        Inflater::MinizOxide => {
+            let v = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(zlib, raw_size).unwrap();
+            v.len()
+        }
+        Inflater::Libdeflate => {
+            out.resize(raw_size, 0);
+            libdeflater::Decompressor::new()
+                .zlib_decompress(zlib, out)
+                .unwrap()
+        }
+    }
+}
+
 fn baseline(path: &PathBuf) -> u64 {
+    inflate_all(path, Inflater::Flate2ZlibRs)
+}
+
+fn inflate_all(path: &PathBuf, kind: Inflater) -> u64 {
     let bytes = std::fs::read(path).unwrap();
     let mut blobs = Vec::new();
     let mut at = 0;
@@ -119,12 +168,8 @@ fn baseline(path: &PathBuf) -> u64 {
                     let mut out = Vec::new();
                     let mut total = 0u64;
                     for blob in blobs.iter().skip(t).step_by(THREADS) {
-                        let z = bytes_field(blob, 3).expect("zlib_data");
-                        out.clear();
-                        flate2::read::ZlibDecoder::new(z)
-                            .read_to_end(&mut out)
-                            .unwrap();
-                        total += out.len() as u64;
+                        let (raw_size, zlib) = fields(blob, 2, 3);
+                        total += inflate_with(kind, zlib, raw_size as usize, &mut out) as u64;
                     }
                     total
                 })
@@ -155,7 +200,18 @@ fn main() {
         weights: ClassWeights::default(),
     };
     let cancel = CancelToken::new();
+    if let Some(n) = std::env::var("READ_ONLY").ok().and_then(|s| s.parse::<u32>().ok()) {
+        // For profiling: only `read_network`, n times.
+        for _ in 0..n {
+            let t = Instant::now();
+            let network = read_network(&path, &config.weights, THREADS, &cancel).unwrap();
+            println!("read_network: {:.3} s, {} ways", t.elapsed().as_secs_f64(), network.ways.len());
+        }
+        return;
+    }
     let (mut base, mut read, mut full, mut ser) = (vec![], vec![], vec![], vec![]);
+    let mut reference = vec![];
+    let mut backends = [vec![], vec![], vec![]];
     let mut inflated = 0;
     let mut phases = None;
     let mut out_bytes = 0;
@@ -163,10 +219,23 @@ fn main() {
         let t = Instant::now();
         inflated = baseline(&path);
         base.push(t.elapsed().as_secs_f64());
+        for (i, kind) in [Inflater::Flate2ZlibRs, Inflater::MinizOxide, Inflater::Libdeflate]
+            .into_iter()
+            .enumerate()
+        {
+            let t = Instant::now();
+            assert_eq!(inflate_all(&path, kind), inflated);
+            backends[i].push(t.elapsed().as_secs_f64());
+        }
         let t = Instant::now();
         let network = read_network(&path, &config.weights, THREADS, &cancel).unwrap();
         read.push(t.elapsed().as_secs_f64());
-        drop(network);
+        let t = Instant::now();
+        let file = std::io::BufReader::with_capacity(1 << 20, std::fs::File::open(&path).unwrap());
+        let other = read_pbf_osmpbf(file, "bench", &config.weights, THREADS, &cancel).unwrap();
+        reference.push(t.elapsed().as_secs_f64());
+        assert!(other == network, "the two PBF readers disagree");
+        drop((network, other));
         let t = Instant::now();
         let outcome = ingest(
             &path,
@@ -182,7 +251,10 @@ fn main() {
         ser.push(t.elapsed().as_secs_f64());
     }
     let (b, r, f, s) = (median(base), median(read), median(full), median(ser));
+    let o = median(reference);
     let p = phases.unwrap();
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average (1, 5, 15 min) at the end: {}", load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
     println!("synthetic city {side} km square: {mb:.1} MB of PBF ({:.1} MB inflated), {THREADS} threads, medians of 5", inflated as f64 / 1e6);
     println!("| measurement | time | PBF MB/s | relative to the baseline's throughput |");
     println!("|---|---|---|---|");
@@ -191,11 +263,28 @@ fn main() {
         b,
         mb / b
     );
+    for (name, times) in ["flate2 + zlib-rs", "miniz_oxide", "libdeflate"]
+        .iter()
+        .zip(backends)
+    {
+        let t = median(times);
+        println!(
+            "| inflate only, {name} | {t:.3} s | {:.0} | {:.2} |",
+            mb / t,
+            b / t
+        );
+    }
     println!(
         "| read_network (decode, nodes, tags) | {:.3} s | {:.0} | {:.2} |",
         r,
         mb / r,
         b / r
+    );
+    println!(
+        "| read_pbf_osmpbf (the osmpbf reference) | {:.3} s | {:.0} | {:.2} |",
+        o,
+        mb / o,
+        b / o
     );
     println!(
         "| ingest (read {:.3} s + segment {:.3} s + build {:.3} s, last run) | {:.3} s | {:.0} | {:.2} |",

@@ -102,12 +102,12 @@ impl Scale {
     }
 }
 
+/// The [`WayTags`] slot of `highway`.
+const HIGHWAY_SLOT: u8 = 0;
+
 /// Buffers a thread reuses from block to block.
 #[derive(Debug, Default)]
 pub struct Scratch {
-    lats: Vec<i64>,
-    lons: Vec<i64>,
-    ids: Vec<i64>,
     /// The [`WayTags`] slot of each string of the block (`u8::MAX`: a key the reader does not
     /// use).
     slots: Vec<u8>,
@@ -174,7 +174,7 @@ fn decode_group(
                 return Err("a PrimitiveGroup holds two DenseNodes");
             }
             dense_seen = true;
-            decode_dense(value.bytes("DenseNodes is not a message")?, scale, part, scratch)?;
+            decode_dense(value.bytes("DenseNodes is not a message")?, scale, part)?;
         }
     }
     let mut fields = Fields::new(group);
@@ -213,12 +213,7 @@ fn packed_once<'a>(
     Ok(())
 }
 
-fn decode_dense(
-    dense: &[u8],
-    scale: Scale,
-    part: &mut BlobPart,
-    scratch: &mut Scratch,
-) -> Result<(), WireError> {
+fn decode_dense(dense: &[u8], scale: Scale, part: &mut BlobPart) -> Result<(), WireError> {
     let (mut ids, mut lats, mut lons) = (None, None, None);
     let mut fields = Fields::new(dense);
     while let Some((field, value)) = fields.next_field()? {
@@ -229,26 +224,29 @@ fn decode_dense(
             _ => {}
         }
     }
-    let Scratch {
-        lats: lat,
-        lons: lon,
-        ids: id,
-        ..
-    } = scratch;
-    for (out, packed) in [(&mut *id, ids), (&mut *lat, lats), (&mut *lon, lons)] {
-        out.clear();
-        delta_decode(packed.unwrap_or_default(), out, |x| x)?;
+    // The three arrays in lockstep: one pass, no intermediate buffers.
+    let (mut ids, mut lats, mut lons) = (
+        Packed::new(ids.unwrap_or_default()),
+        Packed::new(lats.unwrap_or_default()),
+        Packed::new(lons.unwrap_or_default()),
+    );
+    let n = ids.count();
+    part.ids.reserve(n);
+    part.lat_e7.reserve(n);
+    part.lon_e7.reserve(n);
+    let (mut id, mut lat, mut lon) = (0i64, 0i64, 0i64);
+    loop {
+        match (ids.next_value()?, lats.next_value()?, lons.next_value()?) {
+            (Some(a), Some(b), Some(c)) => {
+                id = id.wrapping_add(zigzag(a));
+                lat = lat.wrapping_add(zigzag(b));
+                lon = lon.wrapping_add(zigzag(c));
+                scale.push(part, id, lat, lon);
+            }
+            (None, None, None) => return Ok(()),
+            _ => return Err("DenseNodes has arrays of different lengths (id, lat, lon)"),
+        }
     }
-    if id.len() != lat.len() || id.len() != lon.len() {
-        return Err("DenseNodes has arrays of different lengths (id, lat, lon)");
-    }
-    part.ids.reserve(id.len());
-    part.lat_e7.reserve(id.len());
-    part.lon_e7.reserve(id.len());
-    for ((&id, &lat), &lon) in id.iter().zip(lat.iter()).zip(lon.iter()) {
-        scale.push(part, id, lat, lon);
-    }
-    Ok(())
 }
 
 fn decode_node(node: &[u8], scale: Scale, part: &mut BlobPart) -> Result<(), WireError> {
@@ -290,6 +288,19 @@ fn decode_way(
     }
     let id = id.ok_or("a Way lacks its id")?;
     part.counts.ways += 1;
+    // Most ways (buildings, land use) have no `highway` key (slot 0): skip them on the keys
+    // alone.
+    let mut keys_only = Packed::new(keys.unwrap_or_default());
+    let mut road = false;
+    while let Some(k) = keys_only.next_value()? {
+        if usize::try_from(k).ok().and_then(|k| slots.get(k)) == Some(&HIGHWAY_SLOT) {
+            road = true;
+            break;
+        }
+    }
+    if !road {
+        return Ok(());
+    }
     let mut tags = WayTags::default();
     let (mut keys, mut vals) = (
         Packed::new(keys.unwrap_or_default()),
@@ -318,6 +329,7 @@ fn decode_way(
         }
     }
     if tags.highway.is_none() {
+        // The value was not UTF-8.
         return Ok(());
     }
     if let Some(attrs) = interpret(&tags, weights, &mut part.counts.tags) {
@@ -330,4 +342,12 @@ fn decode_way(
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_highway_slot_is_the_highway_key() {
+        assert_eq!(super::super::tags::TAG_KEYS[usize::from(super::HIGHWAY_SLOT)], "highway");
+    }
 }

@@ -48,25 +48,34 @@ pub fn zigzag(n: u64) -> i64 {
 }
 
 /// Decodes the varint at `buf[*pos..]` and advances `*pos` past it.
-#[inline]
+#[inline(always)]
 pub fn varint(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
-    let rest = buf.get(*pos..).ok_or("a varint starts past the end")?;
-    // Fast path: one-byte varints are the most frequent (deltas, small indices).
-    match rest.first() {
-        None => return Err("the message ends inside a varint"),
-        Some(&b) if b < 0x80 => {
+    // Fast paths: one- and two-byte varints are the most frequent (string indices, coordinate
+    // and id deltas).
+    if let Some(&b) = buf.get(*pos) {
+        if b < 0x80 {
             *pos += 1;
             return Ok(u64::from(b));
         }
-        Some(_) => {}
+        if let Some(&c) = buf.get(*pos + 1) {
+            if c < 0x80 {
+                *pos += 2;
+                return Ok(u64::from(b & 0x7f) | u64::from(c) << 7);
+            }
+        }
     }
+    varint_slow(buf, pos)
+}
+
+#[inline(never)]
+fn varint_slow(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
+    let rest = buf.get(*pos..).ok_or("a varint starts past the end")?;
     let mut value = 0u64;
     for (i, &byte) in rest.iter().take(10).enumerate() {
-        let bits = u64::from(byte & 0x7f);
         if i == 9 && byte > 1 {
             return Err("a varint overflows 64 bits");
         }
-        value |= bits << (7 * i);
+        value |= u64::from(byte & 0x7f) << (7 * i);
         if byte < 0x80 {
             *pos += i + 1;
             return Ok(value);
