@@ -13,10 +13,13 @@
 //! - **read (osmpbf)**: `osm::pbf::read_pbf_osmpbf`, the reference reader through the osmpbf
 //!   crate (rust-protobuf messages), for comparison;
 //! - **ingest**: `osm::ingest` with the presence model (read + segmentation + distribution);
-//! - **serialise**: `TrafficDistribution::to_bytes` of that distribution (what `--out` writes).
+//! - **serialise**: `OsmIngestOutcome::to_bytes` of that distribution (what `--out` writes:
+//!   format version 3, the product of cell volumes and hour shares), loading it back, and
+//!   `TrafficDistribution::to_bytes` (format version 2, every (cell, bin) entry) for
+//!   comparison.
 //!
 //! Run: `cargo bench --bench osm_ingest` (`CITY_KM=…` changes the city's side, default 24 km;
-//! `READ_ONLY=n` only runs `read_network` n times, for a profiler).
+//! `PROFILE=read` or `PROFILE=ingest` only runs that part, 10 times, for a profiler).
 
 #[path = "../tests/osm_support/mod.rs"]
 mod osm_support;
@@ -27,6 +30,7 @@ use std::time::Instant;
 use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::osm::pbf::read_pbf_osmpbf;
 use cmm_accuracy::osm::{ingest, read_network, ClassWeights, OsmIngestConfig, Presence};
+use cmm_accuracy::traffic::TrafficDistribution;
 
 const THREADS: usize = 2;
 
@@ -200,12 +204,21 @@ fn main() {
         weights: ClassWeights::default(),
     };
     let cancel = CancelToken::new();
-    if let Some(n) = std::env::var("READ_ONLY").ok().and_then(|s| s.parse::<u32>().ok()) {
-        // For profiling: only `read_network`, n times.
-        for _ in 0..n {
+    if let Ok(what) = std::env::var("PROFILE") {
+        // For a profiler: only `read_network` (`read`) or only `ingest` + `to_bytes` (`ingest`).
+        for _ in 0..10 {
             let t = Instant::now();
-            let network = read_network(&path, &config.weights, THREADS, &cancel).unwrap();
-            println!("read_network: {:.3} s, {} ways", t.elapsed().as_secs_f64(), network.ways.len());
+            if what == "read" {
+                read_network(&path, &config.weights, THREADS, &cancel).unwrap();
+            } else {
+                let outcome = ingest(&path, &config, Presence::Model { penetration: 0.03 }, &cancel)
+                    .unwrap();
+                println!("{:?}", outcome.phases);
+                let t = Instant::now();
+                let bytes = outcome.distribution.to_bytes().unwrap();
+                println!("to_bytes: {:.3} s, {} bytes", t.elapsed().as_secs_f64(), bytes.len());
+            }
+            println!("{what}: {:.3} s", t.elapsed().as_secs_f64());
         }
         return;
     }
@@ -215,6 +228,7 @@ fn main() {
     let mut inflated = 0;
     let mut phases = None;
     let mut out_bytes = 0;
+    let (mut ser2, mut load, mut v2_bytes) = (vec![], vec![], 0);
     for _ in 0..5 {
         let t = Instant::now();
         inflated = baseline(&path);
@@ -247,11 +261,19 @@ fn main() {
         full.push(t.elapsed().as_secs_f64());
         phases = Some(outcome.phases);
         let t = Instant::now();
-        out_bytes = outcome.distribution.to_bytes().unwrap().len();
+        let bytes = outcome.to_bytes().unwrap();
         ser.push(t.elapsed().as_secs_f64());
+        out_bytes = bytes.len();
+        let t = Instant::now();
+        TrafficDistribution::from_bytes(&bytes).unwrap();
+        load.push(t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        v2_bytes = outcome.distribution.to_bytes().unwrap().len();
+        ser2.push(t.elapsed().as_secs_f64());
     }
     let (b, r, f, s) = (median(base), median(read), median(full), median(ser));
     let o = median(reference);
+    let (s2, l) = (median(ser2), median(load));
     let p = phases.unwrap();
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!("load average (1, 5, 15 min) at the end: {}", load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
@@ -291,9 +313,16 @@ fn main() {
         p.read_s, p.segment_s, p.build_s, f, mb / f, b / f
     );
     println!(
-        "| serialise the distribution ({:.0} MB of JSON) | {:.3} s | | |",
+        "| serialise the distribution, format 3 (product, {:.1} MB) | {:.3} s | | |",
         out_bytes as f64 / 1e6,
         s
+    );
+    println!(
+        "| load that file (`from_bytes`, expands to every entry) | {l:.3} s | | |"
+    );
+    println!(
+        "| serialise as format 2 (every entry, {:.0} MB) | {s2:.3} s | | |",
+        v2_bytes as f64 / 1e6
     );
     println!(
         "| ingest + serialise | {:.3} s | {:.0} | {:.2} |",

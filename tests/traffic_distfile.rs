@@ -375,8 +375,8 @@ fn resealed_inconsistencies_are_refused_with_their_reason() {
             "Rebuild it from its sources with `cmm-accuracy ingest`",
         ),
         (
-            "version 3",
-            Box::new(|p| p.header["format_version"] = json!(3)),
+            "version 4",
+            Box::new(|p| p.header["format_version"] = json!(4)),
             "written by a newer cmm-accuracy",
         ),
     ];

@@ -140,7 +140,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
         eprintln!("ingest: reading {}", input.display());
     }
     let outcome = ingest(input, &config, presence, &CancelToken::new())?;
-    outcome.distribution.write(&args.out)?;
+    outcome.write(&args.out)?;
     let mut stdout = std::io::stdout().lock();
     write!(
         stdout,

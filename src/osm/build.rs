@@ -16,8 +16,10 @@
 //! vehicles. `month_hour` bins use the weekday mean of `s` at that hour with no seasonal factor
 //! (the synthetic default's month factors describe Ann Arbor's university terms, not any city).
 //! `days_observed` is 52 per weekday and the month's days, as for the synthetic default: the
-//! model stands for one average year. Values are rounded to 6 significant digits (relative
-//! change ≤ 5e-7), which halves the file.
+//! model stands for one average year. Each value is the product `volume(cell) × share(bin)`
+//! with `volume = penetration · W / (π c / 4)` ([`model_presence`]), so the file can store the
+//! two factors (format version 3,
+//! [`crate::traffic::distribution::file::product`]) instead of every (cell, bin) pair.
 //!
 //! **Presence from a distribution** ([`build_with_presence`]). Every cell of every bin keeps
 //! its `mean_vehicles` and every bin its `days_observed`; its heading profile becomes the OSM
@@ -27,14 +29,15 @@
 
 use super::raster::CellRoads;
 use super::OsmError;
+use crate::traffic::distribution::file::product::ProductPresence;
 use crate::traffic::distribution::{
     CellStats, Metadata, TimeBin, TrafficDistribution, HEADING_BINS, HOURS_PER_WEEK,
     MONTH_HOUR_BINS,
 };
 use crate::traffic::synthetic::hour_of_week_shape;
 
-/// Most (cell, time bin) entries one distribution may hold: the file stores each one
-/// (about 45 bytes of JSON), so this bounds it to about 400 MB.
+/// Most (cell, time bin) entries one distribution may hold: memory holds each one (24 bytes),
+/// and a version-2 file about 45 bytes of JSON, so this bounds those to about 220 and 400 MB.
 pub const MAX_ENTRIES: u64 = 9_000_000;
 
 /// Days in each month of a common year.
@@ -57,15 +60,6 @@ pub fn mean_chord_m(cell_size_m: f64) -> f64 {
     std::f64::consts::PI * cell_size_m / 4.0
 }
 
-/// Rounds to `digits` significant digits.
-fn round_significant(x: f64, digits: i32) -> f64 {
-    if x == 0.0 || !x.is_finite() {
-        return x;
-    }
-    let scale = 10f64.powi(digits - 1 - x.abs().log10().floor() as i32);
-    (x * scale).round() / scale
-}
-
 fn check_size(cells: usize) -> Result<(), OsmError> {
     let entries = cells as u64 * (HOURS_PER_WEEK + MONTH_HOUR_BINS) as u64;
     if entries > MAX_ENTRIES {
@@ -86,61 +80,96 @@ fn profiles(roads: &CellRoads) -> Vec<Vec<f64>> {
 }
 
 /// The model's distribution (see the module documentation). `metadata.coverage` and
-/// `cell_size_m` must be those of `roads.grid`.
+/// `cell_size_m` must be those of `roads.grid`. The time bins are built on up to `threads`
+/// threads.
 pub fn build_model(
     roads: &CellRoads,
     metadata: Metadata,
     penetration: f64,
-) -> Result<TrafficDistribution, OsmError> {
+    threads: usize,
+) -> Result<(TrafficDistribution, ProductPresence), OsmError> {
     if !(penetration > 0.0 && penetration <= 1.0) {
         return Err(OsmError::InvalidConfig(format!(
             "penetration must be in (0, 1], got {penetration}"
         )));
     }
     check_size(roads.cells.len())?;
-    let share = hourly_share();
-    let chord = mean_chord_m(roads.grid.cell_size_m);
+    let product = model_presence(roads, penetration);
     let cells_for = |s: f64| -> Vec<CellStats> {
         roads
             .cells
             .iter()
+            .zip(&product.volume)
             .enumerate()
-            .map(|(i, (key, cell))| {
+            .map(|(i, ((key, _), v))| {
                 let (cx, cy) = roads.cell_of_key(*key);
                 CellStats {
                     cx,
                     cy,
-                    mean_vehicles: round_significant(
-                        penetration * cell.total_weight() * s / chord,
-                        6,
-                    ),
+                    mean_vehicles: v * s,
                     heading_profile: i as u32,
                 }
             })
             .collect()
     };
-    let hour_of_week = (0..HOURS_PER_WEEK)
-        .map(|h| TimeBin {
-            days_observed: 52,
-            cells: cells_for(share[h]),
-        })
+    // (days observed, share) of every bin: hours of week, then months × hours.
+    let bins: Vec<(u32, f64)> = (0..HOURS_PER_WEEK)
+        .map(|_| 52)
+        .chain((0..MONTH_HOUR_BINS).map(|b| DAYS_IN_MONTH[b / 24]))
+        .zip(
+            product
+                .hour_of_week_share
+                .iter()
+                .chain(&product.month_hour_share)
+                .copied(),
+        )
         .collect();
-    let month_hour = (0..MONTH_HOUR_BINS)
-        .map(|b| {
-            let hour = b % 24;
-            let mean = (0..7).map(|d| share[d * 24 + hour]).sum::<f64>() / 7.0;
-            TimeBin {
-                days_observed: DAYS_IN_MONTH[b / 24],
-                cells: cells_for(mean),
-            }
-        })
-        .collect();
-    Ok(TrafficDistribution::new(
-        metadata,
-        profiles(roads),
-        hour_of_week,
-        month_hour,
-    )?)
+    let chunk = bins.len().div_ceil(threads.max(1));
+    let mut tables: Vec<TimeBin> = std::thread::scope(|scope| {
+        let handles: Vec<_> = bins
+            .chunks(chunk)
+            .map(|part| {
+                let cells_for = &cells_for;
+                scope.spawn(move || {
+                    part.iter()
+                        .map(|&(days_observed, s)| TimeBin {
+                            days_observed,
+                            cells: cells_for(s),
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("build thread panicked"))
+            .collect()
+    });
+    let month_hour = tables.split_off(HOURS_PER_WEEK);
+    let distribution = TrafficDistribution::new(metadata, profiles(roads), tables, month_hour)?;
+    Ok((distribution, product))
+}
+
+/// The model's presence as a product (see the module documentation): per cell
+/// `volume = penetration · W / (π c / 4)`, per hour-of-week bin `s(h)`, per month-hour bin the
+/// weekday mean of `s` at that hour.
+pub fn model_presence(roads: &CellRoads, penetration: f64) -> ProductPresence {
+    let share = hourly_share();
+    let chord = mean_chord_m(roads.grid.cell_size_m);
+    ProductPresence {
+        volume: roads
+            .cells
+            .iter()
+            .map(|(_, cell)| penetration * cell.total_weight() / chord)
+            .collect(),
+        hour_of_week_share: share.to_vec(),
+        month_hour_share: (0..MONTH_HOUR_BINS)
+            .map(|b| {
+                let hour = b % 24;
+                (0..7).map(|d| share[d * 24 + hour]).sum::<f64>() / 7.0
+            })
+            .collect(),
+    }
 }
 
 /// OSM headings with the presence of `presence` (see the module documentation). `roads` must
@@ -233,12 +262,5 @@ mod tests {
         // Monday 16:00-17:00 carries far more than Monday 03:00-04:00.
         assert!(s[16] > 20.0 * s[3]);
         assert!((mean_chord_m(200.0) - 157.079_632_679).abs() < 1e-6);
-    }
-
-    #[test]
-    fn significant_digit_rounding() {
-        assert_eq!(round_significant(0.012_345_678, 6), 0.012_345_7);
-        assert_eq!(round_significant(123_456.78, 6), 123_457.0);
-        assert_eq!(round_significant(0.0, 6), 0.0);
     }
 }

@@ -37,6 +37,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::cancel::{CancelToken, Cancelled};
+use crate::traffic::distribution::file::product::ProductPresence;
 use crate::traffic::distribution::{Grid, Metadata, TrafficDistribution};
 use crate::traffic::{BoundingBox, TrafficError};
 pub use network::{OsmFormat, RoadNetwork};
@@ -144,12 +145,34 @@ pub struct OsmPhases {
 #[derive(Debug, Clone)]
 pub struct OsmIngestOutcome {
     pub distribution: TrafficDistribution,
+    /// With the presence model: its factors, for the compact file
+    /// ([`OsmIngestOutcome::write`]).
+    pub product: Option<ProductPresence>,
     /// The roads per cell, for analysis.
     pub roads: CellRoads,
     pub format: OsmFormat,
     pub read_counts: network::ReadCounts,
     pub bytes: u64,
     pub phases: OsmPhases,
+}
+
+impl OsmIngestOutcome {
+    /// Writes the distribution file: format version 3 (the product of cell volumes and
+    /// hour shares) with the presence model, else version 2.
+    pub fn write(&self, path: &Path) -> Result<(), TrafficError> {
+        match &self.product {
+            Some(product) => self.distribution.write_product(path, product),
+            None => self.distribution.write(path),
+        }
+    }
+
+    /// The bytes [`OsmIngestOutcome::write`] writes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, TrafficError> {
+        match &self.product {
+            Some(product) => self.distribution.to_bytes_product(product),
+            None => self.distribution.to_bytes(),
+        }
+    }
 }
 
 /// Reads an OSM file, XML or PBF by its first byte (`<` after optional whitespace and BOM is
@@ -323,15 +346,20 @@ pub fn ingest(
         cell_size_m,
         build: serde_json::json!({"osm": osm_build, "presence": presence_build}),
     };
-    let distribution = match presence {
-        Presence::Model { penetration } => build::build_model(&roads, metadata, penetration)?,
-        Presence::From { distribution, .. } => {
-            build::build_with_presence(&roads, distribution, metadata)?
+    let (distribution, product) = match presence {
+        Presence::Model { penetration } => {
+            let (d, p) = build::build_model(&roads, metadata, penetration, threads)?;
+            (d, Some(p))
         }
+        Presence::From { distribution, .. } => (
+            build::build_with_presence(&roads, distribution, metadata)?,
+            None,
+        ),
     };
     let build_s = started.elapsed().as_secs_f64() - read_s - segment_s;
     Ok(OsmIngestOutcome {
         distribution,
+        product,
         roads,
         format: network.format,
         read_counts: network.counts,

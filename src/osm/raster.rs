@@ -22,7 +22,7 @@
 //! [`MAX_SEGMENT_M`] (a data error; it bounds the cell walk) and segments with a node that the
 //! file does not contain.
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 use serde::Serialize;
 
@@ -230,7 +230,7 @@ fn rasterise_ways(
     ways: &[super::network::RoadWay],
     grid: &Grid,
 ) -> (HashMap<u32, CellRoad>, SegmentCounts) {
-    let mut cells: HashMap<u32, CellRoad> = HashMap::new();
+    let mut cells: HashMap<u32, CellRoad> = HashMap::default();
     let mut counts = SegmentCounts::default();
     for way in ways {
         let refs = network.way_refs(way);
@@ -238,13 +238,17 @@ fn rasterise_ways(
         let class = attrs.class.index();
         let weight = attrs.daily_per_direction;
         let half_width_mm = (attrs.half_width_m * 1000.0).round() as u64;
-        let mut previous: Option<(f64, f64)> = None;
+        // The previous node: (lat, lon) degrees and grid-plane metres.
+        let mut previous: Option<((f64, f64), (f64, f64))> = None;
         for (i, &id) in refs.iter().enumerate() {
-            let here = network.nodes.get(id);
+            let here = network
+                .nodes
+                .get(id)
+                .map(|p| (p, grid.to_local(p.0, p.1)));
             if i > 0 {
                 counts.segments += 1;
             }
-            let (Some(a), Some(b)) = (previous, here) else {
+            let (Some((a, pa)), Some((b, pb))) = (previous, here) else {
                 if i > 0 {
                     counts.missing_node += 1;
                 }
@@ -269,8 +273,6 @@ fn rasterise_ways(
                     Some(heading_bin(bearing + 180.0)),
                 ],
             };
-            let pa = grid.to_local(a.0, a.1);
-            let pb = grid.to_local(b.0, b.1);
             let outside = walk_cells(grid, pa, pb, |key, fraction| {
                 let metres = fraction * length;
                 let cell = cells.entry(key).or_default();
@@ -307,7 +309,7 @@ pub fn rasterise(network: &RoadNetwork, grid: &Grid, threads: usize) -> CellRoad
             .map(|h| h.join().expect("segmentation thread panicked"))
             .collect()
     });
-    let mut merged: HashMap<u32, CellRoad> = HashMap::new();
+    let mut merged: HashMap<u32, CellRoad> = HashMap::default();
     let mut counts = SegmentCounts::default();
     for (cells, c) in partials {
         counts.add(&c);

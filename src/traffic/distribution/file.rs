@@ -8,7 +8,7 @@
 //!                                      every byte before it
 //! ```
 //!
-//! The header holds, with no other fields allowed: `format_version` (2), `name`, `source`,
+//! The header holds, with no other fields allowed: `format_version` (2, or 3 below), `name`, `source`,
 //! `time_zone`, `coverage` (`min_lat`, `min_lon`, `max_lat`, `max_lon`, degrees), `cell_size_m`,
 //! `grid_nx` and `grid_ny` (cells east and north, which must follow from the box and cell
 //! size), `heading_bins` (36), `days_observed` and `observed_utc_hours` (both `null` for a
@@ -23,6 +23,12 @@
 //! Loading checks, in order: magic, checksum, version, header fields, payload length,
 //! payload, then the internal consistency of [`TrafficDistribution::new`] and
 //! [`TrafficDistribution::with_observation`].
+//!
+//! Version 3 ([`product`]) is the same file with a compact payload for a presence that is a
+//! product of a cell volume and a time-bin share (the OSM road-class model's); it is written
+//! only by [`TrafficDistribution::to_bytes_product`], and both versions load.
+
+pub mod product;
 
 use std::path::Path;
 
@@ -70,6 +76,14 @@ struct Header {
     provenance: Vec<Provenance>,
     build: serde_json::Value,
     payload_bytes: u64,
+}
+
+/// The version-2 payload as written (borrowed, so that writing copies nothing).
+#[derive(Serialize)]
+struct PayloadRef<'a> {
+    heading_profiles: &'a [Vec<f64>],
+    hour_of_week: &'a [TimeBin],
+    month_hour: &'a [TimeBin],
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -136,15 +150,20 @@ fn header_version(header: &serde_json::Value) -> Result<u64, TrafficError> {
 impl TrafficDistribution {
     /// Serialises to the version-2 file format.
     pub fn to_bytes(&self) -> Result<Vec<u8>, TrafficError> {
-        let payload = serde_json::to_vec(&Payload {
-            heading_profiles: self.heading_profiles.clone(),
-            hour_of_week: self.hour_of_week.clone(),
-            month_hour: self.month_hour.clone(),
+        let payload = serde_json::to_vec(&PayloadRef {
+            heading_profiles: &self.heading_profiles,
+            hour_of_week: &self.hour_of_week,
+            month_hour: &self.month_hour,
         })
         .map_err(|e| malformed(e.to_string()))?;
+        self.seal(FORMAT_VERSION, &payload)
+    }
+
+    /// Magic line, header line of `version`, `payload`, checksum line.
+    fn seal(&self, version: u32, payload: &[u8]) -> Result<Vec<u8>, TrafficError> {
         let m = &self.metadata;
         let header = Header {
-            format_version: FORMAT_VERSION,
+            format_version: version,
             name: m.name.clone(),
             source: m.source.clone(),
             time_zone: m.time_zone.clone(),
@@ -164,14 +183,14 @@ impl TrafficDistribution {
         out.push(b'\n');
         out.extend_from_slice(&serde_json::to_vec(&header).map_err(|e| malformed(e.to_string()))?);
         out.push(b'\n');
-        out.extend_from_slice(&payload);
+        out.extend_from_slice(payload);
         out.push(b'\n');
         let seal = fnv1a64(&out);
         out.extend_from_slice(format!("fnv1a64 {seal:016x}\n").as_bytes());
         Ok(out)
     }
 
-    /// Parses the version-2 file format: magic, checksum, version, header, payload, then the
+    /// Parses the version-2 or version-3 file format: magic, checksum, version, header, payload, then the
     /// consistency checks of [`TrafficDistribution::new`] and
     /// [`TrafficDistribution::with_observation`].
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, TrafficError> {
@@ -199,10 +218,11 @@ impl TrafficDistribution {
         let header_value: serde_json::Value = serde_json::from_slice(&body[..header_end])
             .map_err(|e| malformed(format!("the header line is not JSON: {e}")))?;
         let version = header_version(&header_value)?;
-        if version != u64::from(FORMAT_VERSION) {
+        if version != u64::from(FORMAT_VERSION) && version != u64::from(product::PRODUCT_FORMAT_VERSION)
+        {
             return Err(TrafficError::UnsupportedVersion {
                 found: version,
-                supported: FORMAT_VERSION,
+                supported: product::PRODUCT_FORMAT_VERSION,
             });
         }
         if seal.is_none() {
@@ -233,12 +253,20 @@ impl TrafficDistribution {
                 ),
             });
         }
-        let payload: Payload =
+        let payload = if version == u64::from(product::PRODUCT_FORMAT_VERSION) {
+            let (heading_profiles, hour_of_week, month_hour) = product::expand(payload)?;
+            Payload {
+                heading_profiles,
+                hour_of_week,
+                month_hour,
+            }
+        } else {
             serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(payload))
                 .map_err(|e| {
                     let path = e.path().to_string();
                     malformed(format!("payload field `{path}`: {}", e.into_inner()))
-                })?;
+                })?
+        };
         let distribution = Self::new(
             Metadata {
                 name: header.name,
