@@ -19,7 +19,7 @@
 //!   comparison.
 //!
 //! Run: `cargo bench --bench osm_ingest` (`CITY_KM=…` changes the city's side, default 24 km;
-//! `PROFILE=read` or `PROFILE=ingest` only runs that part, 10 times, for a profiler).
+//! `PROFILE=read`, `segment` or `ingest` only runs that part, 10 times, for a profiler).
 
 #[path = "../tests/osm_support/mod.rs"]
 mod osm_support;
@@ -210,6 +210,14 @@ fn main() {
             let t = Instant::now();
             if what == "read" {
                 read_network(&path, &config.weights, THREADS, &cancel).unwrap();
+            } else if what == "segment" {
+                let network = read_network(&path, &config.weights, THREADS, &cancel).unwrap();
+                let grid = cmm_accuracy::osm::grid_for(&network.bounds.unwrap(), 200.0).unwrap();
+                let t = Instant::now();
+                for _ in 0..10 {
+                    cmm_accuracy::osm::raster::rasterise(&network, &grid, THREADS);
+                }
+                println!("rasterise: {:.3} s", t.elapsed().as_secs_f64() / 10.0);
             } else {
                 let outcome = ingest(&path, &config, Presence::Model { penetration: 0.03 }, &cancel)
                     .unwrap();

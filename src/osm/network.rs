@@ -65,6 +65,39 @@ impl NodeTable {
         ))
     }
 
+    /// (lat, lon) in degrees of a node and its index, searching outward from `hint` (the
+    /// index of a node with a nearby id, as consecutive nodes of a way usually are): an
+    /// exponential search, `O(log |index − hint|)` steps instead of `O(log n)` cache misses.
+    pub fn get_near(&self, id: i64, hint: usize) -> Option<((f64, f64), usize)> {
+        let ids = &self.ids;
+        let h = hint.min(ids.len().checked_sub(1)?);
+        let found = if ids[h] == id {
+            Some(h)
+        } else if ids[h] < id {
+            // Bounds h + bound/2 .. h + bound, doubling (at most 64 times).
+            let mut bound = 1usize;
+            while h + bound < ids.len() && ids[h + bound] < id {
+                bound *= 2;
+            }
+            let (lo, hi) = (h + bound / 2 + 1, (h + bound + 1).min(ids.len()));
+            ids[lo..hi].binary_search(&id).ok().map(|i| lo + i)
+        } else {
+            let mut bound = 1usize;
+            while bound <= h && ids[h - bound] > id {
+                bound *= 2;
+            }
+            let (lo, hi) = (h.saturating_sub(bound), h - bound / 2);
+            ids[lo..hi].binary_search(&id).ok().map(|i| lo + i)
+        }?;
+        Some((
+            (
+                f64::from(self.lat_e7[found]) * 1e-7,
+                f64::from(self.lon_e7[found]) * 1e-7,
+            ),
+            found,
+        ))
+    }
+
     pub fn len(&self) -> usize {
         self.ids.len()
     }
@@ -173,5 +206,23 @@ mod tests {
         assert_eq!(t.get(5), Some((e7(50), e7(1))));
         assert_eq!(t.get(2), Some((e7(20), e7(2))));
         assert_eq!(t.get(3), None);
+    }
+
+    #[test]
+    fn the_search_near_a_hint_finds_what_binary_search_finds() {
+        // Ids 0, 3, 6, ..., 2997; every id in -5..3005 from every hint in a spread.
+        let ids: Vec<i64> = (0..1000).map(|i| 3 * i).collect();
+        let (t, _) = NodeTable::new(ids.clone(), vec![0; 1000], (0..1000).collect());
+        for id in -5..3005 {
+            let expected = ids.binary_search(&id).ok();
+            for hint in [0, 1, 2, 17, 333, 500, 998, 999, 5000] {
+                let got = t.get_near(id, hint).map(|(p, i)| {
+                    assert_eq!(p, t.get(id).unwrap());
+                    i
+                });
+                assert_eq!(got, expected, "id {id} hint {hint}");
+            }
+        }
+        assert_eq!(NodeTable::default().get_near(1, 0), None);
     }
 }

@@ -41,13 +41,17 @@ const WGS84_E2: f64 = 6.694_379_990_14e-3;
 /// Length (m) and bearing (degrees clockwise from north, [0, 360)) of a short segment.
 pub fn segment_length_bearing(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
     let phi = (0.5 * (a.0 + b.0)).to_radians();
-    let s2 = phi.sin().powi(2);
-    let prime_vertical = WGS84_A / (1.0 - WGS84_E2 * s2).sqrt();
-    let meridian = WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s2).powf(1.5);
-    let east = (b.1 - a.1).to_radians() * prime_vertical * phi.cos();
+    let (sin, cos) = phi.sin_cos();
+    // w^(3/2) as w·√w: one square root serves both radii.
+    let w = 1.0 - WGS84_E2 * sin * sin;
+    let root = w.sqrt();
+    let prime_vertical = WGS84_A / root;
+    let meridian = WGS84_A * (1.0 - WGS84_E2) / (w * root);
+    let east = (b.1 - a.1).to_radians() * prime_vertical * cos;
     let north = (b.0 - a.0).to_radians() * meridian;
     let bearing = east.atan2(north).to_degrees().rem_euclid(360.0);
-    (east.hypot(north), bearing)
+    // Segments are at most MAX_SEGMENT_M, so the plain root cannot overflow.
+    ((east * east + north * north).sqrt(), bearing)
 }
 
 /// The 10° bin of a bearing: bin `b` covers [10b, 10b + 10).
@@ -238,13 +242,15 @@ fn rasterise_ways(
         let class = attrs.class.index();
         let weight = attrs.daily_per_direction;
         let half_width_mm = (attrs.half_width_m * 1000.0).round() as u64;
-        // The previous node: (lat, lon) degrees and grid-plane metres.
+        // The previous node: (lat, lon) degrees and grid-plane metres; the last node found
+        // (its index is where the search for the next one starts).
         let mut previous: Option<((f64, f64), (f64, f64))> = None;
+        let mut hint = network.nodes.len() / 2;
         for (i, &id) in refs.iter().enumerate() {
-            let here = network
-                .nodes
-                .get(id)
-                .map(|p| (p, grid.to_local(p.0, p.1)));
+            let here = network.nodes.get_near(id, hint).map(|(p, index)| {
+                hint = index;
+                (p, grid.to_local(p.0, p.1))
+            });
             if i > 0 {
                 counts.segments += 1;
             }
