@@ -6,8 +6,8 @@
 //! written once into the temp dir. Interleaved runs, medians of 5:
 //!
 //! - **baseline**: read the file and zlib-inflate every blob into a buffer of its `raw_size`
-//!   (flate2 with the zlib-rs backend, as the reader does) on the same number of threads: the
-//!   cost no PBF reader can avoid;
+//!   (libdeflate, as the reader does) on the same number of threads: the cost no PBF reader
+//!   can avoid; then the same with flate2 + zlib-rs and with miniz_oxide, to compare;
 //! - **read**: `osm::read_network` (framing, inflate, the hand-written block scan, nodes, tag
 //!   interpretation);
 //! - **read (osmpbf)**: `osm::pbf::read_pbf_osmpbf`, the reference reader through the osmpbf
@@ -97,12 +97,12 @@ fn fields(message: &[u8], field: u64, bytes: u64) -> (u64, &[u8]) {
 
 /// Baseline: read the file, frame its blobs, inflate each on `THREADS` threads. Returns the
 /// inflated byte count.
-/// The zlib inflaters compared; the reader uses the first.
+/// The zlib inflaters compared; the reader uses libdeflate.
 #[derive(Clone, Copy, Debug)]
 enum Inflater {
     /// flate2 with the zlib-rs backend, `Decompress::decompress_vec` into `raw_size` bytes.
     Flate2ZlibRs,
-    /// miniz_oxide's `decompress_slice_iter_to_slice`-free one-shot API.
+    /// miniz_oxide's one-shot `decompress_to_vec_zlib_with_limit`.
     MinizOxide,
     /// libdeflate (C, through libdeflater), whole-buffer `zlib_decompress`.
     Libdeflate,
@@ -134,7 +134,7 @@ fn inflate_with(kind: Inflater, zlib: &[u8], raw_size: usize, out: &mut Vec<u8>)
 }
 
 fn baseline(path: &PathBuf) -> u64 {
-    inflate_all(path, Inflater::Flate2ZlibRs)
+    inflate_all(path, Inflater::Libdeflate)
 }
 
 fn inflate_all(path: &PathBuf, kind: Inflater) -> u64 {

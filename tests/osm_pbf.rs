@@ -181,7 +181,7 @@ fn zip_bombs_and_wrong_raw_sizes_are_refused() {
     let cases: [(&[(u32, Option<u64>, Option<&[u8]>)], &str); 4] = [
         (&[(2, Some(9), None), (3, None, Some(&data))], "inflates to 4 bytes, raw_size says 9"),
         (&[(3, None, Some(&data))], "no raw_size"),
-        (&[(2, Some(4), None), (3, None, Some(&[0x78, 0x9c, 0xff, 0xff, 0xff]))], "corrupt zlib"),
+        (&[(2, Some(4), None), (3, None, Some(&[0x78, 0x9c, 0xff, 0xff, 0xff]))], "corrupt or truncated zlib"),
         (&[(2, Some(4), None), (4, None, Some(&[1, 2, 3]))], "LZMA"),
     ];
     for (fields, expected) in cases {

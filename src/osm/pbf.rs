@@ -7,8 +7,8 @@
 //! (`raw` 1, `raw_size` 2, `zlib_data` 3). Sizes are capped as the specification requires of
 //! every file: a `BlobHeader` under [`MAX_BLOB_HEADER_BYTES`], a `Blob` and its inflated
 //! content at most [`MAX_BLOB_BYTES`], so that a hostile size never allocates more; zlib data
-//! must inflate to exactly its `raw_size` (the output buffer is that size, so a zip bomb stops
-//! there). LZMA, LZ4 and ZSTD blobs are refused (`unsupported_pbf_feature`).
+//! must inflate to exactly its `raw_size` (libdeflate inflates into a buffer of that size, so
+//! a zip bomb stops there). LZMA, LZ4 and ZSTD blobs are refused (`unsupported_pbf_feature`).
 //!
 //! **Decoding** ([`super::pbf_block`], over [`super::protobuf`]): a hand-written scan of only
 //! the ids, coordinates, way tags and refs. Per data blob, every node (dense or plain) gives
@@ -145,7 +145,7 @@ struct Worker {
     data: Vec<u8>,
     inflated: Vec<u8>,
     scratch: Scratch,
-    inflater: Option<flate2::Decompress>,
+    inflater: Option<libdeflater::Decompressor>,
 }
 
 /// The content of a `Blob` message: its raw bytes, or its zlib data inflated into `out`
@@ -153,7 +153,7 @@ struct Worker {
 fn blob_content<'a>(
     blob: &'a [u8],
     out: &'a mut Vec<u8>,
-    inflater: &mut Option<flate2::Decompress>,
+    inflater: &mut Option<libdeflater::Decompressor>,
 ) -> Result<&'a [u8], OsmError> {
     let malformed = |m: &str| OsmError::Pbf {
         path: String::new(),
@@ -191,35 +191,33 @@ fn blob_content<'a>(
     }
 }
 
-/// Inflates zlib `data` into `out`, which must then hold exactly `size` bytes: the output never
-/// grows past `size` (flate2's `decompress_vec` writes into spare capacity only).
+/// Inflates zlib `data` into `out`, which must then hold exactly `size` bytes. libdeflate
+/// inflates whole buffers into an output of fixed size (`size`), so the output never grows
+/// past it; the bench (`benches/osm_ingest.rs`) measured it faster than flate2's zlib-rs and
+/// miniz_oxide backends on the same blobs.
 fn inflate(
     data: &[u8],
     size: usize,
     out: &mut Vec<u8>,
-    inflater: &mut Option<flate2::Decompress>,
+    inflater: &mut Option<libdeflater::Decompressor>,
 ) -> Result<(), String> {
-    out.clear();
-    out.reserve_exact(size);
-    let z = inflater.get_or_insert_with(|| flate2::Decompress::new(true));
-    z.reset(true);
-    // `decompress_vec` fills the spare capacity only, which `reserve_exact` bounded to `size`
-    // (or to a previous block's size, itself at most MAX_BLOB_BYTES); any excess is an error.
-    let status = z.decompress_vec(data, out, flate2::FlushDecompress::Finish);
-    match status {
-        Ok(flate2::Status::StreamEnd) if out.len() == size => Ok(()),
-        Ok(flate2::Status::StreamEnd) => Err(format!(
-            "zlib data inflates to {} bytes, raw_size says {size}",
-            out.len()
-        )),
-        Ok(_) if out.len() >= size => Err(format!(
+    // Reuse the buffer: resizing up zero-fills only the new part; every byte is overwritten
+    // by a successful inflate, and a short one is an error.
+    if out.len() < size {
+        out.resize(size, 0);
+    } else {
+        out.truncate(size);
+    }
+    let z = inflater.get_or_insert_with(libdeflater::Decompressor::new);
+    match z.zlib_decompress(data, out) {
+        Ok(n) if n == size => Ok(()),
+        Ok(n) => Err(format!("zlib data inflates to {n} bytes, raw_size says {size}")),
+        Err(libdeflater::DecompressionError::InsufficientSpace) => Err(format!(
             "zlib data inflates to more than its raw_size of {size} bytes"
         )),
-        Ok(_) => Err(format!(
-            "zlib data ends after {} of {size} bytes",
-            out.len()
-        )),
-        Err(e) => Err(format!("corrupt zlib data: {e}")),
+        Err(libdeflater::DecompressionError::BadData) => {
+            Err("corrupt or truncated zlib data".to_string())
+        }
     }
 }
 
