@@ -121,7 +121,8 @@ fn inflate_with(kind: Inflater, zlib: &[u8], raw_size: usize, out: &mut Vec<u8>)
             out.len()
         }
         Inflater::MinizOxide => {
-            let v = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(zlib, raw_size).unwrap();
+            let v =
+                miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(zlib, raw_size).unwrap();
             v.len()
         }
         Inflater::Libdeflate => {
@@ -219,12 +220,21 @@ fn main() {
                 }
                 println!("rasterise: {:.3} s", t.elapsed().as_secs_f64() / 10.0);
             } else {
-                let outcome = ingest(&path, &config, Presence::Model { penetration: 0.03 }, &cancel)
-                    .unwrap();
+                let outcome = ingest(
+                    &path,
+                    &config,
+                    Presence::Model { penetration: 0.03 },
+                    &cancel,
+                )
+                .unwrap();
                 println!("{:?}", outcome.phases);
                 let t = Instant::now();
                 let bytes = outcome.distribution.to_bytes().unwrap();
-                println!("to_bytes: {:.3} s, {} bytes", t.elapsed().as_secs_f64(), bytes.len());
+                println!(
+                    "to_bytes: {:.3} s, {} bytes",
+                    t.elapsed().as_secs_f64(),
+                    bytes.len()
+                );
             }
             println!("{what}: {:.3} s", t.elapsed().as_secs_f64());
         }
@@ -241,9 +251,13 @@ fn main() {
         let t = Instant::now();
         inflated = baseline(&path);
         base.push(t.elapsed().as_secs_f64());
-        for (i, kind) in [Inflater::Flate2ZlibRs, Inflater::MinizOxide, Inflater::Libdeflate]
-            .into_iter()
-            .enumerate()
+        for (i, kind) in [
+            Inflater::Flate2ZlibRs,
+            Inflater::MinizOxide,
+            Inflater::Libdeflate,
+        ]
+        .into_iter()
+        .enumerate()
         {
             let t = Instant::now();
             assert_eq!(inflate_all(&path, kind), inflated);
@@ -284,7 +298,13 @@ fn main() {
     let (s2, l) = (median(ser2), median(load));
     let p = phases.unwrap();
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    println!("load average (1, 5, 15 min) at the end: {}", load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
+    println!(
+        "load average (1, 5, 15 min) at the end: {}",
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
     println!("synthetic city {side} km square: {mb:.1} MB of PBF ({:.1} MB inflated), {THREADS} threads, medians of 5", inflated as f64 / 1e6);
     println!("| measurement | time | PBF MB/s | relative to the baseline's throughput |");
     println!("|---|---|---|---|");
@@ -325,9 +345,7 @@ fn main() {
         out_bytes as f64 / 1e6,
         s
     );
-    println!(
-        "| load that file (`from_bytes`, expands to every entry) | {l:.3} s | | |"
-    );
+    println!("| load that file (`from_bytes`, expands to every entry) | {l:.3} s | | |");
     println!(
         "| serialise as format 2 (every entry, {:.0} MB) | {s2:.3} s | | |",
         v2_bytes as f64 / 1e6

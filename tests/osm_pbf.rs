@@ -19,12 +19,24 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn fast(bytes: &[u8], threads: usize) -> Result<RoadNetwork, OsmError> {
-    read_pbf(bytes, "test.osm.pbf", &ClassWeights::default(), threads, &CancelToken::new())
+    read_pbf(
+        bytes,
+        "test.osm.pbf",
+        &ClassWeights::default(),
+        threads,
+        &CancelToken::new(),
+    )
 }
 
 fn reference(bytes: &[u8]) -> RoadNetwork {
-    read_pbf_osmpbf(bytes, "test.osm.pbf", &ClassWeights::default(), 2, &CancelToken::new())
-        .expect("the reference reader accepts the file")
+    read_pbf_osmpbf(
+        bytes,
+        "test.osm.pbf",
+        &ClassWeights::default(),
+        2,
+        &CancelToken::new(),
+    )
+    .expect("the reference reader accepts the file")
 }
 
 /// Both readers agree on `map`'s PBF, at 1 and 3 threads, and the network holds every node of
@@ -47,8 +59,16 @@ fn check_agree(label: &str, map: &OsmMap, level: u32) -> RoadNetwork {
     }
     assert_eq!(expected.counts.nodes, map.nodes.len() as u64, "{label}");
     assert_eq!(expected.counts.ways, map.ways.len() as u64, "{label}");
-    assert_eq!(expected.counts.relations, map.relations.len() as u64, "{label}");
-    let g = if map.encoding.granularity == 0 { 100 } else { map.encoding.granularity };
+    assert_eq!(
+        expected.counts.relations,
+        map.relations.len() as u64,
+        "{label}"
+    );
+    let g = if map.encoding.granularity == 0 {
+        100
+    } else {
+        map.encoding.granularity
+    };
     let tolerance = g as f64 * 1e-9;
     for (id, lat, lon, _) in map.nodes.iter().step_by(97) {
         let (la, lo) = expected.nodes.get(*id).expect("node present");
@@ -63,7 +83,10 @@ fn check_agree(label: &str, map: &OsmMap, level: u32) -> RoadNetwork {
 #[test]
 fn readers_agree_on_synthetic_maps_in_every_encoding() {
     let mut grid = manhattan(42.28, -83.74, 12, 100.0, 50.0);
-    grid.relations = vec![(7, tags(&[("type", "route")])), (9, tags(&[("type", "multipolygon")]))];
+    grid.relations = vec![
+        (7, tags(&[("type", "route")])),
+        (9, tags(&[("type", "multipolygon")])),
+    ];
     let network = check_agree("manhattan", &grid, 6);
     assert_eq!(network.ways.len(), 24);
     check_agree("radial", &radial(42.28, -83.74, 7, 900.0, 30.0, 3.0), 1);
@@ -161,6 +184,9 @@ fn sizes_beyond_the_specification_are_refused_without_allocating() {
     assert!(message(fast(&bytes, 2)).contains("raw_size of 33554433"));
 }
 
+/// A field of a hand-made `Blob`: number, varint value, bytes.
+type BlobField<'a> = (u32, Option<u64>, Option<&'a [u8]>);
+
 #[test]
 fn zip_bombs_and_wrong_raw_sizes_are_refused() {
     // 64 MiB of zeros (about 64 kB of zlib) declared as 1 000 bytes, and as 32 MiB.
@@ -178,10 +204,19 @@ fn zip_bombs_and_wrong_raw_sizes_are_refused() {
     }
     // raw_size larger than the data, no raw_size, corrupt zlib, LZMA.
     let data = zlib(&[8, 1, 8, 2], 6);
-    let cases: [(&[(u32, Option<u64>, Option<&[u8]>)], &str); 4] = [
-        (&[(2, Some(9), None), (3, None, Some(&data))], "inflates to 4 bytes, raw_size says 9"),
+    let cases: [(&[BlobField], &str); 4] = [
+        (
+            &[(2, Some(9), None), (3, None, Some(&data))],
+            "inflates to 4 bytes, raw_size says 9",
+        ),
         (&[(3, None, Some(&data))], "no raw_size"),
-        (&[(2, Some(4), None), (3, None, Some(&[0x78, 0x9c, 0xff, 0xff, 0xff]))], "corrupt or truncated zlib"),
+        (
+            &[
+                (2, Some(4), None),
+                (3, None, Some(&[0x78, 0x9c, 0xff, 0xff, 0xff])),
+            ],
+            "corrupt or truncated zlib",
+        ),
         (&[(2, Some(4), None), (4, None, Some(&[1, 2, 3]))], "LZMA"),
     ];
     for (fields, expected) in cases {
@@ -231,7 +266,10 @@ fn wire_defects_in_blocks_are_errors() {
     for (block, expected) in [
         (vec![0xFF; 11], "overflows 64 bits"),
         (overflow_block, "overflows 64 bits"),
-        (vec![0x12, 0x80, 0x80, 0x80, 0x80, 0x10, 1, 2], "runs past the end"),
+        (
+            vec![0x12, 0x80, 0x80, 0x80, 0x80, 0x10, 1, 2],
+            "runs past the end",
+        ),
         (uneven_block, "different lengths"),
     ] {
         let m = message(fast(&raw(&block), 2));

@@ -25,7 +25,13 @@ fn city_outcome() -> OsmIngestOutcome {
         threads: 2,
         weights: ClassWeights::default(),
     };
-    ingest(&path, &config, Presence::Model { penetration: 0.03 }, &CancelToken::new()).unwrap()
+    ingest(
+        &path,
+        &config,
+        Presence::Model { penetration: 0.03 },
+        &CancelToken::new(),
+    )
+    .unwrap()
 }
 
 /// The version-2 payload line of a distribution (every profile and every entry, each float
@@ -36,7 +42,11 @@ fn tables(d: &TrafficDistribution) -> (Vec<u8>, String) {
     let payload = bytes.split(|&b| b == b'\n').nth(2).unwrap().to_vec();
     let key = format!(
         "{} {} {} {} {}",
-        header["name"], header["time_zone"], header["coverage"], header["grid_nx"], header["grid_ny"]
+        header["name"],
+        header["time_zone"],
+        header["coverage"],
+        header["grid_nx"],
+        header["grid_ny"]
     );
     (payload, key)
 }
@@ -91,14 +101,26 @@ fn the_product_file_round_trips_exactly_and_is_small() {
     };
     let (a, b) = (entries(&old), entries(&outcome.distribution));
     assert_eq!(a.len(), b.len());
-    assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() <= 1e-15 * y.abs()));
+    assert!(a
+        .iter()
+        .zip(&b)
+        .all(|(x, y)| (x - y).abs() <= 1e-15 * y.abs()));
     // 15 × 15 cells with roads: the table has 456 entries per cell, the product one volume.
     let cells = outcome.distribution.hour_of_week[0].cells.len();
     assert_eq!(payload["cells"].as_array().unwrap().len(), cells);
-    assert!(v3.len() * 20 < v2.len(), "{} vs {} bytes", v3.len(), v2.len());
+    assert!(
+        v3.len() * 20 < v2.len(),
+        "{} vs {} bytes",
+        v3.len(),
+        v2.len()
+    );
     // Every entry is the product, written as exact decimals: check one against the formula.
     let volume: f64 = payload["volume"][7].as_str().unwrap().parse().unwrap();
-    let share: f64 = payload["hour_of_week"][16][1].as_str().unwrap().parse().unwrap();
+    let share: f64 = payload["hour_of_week"][16][1]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
     assert_eq!(volume.to_bits(), product.volume[7].to_bits());
     assert_eq!(
         loaded.hour_of_week[16].cells[7].mean_vehicles.to_bits(),
@@ -119,7 +141,10 @@ fn inconsistent_or_corrupt_product_files_are_refused() {
     let mut wrong = outcome.product.clone().unwrap();
     wrong.volume[3] *= 1.0 + 1e-15;
     let e = outcome.distribution.to_bytes_product(&wrong).unwrap_err();
-    assert!(e.to_string().contains("time bin 0 is not the product"), "{e}");
+    assert!(
+        e.to_string().contains("time bin 0 is not the product"),
+        "{e}"
+    );
     wrong.volume.pop();
     assert!(outcome.distribution.to_bytes_product(&wrong).is_err());
     // One byte changed: the checksum.
@@ -127,22 +152,49 @@ fn inconsistent_or_corrupt_product_files_are_refused() {
     let middle = flipped.len() / 2;
     flipped[middle] ^= 0x01;
     assert_eq!(
-        TrafficDistribution::from_bytes(&flipped).unwrap_err().code(),
+        TrafficDistribution::from_bytes(&flipped)
+            .unwrap_err()
+            .code(),
         "checksum_mismatch"
     );
     // Resealed edits.
     let (header, payload) = split(&v3);
-    let cases: Vec<(&str, Box<dyn Fn(&mut Value)>, &str)> = vec![
-        ("a volume fewer", Box::new(|p| {
-            p["volume"].as_array_mut().unwrap().pop();
-        }), "volumes"),
-        ("a bin fewer", Box::new(|p| {
-            p["hour_of_week"].as_array_mut().unwrap().pop();
-        }), "167 hour-of-week"),
-        ("a share that is not a number", Box::new(|p| p["month_hour"][5][1] = json!("lots")), "month_hour bin 5 share"),
-        ("a negative volume", Box::new(|p| p["volume"][0] = json!("-1.0")), "mean"),
-        ("an unknown key", Box::new(|p| p["rounding"] = json!(6)), "unknown field"),
-        ("a table payload", Box::new(|p| p["hour_of_week"] = json!([])), "0 hour-of-week"),
+    type Edit = Box<dyn Fn(&mut Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "a volume fewer",
+            Box::new(|p| {
+                p["volume"].as_array_mut().unwrap().pop();
+            }),
+            "volumes",
+        ),
+        (
+            "a bin fewer",
+            Box::new(|p| {
+                p["hour_of_week"].as_array_mut().unwrap().pop();
+            }),
+            "167 hour-of-week",
+        ),
+        (
+            "a share that is not a number",
+            Box::new(|p| p["month_hour"][5][1] = json!("lots")),
+            "month_hour bin 5 share",
+        ),
+        (
+            "a negative volume",
+            Box::new(|p| p["volume"][0] = json!("-1.0")),
+            "mean",
+        ),
+        (
+            "an unknown key",
+            Box::new(|p| p["rounding"] = json!(6)),
+            "unknown field",
+        ),
+        (
+            "a table payload",
+            Box::new(|p| p["hour_of_week"] = json!([])),
+            "0 hour-of-week",
+        ),
     ];
     for (what, edit, expected) in cases {
         let mut p = payload.clone();

@@ -166,10 +166,26 @@ fn blob_content<'a>(
             (1, Value::Bytes(b)) => raw = Some(b),
             (2, Value::Varint(v)) => raw_size = Some(v),
             (3, Value::Bytes(b)) => zlib = Some(b),
-            (4, _) => return Err(OsmError::UnsupportedPbfFeature("LZMA blob compression".into())),
-            (5, _) => return Err(OsmError::UnsupportedPbfFeature("bzip2 blob compression".into())),
-            (6, _) => return Err(OsmError::UnsupportedPbfFeature("LZ4 blob compression".into())),
-            (7, _) => return Err(OsmError::UnsupportedPbfFeature("ZSTD blob compression".into())),
+            (4, _) => {
+                return Err(OsmError::UnsupportedPbfFeature(
+                    "LZMA blob compression".into(),
+                ))
+            }
+            (5, _) => {
+                return Err(OsmError::UnsupportedPbfFeature(
+                    "bzip2 blob compression".into(),
+                ))
+            }
+            (6, _) => {
+                return Err(OsmError::UnsupportedPbfFeature(
+                    "LZ4 blob compression".into(),
+                ))
+            }
+            (7, _) => {
+                return Err(OsmError::UnsupportedPbfFeature(
+                    "ZSTD blob compression".into(),
+                ))
+            }
             (1..=3, _) => return Err(malformed("a Blob field has the wrong wire type")),
             _ => {}
         }
@@ -211,7 +227,9 @@ fn inflate(
     let z = inflater.get_or_insert_with(libdeflater::Decompressor::new);
     match z.zlib_decompress(data, out) {
         Ok(n) if n == size => Ok(()),
-        Ok(n) => Err(format!("zlib data inflates to {n} bytes, raw_size says {size}")),
+        Ok(n) => Err(format!(
+            "zlib data inflates to {n} bytes, raw_size says {size}"
+        )),
         Err(libdeflater::DecompressionError::InsufficientSpace) => Err(format!(
             "zlib data inflates to more than its raw_size of {size} bytes"
         )),
@@ -232,11 +250,12 @@ fn decode_frame(
     if kind == BlobKind::Other {
         return Ok(part);
     }
-    let content = blob_content(&worker.data, &mut worker.inflated, &mut worker.inflater)
-        .map_err(|e| match e {
+    let content = blob_content(&worker.data, &mut worker.inflated, &mut worker.inflater).map_err(
+        |e| match e {
             OsmError::Pbf { message, .. } => pbf_error(path, format!("blob {index}: {message}")),
             other => other,
-        })?;
+        },
+    )?;
     let context = |m: &str| pbf_error(path, format!("blob {index}: {m}"));
     if kind == BlobKind::Header {
         let header = decode_header(content).map_err(context)?;

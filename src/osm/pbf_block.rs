@@ -60,7 +60,8 @@ pub fn decode_header(raw: &[u8]) -> Result<HeaderInfo, WireError> {
             }
             4 => {
                 let text = value.bytes("a required feature is not a string")?;
-                let text = std::str::from_utf8(text).map_err(|_| "a required feature is not UTF-8")?;
+                let text =
+                    std::str::from_utf8(text).map_err(|_| "a required feature is not UTF-8")?;
                 info.required_features.push(text.to_string());
             }
             _ => {}
@@ -140,7 +141,9 @@ pub fn decode_primitive(
             }
             2 => groups.push(value.bytes("a PrimitiveGroup is not a message")?),
             // int32 granularity: the low 32 bits, as protobuf's int32 decoding takes them.
-            17 => scale.granularity = i64::from(value.varint("granularity is not a varint")? as i32),
+            17 => {
+                scale.granularity = i64::from(value.varint("granularity is not a varint")? as i32)
+            }
             19 => scale.lat_offset = value.varint("lat_offset is not a varint")? as i64,
             20 => scale.lon_offset = value.varint("lon_offset is not a varint")? as i64,
             _ => {}
@@ -259,7 +262,9 @@ fn decode_node(node: &[u8], scale: Scale, part: &mut BlobPart) -> Result<(), Wir
             9 => &mut lon,
             _ => continue,
         };
-        *target = Some(zigzag(value.varint("a Node's id, lat or lon is not a varint")?));
+        *target = Some(zigzag(
+            value.varint("a Node's id, lat or lon is not a varint")?,
+        ));
     }
     let (Some(id), Some(lat), Some(lon)) = (id, lat, lon) else {
         return Err("a Node lacks its id, lat or lon");
@@ -348,6 +353,9 @@ fn decode_way(
 mod tests {
     #[test]
     fn the_highway_slot_is_the_highway_key() {
-        assert_eq!(super::super::tags::TAG_KEYS[usize::from(super::HIGHWAY_SLOT)], "highway");
+        assert_eq!(
+            super::super::tags::TAG_KEYS[usize::from(super::HIGHWAY_SLOT)],
+            "highway"
+        );
     }
 }

@@ -109,17 +109,21 @@ impl<'a> Fields<'a> {
         }
         let value = match key & 7 {
             0 => Value::Varint(varint(self.buf, &mut self.pos)?),
-            1 => Value::Fixed64(u64::from_le_bytes(self.take(8)?.try_into().map_err(
-                |_| "the message ends inside a fixed64 field",
-            )?)),
+            1 => Value::Fixed64(u64::from_le_bytes(
+                self.take(8)?
+                    .try_into()
+                    .map_err(|_| "the message ends inside a fixed64 field")?,
+            )),
             2 => {
                 let len = varint(self.buf, &mut self.pos)?;
                 let len = usize::try_from(len).map_err(|_| "a length is too large")?;
                 Value::Bytes(self.take(len)?)
             }
-            5 => Value::Fixed32(u32::from_le_bytes(self.take(4)?.try_into().map_err(
-                |_| "the message ends inside a fixed32 field",
-            )?)),
+            5 => Value::Fixed32(u32::from_le_bytes(
+                self.take(4)?
+                    .try_into()
+                    .map_err(|_| "the message ends inside a fixed32 field")?,
+            )),
             3 | 4 => return Err("groups (wire types 3 and 4) are not used by OSM PBF"),
             _ => return Err("an unknown wire type (6 or 7)"),
         };
@@ -207,7 +211,16 @@ mod tests {
 
     #[test]
     fn varints_round_trip_and_reject_overflow() {
-        for v in [0, 1, 127, 128, 300, u64::from(u32::MAX), u64::MAX - 1, u64::MAX] {
+        for v in [
+            0,
+            1,
+            127,
+            128,
+            300,
+            u64::from(u32::MAX),
+            u64::MAX - 1,
+            u64::MAX,
+        ] {
             let b = encode(v);
             let mut pos = 0;
             assert_eq!(varint(&b, &mut pos), Ok(v));

@@ -246,7 +246,7 @@ pub fn write_frame(out: &mut Vec<u8>, kind: &str, blob: &[u8]) {
     uint_field(&mut header, 3, blob.len() as u64);
     out.extend_from_slice(&(header.len() as u32).to_be_bytes());
     out.extend_from_slice(&header);
-    out.extend_from_slice(&blob);
+    out.extend_from_slice(blob);
 }
 
 /// A block's string table: index 0 is the empty string.
@@ -300,7 +300,11 @@ fn stored(x: f64, offset: i64, e: PbfEncoding) -> i64 {
     if e.granularity == 0 && offset == 0 {
         return (x * 1e7).round() as i64;
     }
-    let g = if e.granularity == 0 { 100 } else { e.granularity };
+    let g = if e.granularity == 0 {
+        100
+    } else {
+        e.granularity
+    };
     ((x * 1e9 - offset as f64) / g as f64).round() as i64
 }
 
@@ -312,8 +316,22 @@ fn node_block(nodes: &[Node], e: PbfEncoding) -> Vec<u8> {
         let mut n = Vec::new();
         sint_field(&mut n, 1, *id);
         if !t.is_empty() {
-            packed(&mut n, 2, t.iter().map(|(k, _)| strings.get(k)).collect::<Vec<_>>().into_iter());
-            packed(&mut n, 3, t.iter().map(|(_, v)| strings.get(v)).collect::<Vec<_>>().into_iter());
+            packed(
+                &mut n,
+                2,
+                t.iter()
+                    .map(|(k, _)| strings.get(k))
+                    .collect::<Vec<_>>()
+                    .into_iter(),
+            );
+            packed(
+                &mut n,
+                3,
+                t.iter()
+                    .map(|(_, v)| strings.get(v))
+                    .collect::<Vec<_>>()
+                    .into_iter(),
+            );
         }
         sint_field(&mut n, 8, stored(*lat, e.offset_nano.0, e));
         sint_field(&mut n, 9, stored(*lon, e.offset_nano.1, e));
@@ -329,8 +347,22 @@ fn relation_block(relations: &[(i64, Tags)], e: PbfEncoding) -> Vec<u8> {
     for (id, t) in relations {
         let mut r = Vec::new();
         uint_field(&mut r, 1, *id as u64);
-        packed(&mut r, 2, t.iter().map(|(k, _)| strings.get(k)).collect::<Vec<_>>().into_iter());
-        packed(&mut r, 3, t.iter().map(|(_, v)| strings.get(v)).collect::<Vec<_>>().into_iter());
+        packed(
+            &mut r,
+            2,
+            t.iter()
+                .map(|(k, _)| strings.get(k))
+                .collect::<Vec<_>>()
+                .into_iter(),
+        );
+        packed(
+            &mut r,
+            3,
+            t.iter()
+                .map(|(_, v)| strings.get(v))
+                .collect::<Vec<_>>()
+                .into_iter(),
+        );
         bytes_field(&mut group, 4, &r);
     }
     block(&strings, &group, e)
@@ -601,7 +633,11 @@ pub fn from_xml(text: &str) -> OsmMap {
             Event::Eof => break,
             _ => continue,
         };
-        let id = || attr(&e, "id").and_then(|v| v.parse::<i64>().ok()).unwrap_or(0);
+        let id = || {
+            attr(&e, "id")
+                .and_then(|v| v.parse::<i64>().ok())
+                .unwrap_or(0)
+        };
         match e.name().as_ref() {
             "bounds" => {
                 let b = ["minlat", "minlon", "maxlat", "maxlon"].map(|k| num(&e, k).unwrap());

@@ -218,7 +218,8 @@ impl TrafficDistribution {
         let header_value: serde_json::Value = serde_json::from_slice(&body[..header_end])
             .map_err(|e| malformed(format!("the header line is not JSON: {e}")))?;
         let version = header_version(&header_value)?;
-        if version != u64::from(FORMAT_VERSION) && version != u64::from(product::PRODUCT_FORMAT_VERSION)
+        if version != u64::from(FORMAT_VERSION)
+            && version != u64::from(product::PRODUCT_FORMAT_VERSION)
         {
             return Err(TrafficError::UnsupportedVersion {
                 found: version,
@@ -254,12 +255,7 @@ impl TrafficDistribution {
             });
         }
         let payload = if version == u64::from(product::PRODUCT_FORMAT_VERSION) {
-            let (heading_profiles, hour_of_week, month_hour) = product::expand(payload)?;
-            Payload {
-                heading_profiles,
-                hour_of_week,
-                month_hour,
-            }
+            product::expand(payload)?
         } else {
             serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(payload))
                 .map_err(|e| {

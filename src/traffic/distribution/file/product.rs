@@ -77,7 +77,9 @@ impl TrafficDistribution {
             || product.hour_of_week_share.len() != self.hour_of_week.len()
             || product.month_hour_share.len() != self.month_hour.len()
         {
-            return Err(malformed("the product factors do not match the distribution's size"));
+            return Err(malformed(
+                "the product factors do not match the distribution's size",
+            ));
         }
         let bins = self
             .hour_of_week
@@ -86,10 +88,15 @@ impl TrafficDistribution {
             .chain(self.month_hour.iter().zip(&product.month_hour_share));
         for (b, (bin, &share)) in bins.enumerate() {
             let same = bin.cells.len() == template.len()
-                && bin.cells.iter().zip(template).zip(&product.volume).all(|((c, t), &v)| {
-                    (c.cx, c.cy, c.heading_profile) == (t.cx, t.cy, t.heading_profile)
-                        && c.mean_vehicles.to_bits() == (v * share).to_bits()
-                });
+                && bin
+                    .cells
+                    .iter()
+                    .zip(template)
+                    .zip(&product.volume)
+                    .all(|((c, t), &v)| {
+                        (c.cx, c.cy, c.heading_profile) == (t.cx, t.cy, t.heading_profile)
+                            && c.mean_vehicles.to_bits() == (v * share).to_bits()
+                    });
             if !same {
                 return Err(malformed(format!(
                     "time bin {b} is not the product of the given volumes and share"
@@ -126,20 +133,16 @@ impl TrafficDistribution {
         path: &std::path::Path,
         product: &ProductPresence,
     ) -> Result<(), TrafficError> {
-        std::fs::write(path, self.to_bytes_product(product)?).map_err(|source| {
-            TrafficError::Io {
-                path: path.display().to_string(),
-                source,
-            }
+        std::fs::write(path, self.to_bytes_product(product)?).map_err(|source| TrafficError::Io {
+            path: path.display().to_string(),
+            source,
         })
     }
 }
 
-/// The version-2 tables of a version-3 payload: heading profiles, hour-of-week and
-/// month-hour bins.
-pub(super) fn expand(
-    payload: &[u8],
-) -> Result<(Vec<Vec<f64>>, Vec<TimeBin>, Vec<TimeBin>), TrafficError> {
+/// The version-2 payload (heading profiles, hour-of-week and month-hour bins) of a version-3
+/// payload.
+pub(super) fn expand(payload: &[u8]) -> Result<super::Payload, TrafficError> {
     let p: ProductPayload =
         serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(payload))
             .map_err(|e| {
@@ -190,5 +193,9 @@ pub(super) fn expand(
     };
     let hour_of_week = bins(&p.hour_of_week, "hour_of_week")?;
     let month_hour = bins(&p.month_hour, "month_hour")?;
-    Ok((p.heading_profiles, hour_of_week, month_hour))
+    Ok(super::Payload {
+        heading_profiles: p.heading_profiles,
+        hour_of_week,
+        month_hour,
+    })
 }
