@@ -21,7 +21,7 @@ pub enum DistributionError {
     )]
     BadMagic,
     #[error(
-        "distribution format version {found} is not supported (this build reads version {supported}): {}",
+        "distribution format version {found} is not supported (this build reads versions 2 to {supported}): {}",
         version_hint(*found, *supported)
     )]
     UnsupportedVersion { found: u64, supported: u32 },
@@ -34,10 +34,6 @@ pub enum DistributionError {
     #[error("malformed distribution: {0}")]
     Malformed(String),
 }
-
-/// The file error under its name before the split, for code outside this layer that still
-/// names it (`src/osm`); new code names [`DistributionError`].
-pub type TrafficError = DistributionError;
 
 /// A query (`/accuracy`, a map, the appendix report) that cannot be answered. Each variant
 /// has a stable [`QueryError::code`].
