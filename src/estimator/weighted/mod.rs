@@ -236,16 +236,16 @@ pub fn estimate_weighted_with(
 
     // Mode. With ε = 0 the posterior is log-concave: one start (the centroid of Ω when it
     // exists, else that of Ω widened by 3σ_i per lane, else the prior mean). With ε > 0 start
-    // from the ε = 0 mode, the prior mean and the centroid, and keep the best.
-    let first_start = centroid
-        .or_else(|| widened_centroid(vehicles))
-        .unwrap_or(params.prior.mean);
+    // from that centroid or else the ε = 0 mode; on a conflict also from the prior mean, the
+    // centroid and the suspects' lanes, and keep the best.
+    let consistent = centroid.or_else(|| widened_centroid(vehicles));
+    let first_start = consistent.unwrap_or(params.prior.mean);
     let mut conflict = false;
     let mut local_modes: Vec<(Vector2<f64>, f64)> = Vec::new();
     let best = if posterior.any_outlier {
-        // The centroid of Ω, when it exists, is already a consistent start; otherwise the
-        // unique ε = 0 mode is.
-        let start = match centroid {
+        // The centroid of Ω (or of the widened Ω, where every lane is within 3σ_i), when it
+        // exists, is already a consistent start; otherwise the unique ε = 0 mode is.
+        let start = match consistent {
             Some(c) => c,
             None => {
                 let zeros = vec![0.0; vehicles.len()];
