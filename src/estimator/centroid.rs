@@ -4,7 +4,7 @@
 use nalgebra::{Matrix2, Vector2};
 
 use super::{Status, Vehicle};
-use crate::geometry::{intersect_half_planes, ConvexPolygon, HalfPlane, Intersection};
+use crate::geometry::{intersect_half_planes, HalfPlane, Intersection};
 
 /// Smallest area of Ω that counts as feasible, m² (a 1 µm × 1 µm square). Below it Ω is
 /// numerically meaningless (far below any GNSS or lane-geometry precision; at 5e-324 m
@@ -47,12 +47,14 @@ impl LinearizedError {
     }
 }
 
-/// Converts the vehicles to half-planes in τ: `−n_i·τ < w_i − d_i` (tag `2i`) and, for
-/// two-sided lanes, `n_i·τ < w_i + d_i` (tag `2i + 1`).
-fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
-    let mut planes = Vec::with_capacity(vehicles.len() * 2);
+/// Writes the vehicles' half-planes in τ into `planes`: `−n_i·τ < w_i − d_i` (tag `2i`) and,
+/// for two-sided lanes, `n_i·τ < w_i + d_i` (tag `2i + 1`). With `noise_free` every `d_i` is
+/// taken as 0: the half-planes of Ω₀ (fixes and lane points ignored).
+fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut Vec<HalfPlane>) {
+    planes.clear();
+    planes.reserve(vehicles.len() * 2);
     for (i, v) in vehicles.iter().enumerate() {
-        let d = v.offset();
+        let d = if noise_free { 0.0 } else { v.offset() };
         planes.push(HalfPlane {
             normal: -v.normal,
             offset: v.half_width - d,
@@ -66,26 +68,23 @@ fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
             });
         }
     }
-    planes
 }
 
-/// Per-vehicle `∂c/∂d_i` from the per-half-plane `∂c/∂b`: `b = w − d` for the outer side and
-/// `b = w + d` for the inner side, so `∂c/∂d_i = −∂c/∂b_{2i} + ∂c/∂b_{2i+1}`.
-fn per_vehicle_jacobians(polygon: &ConvexPolygon, count: usize) -> Vec<Vector2<f64>> {
-    let mut jacobians = vec![Vector2::zeros(); count];
-    for (tag, d_centroid_d_offset) in polygon.centroid_offset_jacobian() {
-        let Some(j) = jacobians.get_mut(tag / 2) else {
-            continue;
-        };
-        if tag % 2 == 0 {
-            *j -= d_centroid_d_offset;
-        } else {
-            *j += d_centroid_d_offset;
-        }
+/// Adds one half-plane's `∂c/∂b` to its vehicle's `∂c/∂d_i`: `b = w − d` for the outer side
+/// (even tag) and `b = w + d` for the inner side (odd tag), so
+/// `∂c/∂d_i = −∂c/∂b_{2i} + ∂c/∂b_{2i+1}`.
+fn add_to_vehicle(jacobians: &mut [Vector2<f64>], tag: usize, d_centroid_d_offset: Vector2<f64>) {
+    let Some(j) = jacobians.get_mut(tag / 2) else {
+        return;
+    };
+    if tag % 2 == 0 {
+        *j -= d_centroid_d_offset;
+    } else {
+        *j += d_centroid_d_offset;
     }
-    jacobians
 }
 
+/// `Σ σ_i² J_i J_iᵀ`, m².
 fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> {
     vehicles
         .iter()
@@ -96,7 +95,8 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> 
 
 /// The centroid rule on Ω = ∩ᵢ {τ : (x_i − τ − p_i)·n_i < w_i} (paper eqs. 4 and 7).
 ///
-/// Exact polygon geometry, O(N log N). An empty slice gives `Unbounded` (Ω is the plane).
+/// Exact polygon geometry, near-linear in N (see [`crate::geometry::intersect_half_planes`]).
+/// An empty slice gives `Unbounded` (Ω is the plane).
 /// A bounded Ω with area below [`MIN_AREA_M2`] is `Infeasible`.
 ///
 /// ```
@@ -115,7 +115,9 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> 
 /// # Ok::<(), cmm_accuracy::estimator::EstimatorError>(())
 /// ```
 pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
-    let predicted_rms_m = linearized_error_for(vehicles).map(|e| e.mean_square_m2().sqrt());
+    let mut planes = Vec::new();
+    let predicted_rms_m =
+        linearized_error_with(vehicles, &mut planes).map(|e| e.mean_square_m2().sqrt());
     let mut result = CentroidEstimate {
         status: Status::Infeasible,
         common_error: None,
@@ -124,22 +126,26 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
         predicted_rms_m,
         jacobians: Vec::new(),
     };
-    match intersect_half_planes(&feasible_set_half_planes(vehicles)) {
+    feasible_set_half_planes(vehicles, false, &mut planes);
+    match intersect_half_planes(&planes) {
         Intersection::Empty => result.status = Status::Infeasible,
         Intersection::Unbounded => result.status = Status::Unbounded,
-        // A polygon of (near) zero area in metres is no feasible set: f64 scale-free geometry
-        // can find a clean square of side 1e-323 m (half-widths of 5e-324 m), whose area
-        // underflows to 0. Such an Ω is infeasible, as the README defines it.
-        Intersection::Bounded(polygon) if !(polygon.area() >= MIN_AREA_M2) => {
-            result.status = Status::Infeasible;
-        }
         Intersection::Bounded(polygon) => {
-            let jacobians = per_vehicle_jacobians(&polygon, vehicles.len());
-            result.status = Status::Ok;
-            result.common_error = Some(polygon.centroid());
-            result.covariance = Some(covariance(vehicles, &jacobians));
-            result.area_m2 = Some(polygon.area());
-            result.jacobians = jacobians;
+            let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
+            // A polygon of (near) zero area in metres is no feasible set: f64 scale-free
+            // geometry can find a clean square of side 1e-323 m (half-widths of 5e-324 m),
+            // whose area underflows to 0. Such an Ω is infeasible, as the README defines it.
+            if area >= MIN_AREA_M2 {
+                let mut jacobians = vec![Vector2::zeros(); vehicles.len()];
+                for (tag, g) in edges {
+                    add_to_vehicle(&mut jacobians, tag, g);
+                }
+                result.status = Status::Ok;
+                result.common_error = Some(centroid);
+                result.covariance = Some(covariance(vehicles, &jacobians));
+                result.area_m2 = Some(area);
+                result.jacobians = jacobians;
+            }
         }
     }
     result
@@ -148,32 +154,42 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
 /// Eq. 24 on the noise-free geometry Ω₀ = ∩ᵢ {t : n_i·t < w_i} of the given vehicles (their
 /// fixes and lane points are ignored). `None` when Ω₀ is unbounded.
 pub fn linearized_error_for(vehicles: &[Vehicle]) -> Option<LinearizedError> {
-    let noise_free: Vec<Vehicle> = vehicles
-        .iter()
-        .map(|v| Vehicle {
-            fix: Vector2::zeros(),
-            lane_point: Vector2::zeros(),
-            ..*v
-        })
-        .collect();
-    let Intersection::Bounded(polygon) =
-        intersect_half_planes(&feasible_set_half_planes(&noise_free))
-    else {
+    linearized_error_with(vehicles, &mut Vec::new())
+}
+
+/// [`linearized_error_for`] with a caller's buffer for the half-planes.
+fn linearized_error_with(
+    vehicles: &[Vehicle],
+    planes: &mut Vec<HalfPlane>,
+) -> Option<LinearizedError> {
+    feasible_set_half_planes(vehicles, true, planes);
+    let Intersection::Bounded(polygon) = intersect_half_planes(planes) else {
         return None;
     };
-    let jacobians = per_vehicle_jacobians(&polygon, noise_free.len());
+    let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
+    let noise_variance_m2 = if vehicles.iter().any(|v| v.two_sided) {
+        // Both sides of a strip may be edges: sum per vehicle first.
+        let mut jacobians = vec![Vector2::zeros(); vehicles.len()];
+        for (tag, g) in edges {
+            add_to_vehicle(&mut jacobians, tag, g);
+        }
+        vehicles
+            .iter()
+            .zip(&jacobians)
+            .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
+            .sum()
+    } else {
+        // One edge per vehicle at most: J_i = −∂c/∂b_{2i}.
+        edges
+            .map(|(tag, g)| vehicles.get(tag / 2).map_or(0.0, |v| v.sigma * v.sigma) * g.norm_squared())
+            .sum()
+    };
     // With τ' = x^C − τ the error is the centroid of {τ' : n_i·τ' < w_i} (eq. 10); in the τ
     // frame used above (d_i = 0) that set is its mirror image, so e₀ = −c.
-    let bias = -polygon.centroid();
-    let noise_variance_m2 = noise_free
-        .iter()
-        .zip(&jacobians)
-        .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
-        .sum();
     Some(LinearizedError {
-        bias,
+        bias: -centroid,
         noise_variance_m2,
-        area_m2: polygon.area(),
+        area_m2: area,
     })
 }
 

@@ -2,10 +2,16 @@
 //!
 //! Everything here is deterministic floating-point geometry with no sampling. The feasible set
 //! Ω of the paper (eq. 4) is an intersection of half-planes; [`intersect_half_planes`] returns
-//! it as a convex polygon in O(N log N), or says that it is unbounded or empty.
+//! it as a convex polygon in near-linear time (redundant constraints are discarded before the
+//! sort), or says that it is unbounded or empty. [`intersect_half_planes_reference`] is the
+//! classic O(N log N) sort and sweep it is checked against and falls back to.
 
 mod halfplane;
 mod polygon;
+mod prune;
+mod reference;
+mod sweep;
 
 pub use halfplane::{intersect_half_planes, HalfPlane, Intersection};
 pub use polygon::ConvexPolygon;
+pub use reference::intersect_half_planes_reference;

@@ -84,15 +84,25 @@ impl ConvexPolygon {
     /// `∂c/∂b_k = L_k (m_k − c) / S`. Half-planes that support no edge have zero derivative.
     /// This is the matrix `C/S₀` of paper eqs. 18–22, computed from the polygon's edges.
     pub fn centroid_offset_jacobian(&self) -> Vec<(usize, Vector2<f64>)> {
+        self.moments_and_offset_jacobian().2.collect()
+    }
+
+    /// Area (m²), centroid and the per-edge `(tag, ∂c/∂b)` of
+    /// [`Self::centroid_offset_jacobian`], from one computation of the moments. The iterator
+    /// is empty when the area is not positive.
+    pub fn moments_and_offset_jacobian(
+        &self,
+    ) -> (
+        f64,
+        Vector2<f64>,
+        impl Iterator<Item = (usize, Vector2<f64>)> + '_,
+    ) {
         let Moments { area, centroid } = self.moments();
-        if !(area > 0.0) {
-            return Vec::new();
-        }
-        (0..self.vertices.len())
-            .map(|k| {
-                let (length, midpoint) = self.edge(k);
-                (self.edge_tags[k], (midpoint - centroid) * (length / area))
-            })
-            .collect()
+        let edges = if area > 0.0 { self.vertices.len() } else { 0 };
+        let jacobian = (0..edges).map(move |k| {
+            let (length, midpoint) = self.edge(k);
+            (self.edge_tags[k], (midpoint - centroid) * (length / area))
+        });
+        (area, centroid, jacobian)
     }
 }

@@ -1,0 +1,135 @@
+//! Discarding redundant half-planes in linear time before the sort.
+//!
+//! At large N most constraints of Ω do not touch it. One pass keeps, for each of
+//! [`BUCKETS`] direction buckets (equal ranges of the pseudo-angle key), the tightest line seen
+//! from a point `r`; their intersection, the seed polygon `P`, contains Ω. The support
+//! function of `P` about `r`, `h(u) = max_{v ∈ P} (v − r)·u`, is evaluated at the bucket
+//! boundaries `u_j`. For a unit `a` between `u_j` and `u_{j+1}` (an arc of angle `δ_j < π/2`),
+//! `a = α u_j + β u_{j+1}` with `α, β ≥ 0` and `α + β ≤ 1 / cos(δ_j / 2)`, and `h` is
+//! sublinear, so `h(a) ≤ H_j = max(h(u_j), h(u_{j+1}), 0) / cos(δ_j / 2)`. A line
+//! `a·t < b` with `b − a·r > H_j + margin` contains `P`, hence Ω, and is dropped: its removal
+//! changes nothing. The margin (`PRUNE_MARGIN · (1 + |r|₁)`, normalised units) is far above
+//! the rounding of `P`'s vertices. Seed lines satisfy `b − a·r ≤ h(a) ≤ H_j` and stay.
+//!
+//! When `r` is far from Ω the tightest line of a bucket seen from `r` is only roughly the
+//! tightest seen from Ω (errors up to `δ·|r − Ω|`), so the seed is taken a second time from
+//! the first seed's vertex mean when that mean is far from `r`.
+
+use std::sync::OnceLock;
+
+use nalgebra::Vector2;
+
+use super::sweep::{box_lines, direction_of_key, merge_parallel, sort_lines, sweep, Line};
+
+/// Direction buckets of the seed polygon.
+pub(super) const BUCKETS: usize = 64;
+/// Safety margin of the redundancy test, relative to `1 + |r|₁` in normalised units.
+const PRUNE_MARGIN: f64 = 1e-9;
+
+/// Bucket boundary directions `u_j` (j = 0 ..= BUCKETS) and `1 / cos(δ_j / 2)` per bucket.
+struct Buckets {
+    boundaries: Vec<Vector2<f64>>,
+    inverse_cos_half: Vec<f64>,
+}
+
+fn buckets() -> &'static Buckets {
+    static TABLE: OnceLock<Buckets> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let boundaries: Vec<Vector2<f64>> = (0..=BUCKETS)
+            .map(|j| direction_of_key(4.0 * j as f64 / BUCKETS as f64))
+            .collect();
+        let inverse_cos_half = boundaries
+            .windows(2)
+            // cos(δ/2) = sqrt((1 + cos δ) / 2); a hair below it keeps the bound conservative.
+            .map(|w| 1.0 / (((1.0 + w[0].dot(&w[1])) / 2.0).sqrt() * (1.0 - 1e-12)))
+            .collect();
+        Buckets {
+            boundaries,
+            inverse_cos_half,
+        }
+    })
+}
+
+/// The bucket of a pseudo-angle key (keys are in [0, 4]; 4 joins the last bucket).
+pub(super) fn bucket_of(key: f64) -> usize {
+    ((key * (BUCKETS as f64 / 4.0)) as usize).min(BUCKETS - 1)
+}
+
+/// The tightest line per bucket as seen from `origin`, plus the bounding box, sorted and
+/// merged for the sweep.
+fn seed_lines(lines: &[Line], origin: Vector2<f64>) -> Vec<Line> {
+    let mut best: [Option<(f64, usize)>; BUCKETS] = [None; BUCKETS];
+    for (i, line) in lines.iter().enumerate() {
+        let slack = line.b - (line.nx * origin.x + line.ny * origin.y);
+        let slot = &mut best[bucket_of(line.key)];
+        if slot.is_none_or(|(s, _)| slack < s) {
+            *slot = Some((slack, i));
+        }
+    }
+    let mut seed: Vec<Line> = best.iter().flatten().map(|&(_, i)| lines[i]).collect();
+    seed.extend(box_lines());
+    sort_lines(&mut seed);
+    merge_parallel(&mut seed);
+    seed
+}
+
+/// What the seed says about the whole set.
+pub(super) enum Seed {
+    /// The seed polygon is empty: so is the intersection of all lines.
+    Empty,
+    /// Redundant lines were removed from the set (the rest is unsorted).
+    Pruned,
+    /// The seed touches the bounding box: nothing can be removed.
+    Unknown,
+}
+
+/// Removes from `lines` every line that provably contains the intersection (module docs).
+/// Two linear passes, three when the origin is far from Ω.
+pub(super) fn prune(lines: &mut Vec<Line>) -> Seed {
+    let mut origin = Vector2::zeros();
+    let mut polygon = None;
+    for _attempt in 0..2 {
+        let Some(seed) = sweep(&seed_lines(lines, origin)) else {
+            return Seed::Empty;
+        };
+        if seed.touches_box() {
+            return Seed::Unknown;
+        }
+        let mean = seed.vertices.iter().map(|v| v.p).sum::<Vector2<f64>>()
+            / seed.vertices.len() as f64;
+        let radius = seed
+            .vertices
+            .iter()
+            .map(|v| (v.p - mean).amax())
+            .fold(0.0, f64::max);
+        let far = (mean - origin).amax() > 0.05 * radius;
+        origin = mean;
+        polygon = Some(seed);
+        if !far {
+            break;
+        }
+    }
+    let Some(polygon) = polygon else {
+        return Seed::Unknown;
+    };
+    let table = buckets();
+    let support: Vec<f64> = table
+        .boundaries
+        .iter()
+        .map(|u| {
+            polygon
+                .vertices
+                .iter()
+                .map(|v| (v.p - origin).dot(u))
+                .fold(f64::NEG_INFINITY, f64::max)
+        })
+        .collect();
+    let margin = PRUNE_MARGIN * (1.0 + origin.x.abs() + origin.y.abs());
+    let bound: Vec<f64> = (0..BUCKETS)
+        .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
+        .collect();
+    lines.retain(|line| {
+        line.b - (line.nx * origin.x + line.ny * origin.y) <= bound[bucket_of(line.key)]
+    });
+    Seed::Pruned
+}

@@ -1,0 +1,264 @@
+//! The sort and sweep of the fast half-plane intersection ([`super::intersect_half_planes`]):
+//! lines keyed by a pseudo-angle (no `atan2`), sorted by a bucket sort that is linear for
+//! spread-out directions, and the deque sweep with each vertex computed once.
+//!
+//! Conventions are those of [`super::reference`]: offsets divided by their largest magnitude,
+//! a bounding box of half-width [`BOX_HALF_WIDTH`], the same tolerances. The one difference is
+//! that "outside" is tested against `OUTSIDE_TOL · (1 + |p|₁)` (L1 norm of the vertex, no square
+//! root) instead of `(1 + |p|₂)`: a threshold at most √2 larger, at the 1e-14 level.
+
+use nalgebra::Vector2;
+
+use super::reference::{BOX_HALF_WIDTHS, OUTSIDE_TOL, PARALLEL_TOL, ZERO_AREA_ULPS};
+
+/// `Line::index` of a bounding-box line.
+pub(super) const BOX: usize = usize::MAX;
+/// Half-width of the bounding box, normalised units (the reference's first box).
+pub(super) const BOX_HALF_WIDTH: f64 = BOX_HALF_WIDTHS[0];
+/// Up to this many lines, the standard library's pattern-defeating quicksort; above, buckets.
+const SMALL_SORT: usize = 256;
+
+/// A boundary line `{t : n·t = b}` of the half-plane `n·t < b`, with its sort key.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Line {
+    /// [`pseudo_angle`] of the normal, in [0, 4].
+    pub key: f64,
+    pub nx: f64,
+    pub ny: f64,
+    /// Offset divided by the largest |offset| of the input.
+    pub b: f64,
+    /// Position in the caller's slice of half-planes, or [`BOX`].
+    pub index: usize,
+}
+
+/// A polygon vertex with its "outside" threshold `OUTSIDE_TOL · (1 + |p|₁)`.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Vertex {
+    pub p: Vector2<f64>,
+    tol: f64,
+}
+
+impl Vertex {
+    fn new(p: Vector2<f64>) -> Self {
+        Self {
+            p,
+            tol: OUTSIDE_TOL * (1.0 + p.x.abs() + p.y.abs()),
+        }
+    }
+}
+
+/// A monotone stand-in for the angle of `(x, y)` (the "diamond angle"): with
+/// `t = y / (|x| + |y|)`, `1 + t` for `x ≥ 0` and `3 − t` for `x < 0`. It runs from 0 at
+/// `(0, −1)` through 1 at `(1, 0)`, 2 at `(0, 1)` and 3 at `(−1, 0)` to 4 at `(0, −1)` again,
+/// with `dkey/dθ` between ½ and 1, so a key difference below [`PARALLEL_TOL`] means directions
+/// within 2·[`PARALLEL_TOL`] radians. One division, no `atan2`.
+pub(super) fn pseudo_angle(x: f64, y: f64) -> f64 {
+    let t = y / (x.abs() + y.abs());
+    if x < 0.0 {
+        3.0 - t
+    } else {
+        1.0 + t
+    }
+}
+
+/// The unit direction whose [`pseudo_angle`] is `key` (0 ≤ key ≤ 4).
+pub(super) fn direction_of_key(key: f64) -> Vector2<f64> {
+    let (x, y) = if key <= 2.0 {
+        let t = key - 1.0;
+        (1.0 - t.abs(), t)
+    } else {
+        let t = 3.0 - key;
+        (-(1.0 - t.abs()), t)
+    };
+    Vector2::new(x, y).normalize()
+}
+
+impl Line {
+    pub(super) fn new(nx: f64, ny: f64, b: f64, index: usize) -> Self {
+        Self {
+            key: pseudo_angle(nx, ny),
+            nx,
+            ny,
+            b,
+            index,
+        }
+    }
+
+    fn is_outside(&self, v: &Vertex) -> bool {
+        self.nx * v.p.x + self.ny * v.p.y - self.b > v.tol
+    }
+
+    /// Intersection point of two non-parallel boundary lines (Cramer's rule).
+    fn meet(&self, other: &Line) -> Vertex {
+        let det = self.nx * other.ny - self.ny * other.nx;
+        Vertex::new(Vector2::new(
+            (self.b * other.ny - other.b * self.ny) / det,
+            (self.nx * other.b - other.nx * self.b) / det,
+        ))
+    }
+}
+
+/// The four sides of the bounding box `|t_x|, |t_y| < BOX_HALF_WIDTH`.
+pub(super) fn box_lines() -> [Line; 4] {
+    let r = BOX_HALF_WIDTH;
+    [
+        Line::new(0.0, -1.0, r, BOX),
+        Line::new(1.0, 0.0, r, BOX),
+        Line::new(0.0, 1.0, r, BOX),
+        Line::new(-1.0, 0.0, r, BOX),
+    ]
+}
+
+fn order(a: &Line, b: &Line) -> std::cmp::Ordering {
+    a.key.total_cmp(&b.key).then(a.b.total_cmp(&b.b))
+}
+
+/// Sorts by (key, offset). Above [`SMALL_SORT`] lines: one bucket per line over the key range
+/// (a counting pass and a scatter), then each bucket sorted on its own, so the cost is linear
+/// when directions are spread out and never worse than one comparison sort of the largest
+/// bucket. Keys must be finite and in [0, 4] (non-finite keys are never passed here).
+pub(super) fn sort_lines(lines: &mut Vec<Line>) {
+    let n = lines.len();
+    if n <= SMALL_SORT {
+        lines.sort_unstable_by(order);
+        return;
+    }
+    let per_key = n as f64 / 4.0;
+    let bucket = |key: f64| ((key * per_key) as usize).min(n - 1);
+    let mut starts = vec![0usize; n + 1];
+    for line in lines.iter() {
+        starts[bucket(line.key) + 1] += 1;
+    }
+    for j in 0..n {
+        starts[j + 1] += starts[j];
+    }
+    let mut cursor = starts.clone();
+    let mut sorted = vec![Line::default(); n];
+    for line in lines.iter() {
+        let slot = &mut cursor[bucket(line.key)];
+        sorted[*slot] = *line;
+        *slot += 1;
+    }
+    for j in 0..n {
+        let range = starts[j]..starts[j + 1];
+        if range.len() > 1 {
+            sorted[range].sort_unstable_by(order);
+        }
+    }
+    *lines = sorted;
+}
+
+/// Keeps only the tightest of each group of parallel lines (keys within [`PARALLEL_TOL`],
+/// including across the wrap from 4 to 0). `lines` must be sorted by [`sort_lines`].
+pub(super) fn merge_parallel(lines: &mut Vec<Line>) {
+    let mut kept = 0;
+    for read in 0..lines.len() {
+        let line = lines[read];
+        if kept > 0 && line.key - lines[kept - 1].key < PARALLEL_TOL {
+            if line.b < lines[kept - 1].b {
+                lines[kept - 1] = line;
+            }
+        } else {
+            lines[kept] = line;
+            kept += 1;
+        }
+    }
+    lines.truncate(kept);
+    while lines.len() > 1 {
+        let (first, last) = (lines[0], lines[lines.len() - 1]);
+        if first.key + 4.0 - last.key < PARALLEL_TOL {
+            if last.b < first.b {
+                lines[0] = last;
+            }
+            lines.pop();
+        } else {
+            break;
+        }
+    }
+}
+
+/// A convex polygon from the sweep: vertex `k` is where line `k − 1` meets line `k`, and the
+/// edge from vertex `k` runs along line `k` (counter-clockwise).
+pub(super) struct SweptPolygon {
+    pub vertices: Vec<Vertex>,
+    pub lines: Vec<Line>,
+}
+
+impl SweptPolygon {
+    /// True when a side of the bounding box is an edge.
+    pub fn touches_box(&self) -> bool {
+        self.lines.iter().any(|l| l.index == BOX)
+    }
+}
+
+/// The deque sweep over sorted, merged lines (which must include the bounding box). `None`
+/// when the intersection is empty or of zero area (as in the reference: area at most
+/// `ZERO_AREA_ULPS · ε · perimeter · (1 + max |vertex|)`, the perimeter here in the L1 norm),
+/// or when a vertex is not finite. Every loop runs at most `lines.len()` times.
+pub(super) fn sweep(lines: &[Line]) -> Option<SweptPolygon> {
+    // deque[lo..] are the live lines; vertex[k] = meet(deque[k − 1], deque[k]) for k > lo.
+    let mut deque: Vec<Line> = Vec::with_capacity(lines.len());
+    let mut vertex: Vec<Vertex> = Vec::with_capacity(lines.len());
+    let mut lo = 0usize;
+    for line in lines {
+        while deque.len() - lo > 1 && line.is_outside(&vertex[deque.len() - 1]) {
+            deque.pop();
+            vertex.pop();
+        }
+        while deque.len() - lo > 1 && line.is_outside(&vertex[lo + 1]) {
+            lo += 1;
+        }
+        if let Some(back) = deque.get(lo..).and_then(<[Line]>::last) {
+            let cross = back.nx * line.ny - back.ny * line.nx;
+            if cross.abs() < PARALLEL_TOL {
+                if back.nx * line.nx + back.ny * line.ny < 0.0 {
+                    // Opposite parallel lines left adjacent: their strips do not overlap.
+                    return None;
+                }
+                continue;
+            }
+            vertex.push(back.meet(line));
+        } else {
+            vertex.push(Vertex::default());
+        }
+        deque.push(*line);
+    }
+    while deque.len() - lo > 2 && deque[lo].is_outside(&vertex[deque.len() - 1]) {
+        deque.pop();
+        vertex.pop();
+    }
+    while deque.len() - lo > 2 && deque[deque.len() - 1].is_outside(&vertex[lo + 1]) {
+        lo += 1;
+    }
+    if deque.len() - lo < 3 {
+        return None;
+    }
+    vertex[lo] = deque[deque.len() - 1].meet(&deque[lo]);
+    let polygon = SweptPolygon {
+        vertices: vertex.split_off(lo),
+        lines: deque.split_off(lo),
+    };
+    if has_zero_area(&polygon.vertices) {
+        return None;
+    }
+    Some(polygon)
+}
+
+/// The reference's zero-area rule (see [`sweep`]), also false for a non-finite vertex.
+fn has_zero_area(vertices: &[Vertex]) -> bool {
+    let n = vertices.len();
+    let origin = vertices[0].p;
+    let mut twice_area = 0.0;
+    let mut perimeter = 0.0;
+    let mut magnitude = 0.0_f64;
+    for k in 0..n {
+        let (a, b) = (vertices[k].p, vertices[(k + 1) % n].p);
+        let (u, v) = (a - origin, b - origin);
+        twice_area += u.x * v.y - u.y * v.x;
+        perimeter += (b.x - a.x).abs() + (b.y - a.y).abs();
+        magnitude = magnitude.max(a.x.abs()).max(a.y.abs());
+    }
+    let zero_area = ZERO_AREA_ULPS * f64::EPSILON * perimeter * (1.0 + magnitude);
+    // NaN anywhere makes the comparison false, hence "zero area".
+    !(0.5 * twice_area > zero_area && magnitude.is_finite())
+}
