@@ -4,7 +4,7 @@
 use nalgebra::{Matrix2, Vector2};
 
 use super::{Status, Vehicle};
-use crate::geometry::{intersect_half_planes, HalfPlane, Intersection};
+use crate::geometry::{intersect_half_planes, intersect_indexed, HalfPlane, Intersection};
 
 /// Smallest area of Ω that counts as feasible, m² (a 1 µm × 1 µm square). Below it Ω is
 /// numerically meaningless (far below any GNSS or lane-geometry precision; at 5e-324 m
@@ -52,6 +52,10 @@ impl LinearizedError {
 /// taken as 0: the half-planes of Ω₀ (fixes and lane points ignored).
 fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut Vec<HalfPlane>) {
     planes.clear();
+    if vehicles.iter().all(|v| !v.two_sided) {
+        // Generated on the fly by `intersect_feasible_set`.
+        return;
+    }
     planes.reserve(vehicles.len() * 2);
     for (i, v) in vehicles.iter().enumerate() {
         let d = if noise_free { 0.0 } else { v.offset() };
@@ -68,6 +72,28 @@ fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut
             });
         }
     }
+}
+
+/// Ω (or Ω₀) of the vehicles. `planes` is a buffer for two-sided lanes; one-sided lanes are
+/// generated directly (half-plane `i` is vehicle `i`'s, tag `2i`).
+fn intersect_feasible_set(
+    vehicles: &[Vehicle],
+    noise_free: bool,
+    planes: &mut Vec<HalfPlane>,
+) -> Intersection {
+    feasible_set_half_planes(vehicles, noise_free, planes);
+    if !planes.is_empty() {
+        return intersect_half_planes(planes);
+    }
+    intersect_indexed(vehicles.len(), |i| {
+        let v = &vehicles[i];
+        let d = if noise_free { 0.0 } else { v.offset() };
+        HalfPlane {
+            normal: -v.normal,
+            offset: v.half_width - d,
+            tag: 2 * i,
+        }
+    })
 }
 
 /// Adds one half-plane's `∂c/∂b` to its vehicle's `∂c/∂d_i`: `b = w − d` for the outer side
@@ -126,8 +152,7 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
         predicted_rms_m,
         jacobians: Vec::new(),
     };
-    feasible_set_half_planes(vehicles, false, &mut planes);
-    match intersect_half_planes(&planes) {
+    match intersect_feasible_set(vehicles, false, &mut planes) {
         Intersection::Empty => result.status = Status::Infeasible,
         Intersection::Unbounded => result.status = Status::Unbounded,
         Intersection::Bounded(polygon) => {
@@ -162,8 +187,7 @@ fn linearized_error_with(
     vehicles: &[Vehicle],
     planes: &mut Vec<HalfPlane>,
 ) -> Option<LinearizedError> {
-    feasible_set_half_planes(vehicles, true, planes);
-    let Intersection::Bounded(polygon) = intersect_half_planes(planes) else {
+    let Intersection::Bounded(polygon) = intersect_feasible_set(vehicles, true, planes) else {
         return None;
     };
     let (area, centroid, edges) = polygon.moments_and_offset_jacobian();

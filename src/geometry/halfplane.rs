@@ -19,7 +19,7 @@
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, Seed};
+use super::prune::{prune, record_tightest, Seed, Tightest, BUCKETS};
 use super::reference::intersect_half_planes_reference;
 use super::sweep::{box_lines, merge_parallel, sort_lines, sweep, Line};
 use super::ConvexPolygon;
@@ -75,33 +75,49 @@ pub enum Intersection {
 /// assert_eq!(intersect_half_planes(&planes[..3]), Intersection::Unbounded);
 /// ```
 pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
-    if planes.is_empty() {
+    intersect_indexed(planes.len(), |i| planes[i])
+}
+
+/// [`intersect_half_planes`] of the half-planes `plane(0), …, plane(count − 1)`, without
+/// materialising them (the estimators generate theirs from the vehicles). `plane` is called
+/// once per half-plane and once per edge of the result.
+pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane) -> Intersection {
+    if count == 0 {
         return Intersection::Unbounded;
     }
     let mut scale = 0.0_f64;
-    let mut finite = true;
-    for h in planes {
+    let (mut lowest, mut highest) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut finite, mut finite_keys) = (true, true);
+    let mut lines: Vec<Line> = Vec::with_capacity(count + 4);
+    // The tightest line per direction bucket seen from the origin, for the seed polygon.
+    let mut best: Tightest = [None; BUCKETS];
+    for i in 0..count {
+        let h = plane(i);
         finite &= h.offset.is_finite() && h.normal.x.is_finite() && h.normal.y.is_finite();
         scale = scale.max(h.offset.abs());
+        lowest = lowest.min(h.offset);
+        highest = highest.max(h.offset);
+        let line = Line::new(h.normal.x, h.normal.y, h.offset, i);
+        finite_keys &= line.key.is_finite();
+        record_tightest(&mut best, &line, h.offset, i);
+        lines.push(line);
     }
     if !finite {
         return Intersection::Empty;
     }
+    if !finite_keys {
+        // A zero normal: the reference's rules apply.
+        return intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>());
+    }
     let scale = if scale > 0.0 { scale } else { 1.0 };
     let inverse_scale = 1.0 / scale;
-    let mut lines: Vec<Line> = Vec::with_capacity(planes.len() + 4);
-    lines.extend(
-        planes
-            .iter()
-            .enumerate()
-            .map(|(i, h)| Line::new(h.normal.x, h.normal.y, h.offset * inverse_scale, i)),
-    );
-    if lines.iter().any(|l| !l.key.is_finite()) {
-        // A zero normal: the reference's rules apply.
-        return intersect_half_planes_reference(planes);
+    for line in &mut lines {
+        line.b *= inverse_scale;
     }
-    if lines.len() >= PRUNE_MIN_LINES {
-        match prune(&mut lines) {
+    // Equal offsets with unit normals: every line is tangent to one circle about the origin,
+    // so every direction is an edge and there is nothing to prune.
+    if count >= PRUNE_MIN_LINES && lowest < highest {
+        match prune(&mut lines, &best) {
             Seed::Empty => return Intersection::Empty,
             Seed::Pruned | Seed::Unknown => {}
         }
@@ -109,16 +125,20 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
     lines.extend(box_lines());
     sort_lines(&mut lines);
     merge_parallel(&mut lines);
-    let Some(polygon) = sweep(&lines) else {
+    let Some(polygon) = sweep(lines) else {
         return Intersection::Empty;
     };
     if polygon.touches_box() {
         // Unbounded, or bounded beyond the box: the reference's exact half-circle test and
         // larger box decide.
-        return intersect_half_planes_reference(planes);
+        return intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>());
+    }
+    let mut vertices = polygon.vertices;
+    for v in &mut vertices {
+        *v *= scale;
     }
     Intersection::Bounded(ConvexPolygon {
-        vertices: polygon.vertices.iter().map(|v| v.p * scale).collect(),
-        edge_tags: polygon.lines.iter().map(|l| planes[l.index].tag).collect(),
+        vertices,
+        edge_tags: polygon.lines.iter().map(|l| plane(l.index).tag).collect(),
     })
 }

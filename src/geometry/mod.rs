@@ -12,6 +12,7 @@ mod prune;
 mod reference;
 mod sweep;
 
+pub(crate) use halfplane::intersect_indexed;
 pub use halfplane::{intersect_half_planes, HalfPlane, Intersection};
 pub use polygon::ConvexPolygon;
 pub use reference::intersect_half_planes_reference;

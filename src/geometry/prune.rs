@@ -55,17 +55,30 @@ pub(super) fn bucket_of(key: f64) -> usize {
     ((key * (BUCKETS as f64 / 4.0)) as usize).min(BUCKETS - 1)
 }
 
-/// The tightest line per bucket as seen from `origin`, plus the bounding box, sorted and
-/// merged for the sweep.
-fn seed_lines(lines: &[Line], origin: Vector2<f64>) -> Vec<Line> {
-    let mut best: [Option<(f64, usize)>; BUCKETS] = [None; BUCKETS];
+/// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`.
+pub(super) type Tightest = [Option<(f64, usize)>; BUCKETS];
+
+/// Records `line` (at `position`) in `best` if it is the tightest of its bucket seen from the
+/// point where its slack is measured.
+pub(super) fn record_tightest(best: &mut Tightest, line: &Line, slack: f64, position: usize) {
+    let slot = &mut best[bucket_of(line.key)];
+    if slot.is_none_or(|(s, _)| slack < s) {
+        *slot = Some((slack, position));
+    }
+}
+
+/// The tightest line per bucket as seen from `origin`.
+fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
+    let mut best: Tightest = [None; BUCKETS];
     for (i, line) in lines.iter().enumerate() {
         let slack = line.b - (line.nx * origin.x + line.ny * origin.y);
-        let slot = &mut best[bucket_of(line.key)];
-        if slot.is_none_or(|(s, _)| slack < s) {
-            *slot = Some((slack, i));
-        }
+        record_tightest(&mut best, line, slack, i);
     }
+    best
+}
+
+/// The seed lines plus the bounding box, sorted and merged for the sweep.
+fn seed_lines(lines: &[Line], best: &Tightest) -> Vec<Line> {
     let mut seed: Vec<Line> = best.iter().flatten().map(|&(_, i)| lines[i]).collect();
     seed.extend(box_lines());
     sort_lines(&mut seed);
@@ -84,23 +97,29 @@ pub(super) enum Seed {
 }
 
 /// Removes from `lines` every line that provably contains the intersection (module docs).
-/// Two linear passes, three when the origin is far from Ω.
-pub(super) fn prune(lines: &mut Vec<Line>) -> Seed {
+/// `best` is the tightest line per bucket seen from the origin (recorded while the lines were
+/// built). One more linear pass, two when the origin is far from Ω.
+pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
     let mut origin = Vector2::zeros();
     let mut polygon = None;
-    for _attempt in 0..2 {
-        let Some(seed) = sweep(&seed_lines(lines, origin)) else {
+    for attempt in 0..2 {
+        let best = if attempt == 0 {
+            *best
+        } else {
+            tightest(lines, origin)
+        };
+        let Some(seed) = sweep(seed_lines(lines, &best)) else {
             return Seed::Empty;
         };
         if seed.touches_box() {
             return Seed::Unknown;
         }
-        let mean = seed.vertices.iter().map(|v| v.p).sum::<Vector2<f64>>()
+        let mean = seed.vertices.iter().sum::<Vector2<f64>>()
             / seed.vertices.len() as f64;
         let radius = seed
             .vertices
             .iter()
-            .map(|v| (v.p - mean).amax())
+            .map(|v| (v - mean).amax())
             .fold(0.0, f64::max);
         let far = (mean - origin).amax() > 0.05 * radius;
         origin = mean;
@@ -120,7 +139,7 @@ pub(super) fn prune(lines: &mut Vec<Line>) -> Seed {
             polygon
                 .vertices
                 .iter()
-                .map(|v| (v.p - origin).dot(u))
+                .map(|v| (v - origin).dot(u))
                 .fold(f64::NEG_INFINITY, f64::max)
         })
         .collect();

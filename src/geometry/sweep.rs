@@ -3,9 +3,11 @@
 //! spread-out directions, and the deque sweep with each vertex computed once.
 //!
 //! Conventions are those of [`super::reference`]: offsets divided by their largest magnitude,
-//! a bounding box of half-width [`BOX_HALF_WIDTH`], the same tolerances. The one difference is
-//! that "outside" is tested against `OUTSIDE_TOL · (1 + |p|₁)` (L1 norm of the vertex, no square
-//! root) instead of `(1 + |p|₂)`: a threshold at most √2 larger, at the 1e-14 level.
+//! a bounding box of half-width [`BOX_HALF_WIDTH`], the same tolerances. The differences are
+//! at the 1e-14 level: "outside" is tested against `OUTSIDE_TOL · (1 + |p|₁)` (L1 norm of the
+//! vertex, no square root) instead of `(1 + |p|₂)`, at most √2 larger, and so is the perimeter
+//! in the zero-area rule; parallel lines are merged when their keys (not angles) differ by less
+//! than [`PARALLEL_TOL`], i.e. within 1 to 2 × [`PARALLEL_TOL`] radians.
 
 use nalgebra::Vector2;
 
@@ -29,22 +31,6 @@ pub(super) struct Line {
     pub b: f64,
     /// Position in the caller's slice of half-planes, or [`BOX`].
     pub index: usize,
-}
-
-/// A polygon vertex with its "outside" threshold `OUTSIDE_TOL · (1 + |p|₁)`.
-#[derive(Debug, Clone, Copy, Default)]
-pub(super) struct Vertex {
-    pub p: Vector2<f64>,
-    tol: f64,
-}
-
-impl Vertex {
-    fn new(p: Vector2<f64>) -> Self {
-        Self {
-            p,
-            tol: OUTSIDE_TOL * (1.0 + p.x.abs() + p.y.abs()),
-        }
-    }
 }
 
 /// A monotone stand-in for the angle of `(x, y)` (the "diamond angle"): with
@@ -84,17 +70,18 @@ impl Line {
         }
     }
 
-    fn is_outside(&self, v: &Vertex) -> bool {
-        self.nx * v.p.x + self.ny * v.p.y - self.b > v.tol
+    /// True when `p` is outside by more than `OUTSIDE_TOL · (1 + |p|₁)`.
+    fn is_outside(&self, p: &Vector2<f64>) -> bool {
+        self.nx * p.x + self.ny * p.y - self.b > OUTSIDE_TOL * (1.0 + p.x.abs() + p.y.abs())
     }
 
     /// Intersection point of two non-parallel boundary lines (Cramer's rule).
-    fn meet(&self, other: &Line) -> Vertex {
+    fn meet(&self, other: &Line) -> Vector2<f64> {
         let det = self.nx * other.ny - self.ny * other.nx;
-        Vertex::new(Vector2::new(
+        Vector2::new(
             (self.b * other.ny - other.b * self.ny) / det,
             (self.nx * other.b - other.nx * self.b) / det,
-        ))
+        )
     }
 }
 
@@ -113,37 +100,53 @@ fn order(a: &Line, b: &Line) -> std::cmp::Ordering {
     a.key.total_cmp(&b.key).then(a.b.total_cmp(&b.b))
 }
 
+/// Insertion sort by [`order`], for the small buckets.
+fn insertion_sort(lines: &mut [Line]) {
+    for i in 1..lines.len() {
+        let mut j = i;
+        while j > 0 && order(&lines[j - 1], &lines[j]).is_gt() {
+            lines.swap(j - 1, j);
+            j -= 1;
+        }
+    }
+}
+
 /// Sorts by (key, offset). Above [`SMALL_SORT`] lines: one bucket per line over the key range
 /// (a counting pass and a scatter), then each bucket sorted on its own, so the cost is linear
 /// when directions are spread out and never worse than one comparison sort of the largest
-/// bucket. Keys must be finite and in [0, 4] (non-finite keys are never passed here).
+/// bucket. Keys must be in [0, 4] (others land in the first or last bucket, still sorted).
 pub(super) fn sort_lines(lines: &mut Vec<Line>) {
     let n = lines.len();
-    if n <= SMALL_SORT {
+    if n <= SMALL_SORT || n > u32::MAX as usize {
         lines.sort_unstable_by(order);
         return;
     }
     let per_key = n as f64 / 4.0;
     let bucket = |key: f64| ((key * per_key) as usize).min(n - 1);
-    let mut starts = vec![0usize; n + 1];
+    // ends[j]: first the count of bucket j − 1, then the running end of bucket j.
+    let mut ends = vec![0u32; n + 1];
     for line in lines.iter() {
-        starts[bucket(line.key) + 1] += 1;
+        ends[bucket(line.key) + 1] += 1;
     }
     for j in 0..n {
-        starts[j + 1] += starts[j];
+        ends[j + 1] += ends[j];
     }
-    let mut cursor = starts.clone();
     let mut sorted = vec![Line::default(); n];
     for line in lines.iter() {
-        let slot = &mut cursor[bucket(line.key)];
-        sorted[*slot] = *line;
+        let slot = &mut ends[bucket(line.key)];
+        sorted[*slot as usize] = *line;
         *slot += 1;
     }
-    for j in 0..n {
-        let range = starts[j]..starts[j + 1];
-        if range.len() > 1 {
-            sorted[range].sort_unstable_by(order);
+    // Now ends[j] is the end of bucket j, and bucket j starts where bucket j − 1 ends.
+    let mut start = 0usize;
+    for &end in &ends[..n] {
+        let end = end as usize;
+        match end - start {
+            0 | 1 => {}
+            2..=16 => insertion_sort(&mut sorted[start..end]),
+            _ => sorted[start..end].sort_unstable_by(order),
         }
+        start = end;
     }
     *lines = sorted;
 }
@@ -180,7 +183,7 @@ pub(super) fn merge_parallel(lines: &mut Vec<Line>) {
 /// A convex polygon from the sweep: vertex `k` is where line `k − 1` meets line `k`, and the
 /// edge from vertex `k` runs along line `k` (counter-clockwise).
 pub(super) struct SweptPolygon {
-    pub vertices: Vec<Vertex>,
+    pub vertices: Vec<Vector2<f64>>,
     pub lines: Vec<Line>,
 }
 
@@ -191,24 +194,26 @@ impl SweptPolygon {
     }
 }
 
-/// The deque sweep over sorted, merged lines (which must include the bounding box). `None`
+/// The deque sweep over sorted, merged lines (which must include the bounding box), in place:
+/// the deque lives in `lines` itself (it never holds more lines than have been read). `None`
 /// when the intersection is empty or of zero area (as in the reference: area at most
 /// `ZERO_AREA_ULPS · ε · perimeter · (1 + max |vertex|)`, the perimeter here in the L1 norm),
 /// or when a vertex is not finite. Every loop runs at most `lines.len()` times.
-pub(super) fn sweep(lines: &[Line]) -> Option<SweptPolygon> {
-    // deque[lo..] are the live lines; vertex[k] = meet(deque[k − 1], deque[k]) for k > lo.
-    let mut deque: Vec<Line> = Vec::with_capacity(lines.len());
-    let mut vertex: Vec<Vertex> = Vec::with_capacity(lines.len());
-    let mut lo = 0usize;
-    for line in lines {
-        while deque.len() - lo > 1 && line.is_outside(&vertex[deque.len() - 1]) {
-            deque.pop();
+pub(super) fn sweep(mut lines: Vec<Line>) -> Option<SweptPolygon> {
+    // lines[lo..hi] is the deque; vertex[k] = meet(lines[k − 1], lines[k]) for lo < k < hi.
+    let mut vertex: Vec<Vector2<f64>> = Vec::with_capacity(lines.len());
+    let (mut lo, mut hi) = (0usize, 0usize);
+    for read in 0..lines.len() {
+        let line = lines[read];
+        while hi - lo > 1 && line.is_outside(&vertex[hi - 1]) {
+            hi -= 1;
             vertex.pop();
         }
-        while deque.len() - lo > 1 && line.is_outside(&vertex[lo + 1]) {
+        while hi - lo > 1 && line.is_outside(&vertex[lo + 1]) {
             lo += 1;
         }
-        if let Some(back) = deque.get(lo..).and_then(<[Line]>::last) {
+        if hi > lo {
+            let back = lines[hi - 1];
             let cross = back.nx * line.ny - back.ny * line.nx;
             if cross.abs() < PARALLEL_TOL {
                 if back.nx * line.nx + back.ny * line.ny < 0.0 {
@@ -217,42 +222,45 @@ pub(super) fn sweep(lines: &[Line]) -> Option<SweptPolygon> {
                 }
                 continue;
             }
-            vertex.push(back.meet(line));
+            vertex.push(back.meet(&line));
         } else {
-            vertex.push(Vertex::default());
+            vertex.push(Vector2::zeros());
         }
-        deque.push(*line);
+        lines[hi] = line;
+        hi += 1;
     }
-    while deque.len() - lo > 2 && deque[lo].is_outside(&vertex[deque.len() - 1]) {
-        deque.pop();
+    while hi - lo > 2 && lines[lo].is_outside(&vertex[hi - 1]) {
+        hi -= 1;
         vertex.pop();
     }
-    while deque.len() - lo > 2 && deque[deque.len() - 1].is_outside(&vertex[lo + 1]) {
+    while hi - lo > 2 && lines[hi - 1].is_outside(&vertex[lo + 1]) {
         lo += 1;
     }
-    if deque.len() - lo < 3 {
+    if hi - lo < 3 {
         return None;
     }
-    vertex[lo] = deque[deque.len() - 1].meet(&deque[lo]);
-    let polygon = SweptPolygon {
-        vertices: vertex.split_off(lo),
-        lines: deque.split_off(lo),
-    };
-    if has_zero_area(&polygon.vertices) {
+    vertex[lo] = lines[hi - 1].meet(&lines[lo]);
+    vertex.drain(..lo);
+    lines.truncate(hi);
+    lines.drain(..lo);
+    if has_zero_area(&vertex) {
         return None;
     }
-    Some(polygon)
+    Some(SweptPolygon {
+        vertices: vertex,
+        lines,
+    })
 }
 
-/// The reference's zero-area rule (see [`sweep`]), also false for a non-finite vertex.
-fn has_zero_area(vertices: &[Vertex]) -> bool {
+/// The reference's zero-area rule (see [`sweep`]), also true for a non-finite vertex.
+fn has_zero_area(vertices: &[Vector2<f64>]) -> bool {
     let n = vertices.len();
-    let origin = vertices[0].p;
+    let origin = vertices[0];
     let mut twice_area = 0.0;
     let mut perimeter = 0.0;
     let mut magnitude = 0.0_f64;
     for k in 0..n {
-        let (a, b) = (vertices[k].p, vertices[(k + 1) % n].p);
+        let (a, b) = (vertices[k], vertices[(k + 1) % n]);
         let (u, v) = (a - origin, b - origin);
         twice_area += u.x * v.y - u.y * v.x;
         perimeter += (b.x - a.x).abs() + (b.y - a.y).abs();
