@@ -110,12 +110,14 @@ fn add_to_vehicle(jacobians: &mut [Vector2<f64>], tag: usize, d_centroid_d_offse
     }
 }
 
-/// `Σ σ_i² J_i J_iᵀ`, m².
-fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> {
-    vehicles
+/// `Σ σ_i² J_i J_iᵀ`, m², over the vehicles `touched` (the only ones with `J_i ≠ 0`).
+fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>], touched: &[usize]) -> Matrix2<f64> {
+    touched
         .iter()
-        .zip(jacobians)
-        .map(|(v, j)| j * j.transpose() * (v.sigma * v.sigma))
+        .map(|&i| {
+            let (v, j) = (&vehicles[i], jacobians[i]);
+            j * j.transpose() * (v.sigma * v.sigma)
+        })
         .sum()
 }
 
@@ -162,12 +164,19 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
             // whose area underflows to 0. Such an Ω is infeasible, as the README defines it.
             if area >= MIN_AREA_M2 {
                 let mut jacobians = vec![Vector2::zeros(); vehicles.len()];
+                // The vehicles with an edge on Ω: the rest have J_i = 0.
+                let mut touched: Vec<usize> = Vec::with_capacity(polygon.len());
                 for (tag, g) in edges {
                     add_to_vehicle(&mut jacobians, tag, g);
+                    if tag / 2 < vehicles.len() {
+                        touched.push(tag / 2);
+                    }
                 }
+                touched.sort_unstable();
+                touched.dedup();
                 result.status = Status::Ok;
                 result.common_error = Some(centroid);
-                result.covariance = Some(covariance(vehicles, &jacobians));
+                result.covariance = Some(covariance(vehicles, &jacobians, &touched));
                 result.area_m2 = Some(area);
                 result.jacobians = jacobians;
             }

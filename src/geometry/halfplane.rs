@@ -21,7 +21,7 @@ use nalgebra::Vector2;
 
 use super::prune::{prune, record_tightest, Seed, Tightest, BUCKETS};
 use super::reference::intersect_half_planes_reference;
-use super::sweep::{box_lines, merge_parallel, sort_lines, sweep, Line};
+use super::sweep::{box_lines, circumscribed, merge_parallel, sort_lines, sweep, Line, SweptPolygon};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -80,7 +80,7 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
 
 /// [`intersect_half_planes`] of the half-planes `plane(0), …, plane(count − 1)`, without
 /// materialising them (the estimators generate theirs from the vehicles). `plane` is called
-/// once per half-plane and once per edge of the result.
+/// once per half-plane (and once more each in the rare fallback to the reference).
 pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane) -> Intersection {
     if count == 0 {
         return Intersection::Unbounded;
@@ -97,7 +97,7 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
         scale = scale.max(h.offset.abs());
         lowest = lowest.min(h.offset);
         highest = highest.max(h.offset);
-        let line = Line::new(h.normal.x, h.normal.y, h.offset, i);
+        let line = Line::new(h.normal.x, h.normal.y, h.offset, h.tag);
         finite_keys &= line.key.is_finite();
         record_tightest(&mut best, &line, h.offset, i);
         lines.push(line);
@@ -114,31 +114,44 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
     for line in &mut lines {
         line.b *= inverse_scale;
     }
-    // Equal offsets with unit normals: every line is tangent to one circle about the origin,
-    // so every direction is an edge and there is nothing to prune.
-    if count >= PRUNE_MIN_LINES && lowest < highest {
-        match prune(&mut lines, &best) {
-            Seed::Empty => return Intersection::Empty,
-            Seed::Pruned | Seed::Unknown => {}
-        }
-    }
-    lines.extend(box_lines());
-    sort_lines(&mut lines);
-    merge_parallel(&mut lines);
-    let Some(polygon) = sweep(lines) else {
-        return Intersection::Empty;
+    let swept = if lowest == highest && lowest > 0.0 {
+        // Equal offsets with unit normals: every line is tangent to one circle about the
+        // origin, so every direction is an edge (nothing to prune, no sweep needed).
+        sort_lines(&mut lines);
+        merge_parallel(&mut lines);
+        circumscribed(lines)
+    } else {
+        let Some(polygon) = general(lines, &best) else {
+            return Intersection::Empty;
+        };
+        Some(polygon)
     };
-    if polygon.touches_box() {
+    let Some(polygon) = swept.filter(|p| !p.touches_box()) else {
         // Unbounded, or bounded beyond the box: the reference's exact half-circle test and
         // larger box decide.
         return intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>());
-    }
+    };
     let mut vertices = polygon.vertices;
     for v in &mut vertices {
         *v *= scale;
     }
     Intersection::Bounded(ConvexPolygon {
         vertices,
-        edge_tags: polygon.lines.iter().map(|l| plane(l.index).tag).collect(),
+        edge_tags: polygon.lines.iter().map(|l| l.tag).collect(),
     })
+}
+
+/// Prune, sort and sweep for the general case (`best`: the tightest line per bucket seen from
+/// the origin). `None` when the intersection is empty.
+fn general(mut lines: Vec<Line>, best: &Tightest) -> Option<SweptPolygon> {
+    if lines.len() >= PRUNE_MIN_LINES {
+        match prune(&mut lines, best) {
+            Seed::Empty => return None,
+            Seed::Pruned | Seed::Unknown => {}
+        }
+    }
+    lines.extend(box_lines());
+    sort_lines(&mut lines);
+    merge_parallel(&mut lines);
+    sweep(lines)
 }

@@ -12,8 +12,9 @@
 //! the rounding of `P`'s vertices. Seed lines satisfy `b − a·r ≤ h(a) ≤ H_j` and stay.
 //!
 //! When `r` is far from Ω the tightest line of a bucket seen from `r` is only roughly the
-//! tightest seen from Ω (errors up to `δ·|r − Ω|`), so the seed is taken a second time from
-//! the first seed's vertex mean when that mean is far from `r`.
+//! tightest seen from Ω (errors up to `δ·|r − Ω|`), so the pruning is repeated: a new seed
+//! from the kept lines, seen from the first seed's vertex mean (any subset's intersection
+//! contains Ω, so every round is exact).
 
 use std::sync::OnceLock;
 
@@ -23,6 +24,8 @@ use super::sweep::{box_lines, direction_of_key, merge_parallel, sort_lines, swee
 
 /// Direction buckets of the seed polygon.
 pub(super) const BUCKETS: usize = 64;
+/// Seed-and-prune rounds at most.
+const ROUNDS: usize = 3;
 /// Safety margin of the redundancy test, relative to `1 + |r|₁` in normalised units.
 const PRUNE_MARGIN: f64 = 1e-9;
 
@@ -98,57 +101,55 @@ pub(super) enum Seed {
 
 /// Removes from `lines` every line that provably contains the intersection (module docs).
 /// `best` is the tightest line per bucket seen from the origin (recorded while the lines were
-/// built). One more linear pass, two when the origin is far from Ω.
+/// built). One linear pass over all lines; when the seed's centre is far from the point the
+/// seed was chosen from, the seed is chosen again from that centre among the lines kept (a
+/// small fraction) and they are pruned again, at most [`ROUNDS`] times in all.
 pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
     let mut origin = Vector2::zeros();
-    let mut polygon = None;
-    for attempt in 0..2 {
-        let best = if attempt == 0 {
-            *best
-        } else {
-            tightest(lines, origin)
-        };
+    let mut best = *best;
+    for _round in 0..ROUNDS {
         let Some(seed) = sweep(seed_lines(lines, &best)) else {
             return Seed::Empty;
         };
         if seed.touches_box() {
             return Seed::Unknown;
         }
-        let mean = seed.vertices.iter().sum::<Vector2<f64>>()
-            / seed.vertices.len() as f64;
+        let mean = seed.vertices.iter().sum::<Vector2<f64>>() / seed.vertices.len() as f64;
         let radius = seed
             .vertices
             .iter()
             .map(|v| (v - mean).amax())
             .fold(0.0, f64::max);
         let far = (mean - origin).amax() > 0.05 * radius;
-        origin = mean;
-        polygon = Some(seed);
+        remove_redundant(lines, &seed.vertices, mean);
         if !far {
             break;
         }
+        origin = mean;
+        best = tightest(lines, origin);
     }
-    let Some(polygon) = polygon else {
-        return Seed::Unknown;
-    };
+    Seed::Pruned
+}
+
+/// Keeps the lines that the polygon with these vertices, containing `centre`, does not show
+/// to be redundant (module docs).
+fn remove_redundant(lines: &mut Vec<Line>, vertices: &[Vector2<f64>], centre: Vector2<f64>) {
     let table = buckets();
     let support: Vec<f64> = table
         .boundaries
         .iter()
         .map(|u| {
-            polygon
-                .vertices
+            vertices
                 .iter()
-                .map(|v| (v - origin).dot(u))
+                .map(|v| (v - centre).dot(u))
                 .fold(f64::NEG_INFINITY, f64::max)
         })
         .collect();
-    let margin = PRUNE_MARGIN * (1.0 + origin.x.abs() + origin.y.abs());
+    let margin = PRUNE_MARGIN * (1.0 + centre.x.abs() + centre.y.abs());
     let bound: Vec<f64> = (0..BUCKETS)
         .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
         .collect();
     lines.retain(|line| {
-        line.b - (line.nx * origin.x + line.ny * origin.y) <= bound[bucket_of(line.key)]
+        line.b - (line.nx * centre.x + line.ny * centre.y) <= bound[bucket_of(line.key)]
     });
-    Seed::Pruned
 }

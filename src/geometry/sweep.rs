@@ -13,8 +13,8 @@ use nalgebra::Vector2;
 
 use super::reference::{BOX_HALF_WIDTHS, OUTSIDE_TOL, PARALLEL_TOL, ZERO_AREA_ULPS};
 
-/// `Line::index` of a bounding-box line.
-pub(super) const BOX: usize = usize::MAX;
+/// Offsets above this (normalised units) are the bounding box's: data offsets are at most 1.
+const BOX_OFFSET_MIN: f64 = 2.0;
 /// Half-width of the bounding box, normalised units (the reference's first box).
 pub(super) const BOX_HALF_WIDTH: f64 = BOX_HALF_WIDTHS[0];
 /// Up to this many lines, the standard library's pattern-defeating quicksort; above, buckets.
@@ -29,8 +29,8 @@ pub(super) struct Line {
     pub ny: f64,
     /// Offset divided by the largest |offset| of the input.
     pub b: f64,
-    /// Position in the caller's slice of half-planes, or [`BOX`].
-    pub index: usize,
+    /// The half-plane's tag (arbitrary for the bounding box, recognised by its offset).
+    pub tag: usize,
 }
 
 /// A monotone stand-in for the angle of `(x, y)` (the "diamond angle"): with
@@ -60,13 +60,13 @@ pub(super) fn direction_of_key(key: f64) -> Vector2<f64> {
 }
 
 impl Line {
-    pub(super) fn new(nx: f64, ny: f64, b: f64, index: usize) -> Self {
+    pub(super) fn new(nx: f64, ny: f64, b: f64, tag: usize) -> Self {
         Self {
             key: pseudo_angle(nx, ny),
             nx,
             ny,
             b,
-            index,
+            tag,
         }
     }
 
@@ -89,10 +89,10 @@ impl Line {
 pub(super) fn box_lines() -> [Line; 4] {
     let r = BOX_HALF_WIDTH;
     [
-        Line::new(0.0, -1.0, r, BOX),
-        Line::new(1.0, 0.0, r, BOX),
-        Line::new(0.0, 1.0, r, BOX),
-        Line::new(-1.0, 0.0, r, BOX),
+        Line::new(0.0, -1.0, r, 0),
+        Line::new(1.0, 0.0, r, 1),
+        Line::new(0.0, 1.0, r, 2),
+        Line::new(-1.0, 0.0, r, 3),
     ]
 }
 
@@ -190,7 +190,8 @@ pub(super) struct SweptPolygon {
 impl SweptPolygon {
     /// True when a side of the bounding box is an edge.
     pub fn touches_box(&self) -> bool {
-        self.lines.iter().any(|l| l.index == BOX)
+        // Parallel merging keeps the tighter line, so a box offset here is the box's side.
+        self.lines.iter().any(|l| l.b > BOX_OFFSET_MIN)
     }
 }
 
@@ -269,4 +270,34 @@ fn has_zero_area(vertices: &[Vector2<f64>]) -> bool {
     let zero_area = ZERO_AREA_ULPS * f64::EPSILON * perimeter * (1.0 + magnitude);
     // NaN anywhere makes the comparison false, hence "zero area".
     !(0.5 * twice_area > zero_area && magnitude.is_finite())
+}
+
+/// The intersection when every line has the same positive offset `b`: all are tangent to the
+/// circle `|t| = b`, so after [`sort_lines`] and [`merge_parallel`] (without the bounding box)
+/// every line is an edge and vertex `k` is `b (n_{k−1} + n_k) / (1 + n_{k−1}·n_k)` (on both
+/// lines: `n_{k−1}·t = n_k·t = b`). One linear pass, no deque. `None` when two consecutive
+/// normals are π − [`PARALLEL_TOL`] or more apart (the normals lie in a closed half-circle:
+/// unbounded), or too few lines are left; the caller then asks the reference.
+pub(super) fn circumscribed(lines: Vec<Line>) -> Option<SweptPolygon> {
+    let n = lines.len();
+    if n < 3 {
+        return None;
+    }
+    let mut vertices = Vec::with_capacity(n);
+    let mut previous = lines[n - 1];
+    for line in &lines {
+        let cross = previous.nx * line.ny - previous.ny * line.nx;
+        // sin of the gap: at most PARALLEL_TOL for a gap of at least π − PARALLEL_TOL (gaps
+        // below PARALLEL_TOL were merged); false for NaN.
+        if !(cross > PARALLEL_TOL) {
+            return None;
+        }
+        let f = line.b / (1.0 + previous.nx * line.nx + previous.ny * line.ny);
+        vertices.push(Vector2::new(
+            (previous.nx + line.nx) * f,
+            (previous.ny + line.ny) * f,
+        ));
+        previous = *line;
+    }
+    Some(SweptPolygon { vertices, lines })
 }
