@@ -4,7 +4,11 @@
 use nalgebra::{Matrix2, Vector2};
 
 use super::{Status, Vehicle};
-use crate::geometry::{intersect_half_planes, intersect_indexed, HalfPlane, Intersection};
+use std::cell::Cell;
+
+use crate::geometry::{
+    intersect_half_planes, intersect_indexed, intersect_indexed_pair, HalfPlane, Intersection,
+};
 
 /// Smallest area of Ω that counts as feasible, m² (a 1 µm × 1 µm square). Below it Ω is
 /// numerically meaningless (far below any GNSS or lane-geometry precision; at 5e-324 m
@@ -52,10 +56,6 @@ impl LinearizedError {
 /// taken as 0: the half-planes of Ω₀ (fixes and lane points ignored).
 fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut Vec<HalfPlane>) {
     planes.clear();
-    if vehicles.iter().all(|v| !v.two_sided) {
-        // Generated on the fly by `intersect_feasible_set`.
-        return;
-    }
     planes.reserve(vehicles.len() * 2);
     for (i, v) in vehicles.iter().enumerate() {
         let d = if noise_free { 0.0 } else { v.offset() };
@@ -74,26 +74,50 @@ fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut
     }
 }
 
-/// Ω (or Ω₀) of the vehicles. `planes` is a buffer for two-sided lanes; one-sided lanes are
-/// generated directly (half-plane `i` is vehicle `i`'s, tag `2i`).
-fn intersect_feasible_set(
-    vehicles: &[Vehicle],
-    noise_free: bool,
-    planes: &mut Vec<HalfPlane>,
-) -> Intersection {
-    feasible_set_half_planes(vehicles, noise_free, planes);
-    if !planes.is_empty() {
-        return intersect_half_planes(planes);
+/// The half-plane of one-sided vehicle `i`: `−n_i·τ < w_i − d_i`, tag `2i` (`d_i = 0` for Ω₀).
+fn one_sided_half_plane(vehicles: &[Vehicle], i: usize, noise_free: bool) -> HalfPlane {
+    let v = &vehicles[i];
+    let d = if noise_free { 0.0 } else { v.offset() };
+    HalfPlane {
+        normal: -v.normal,
+        offset: v.half_width - d,
+        tag: 2 * i,
     }
-    intersect_indexed(vehicles.len(), |i| {
-        let v = &vehicles[i];
-        let d = if noise_free { 0.0 } else { v.offset() };
-        HalfPlane {
-            normal: -v.normal,
-            offset: v.half_width - d,
-            tag: 2 * i,
+}
+
+/// Ω (or Ω₀) of the vehicles. One-sided lanes are generated on the fly; two-sided lanes go
+/// through a vector of half-planes.
+fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersection {
+    if vehicles.iter().any(|v| v.two_sided) {
+        let mut planes = Vec::new();
+        feasible_set_half_planes(vehicles, noise_free, &mut planes);
+        return intersect_half_planes(&planes);
+    }
+    intersect_indexed(vehicles.len(), |i| one_sided_half_plane(vehicles, i, noise_free))
+}
+
+/// Ω and Ω₀ of the vehicles, and their common σ if they share one. For one-sided lanes both
+/// come from one pass over the vehicles (same normals, so one pseudo-angle each).
+fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, Intersection, Option<f64>) {
+    let first_sigma = vehicles.first().map_or(0.0, |v| v.sigma);
+    if vehicles.iter().any(|v| v.two_sided) {
+        let common = vehicles.iter().all(|v| v.sigma == first_sigma);
+        return (
+            intersect_feasible_set(vehicles, false),
+            intersect_feasible_set(vehicles, true),
+            common.then_some(first_sigma),
+        );
+    }
+    let common = Cell::new(true);
+    let (omega, omega0) = intersect_indexed_pair(vehicles.len(), |i| {
+        if vehicles[i].sigma != first_sigma {
+            common.set(false);
         }
-    })
+        let h = one_sided_half_plane(vehicles, i, false);
+        let offset = vehicles[i].half_width;
+        (h, HalfPlane { offset, ..h })
+    });
+    (omega, omega0, common.get().then_some(first_sigma))
 }
 
 /// Adds one half-plane's `∂c/∂b` to its vehicle's `∂c/∂d_i`: `b = w − d` for the outer side
@@ -143,9 +167,9 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>], touched: &[usize
 /// # Ok::<(), cmm_accuracy::estimator::EstimatorError>(())
 /// ```
 pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
-    let mut planes = Vec::new();
+    let (omega, omega0, common_sigma) = omega_and_omega0(vehicles);
     let predicted_rms_m =
-        linearized_error_with(vehicles, &mut planes).map(|e| e.mean_square_m2().sqrt());
+        linearized_error_of(vehicles, omega0, common_sigma).map(|e| e.mean_square_m2().sqrt());
     let mut result = CentroidEstimate {
         status: Status::Infeasible,
         common_error: None,
@@ -154,7 +178,7 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
         predicted_rms_m,
         jacobians: Vec::new(),
     };
-    match intersect_feasible_set(vehicles, false, &mut planes) {
+    match omega {
         Intersection::Empty => result.status = Status::Infeasible,
         Intersection::Unbounded => result.status = Status::Unbounded,
         Intersection::Bounded(polygon) => {
@@ -188,15 +212,17 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
 /// Eq. 24 on the noise-free geometry Ω₀ = ∩ᵢ {t : n_i·t < w_i} of the given vehicles (their
 /// fixes and lane points are ignored). `None` when Ω₀ is unbounded.
 pub fn linearized_error_for(vehicles: &[Vehicle]) -> Option<LinearizedError> {
-    linearized_error_with(vehicles, &mut Vec::new())
+    linearized_error_of(vehicles, intersect_feasible_set(vehicles, true), None)
 }
 
-/// [`linearized_error_for`] with a caller's buffer for the half-planes.
-fn linearized_error_with(
+/// Eq. 24 from Ω₀ of the vehicles; `common_sigma`, when all vehicles share it, saves looking
+/// each edge's σ up.
+fn linearized_error_of(
     vehicles: &[Vehicle],
-    planes: &mut Vec<HalfPlane>,
+    omega0: Intersection,
+    common_sigma: Option<f64>,
 ) -> Option<LinearizedError> {
-    let Intersection::Bounded(polygon) = intersect_feasible_set(vehicles, true, planes) else {
+    let Intersection::Bounded(polygon) = omega0 else {
         return None;
     };
     let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
@@ -211,6 +237,9 @@ fn linearized_error_with(
             .zip(&jacobians)
             .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
             .sum()
+    } else if let Some(sigma) = common_sigma {
+        // One edge per vehicle at most (J_i = −∂c/∂b_{2i}), all with the same σ.
+        sigma * sigma * edges.map(|(_, g)| g.norm_squared()).sum::<f64>()
     } else {
         // One edge per vehicle at most: J_i = −∂c/∂b_{2i}.
         edges

@@ -21,7 +21,9 @@ use nalgebra::Vector2;
 
 use super::prune::{prune, record_tightest, Seed, Tightest, BUCKETS};
 use super::reference::intersect_half_planes_reference;
-use super::sweep::{box_lines, circumscribed, merge_parallel, sort_lines, sweep, Line, SweptPolygon};
+use super::sweep::{
+    box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
+};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -78,67 +80,137 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
     intersect_indexed(planes.len(), |i| planes[i])
 }
 
+/// Lines built from half-planes, with what the rest of the algorithm needs to know of them.
+struct Built {
+    lines: Vec<Line>,
+    /// Largest |offset|.
+    scale: f64,
+    lowest: f64,
+    highest: f64,
+    finite: bool,
+    finite_keys: bool,
+    /// The tightest line per direction bucket seen from the origin, for the seed polygon.
+    best: Tightest,
+}
+
+impl Built {
+    fn with_capacity(count: usize) -> Self {
+        Self {
+            lines: Vec::with_capacity(count + 4),
+            scale: 0.0,
+            lowest: f64::INFINITY,
+            highest: f64::NEG_INFINITY,
+            finite: true,
+            finite_keys: true,
+            best: [None; BUCKETS],
+        }
+    }
+
+    /// Adds half-plane `h`, whose normal has pseudo-angle `key`.
+    fn push(&mut self, h: &HalfPlane, key: f64) {
+        self.finite &= h.offset.is_finite() && h.normal.x.is_finite() && h.normal.y.is_finite();
+        self.finite_keys &= key.is_finite();
+        self.scale = self.scale.max(h.offset.abs());
+        self.lowest = self.lowest.min(h.offset);
+        self.highest = self.highest.max(h.offset);
+        let line = Line {
+            key,
+            nx: h.normal.x,
+            ny: h.normal.y,
+            b: h.offset,
+            tag: h.tag,
+        };
+        record_tightest(&mut self.best, &line, h.offset, self.lines.len());
+        self.lines.push(line);
+    }
+
+    /// The intersection of the lines; `reference` computes it the reference way when needed.
+    fn finish(self, reference: impl FnOnce() -> Intersection) -> Intersection {
+        if self.lines.is_empty() {
+            return Intersection::Unbounded;
+        }
+        if !self.finite {
+            return Intersection::Empty;
+        }
+        if !self.finite_keys {
+            // A zero normal: the reference's rules apply.
+            return reference();
+        }
+        let Built {
+            mut lines, best, ..
+        } = self;
+        let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
+        let inverse_scale = 1.0 / scale;
+        for line in &mut lines {
+            line.b *= inverse_scale;
+        }
+        let swept = if self.lowest == self.highest && self.lowest > 0.0 {
+            // Equal offsets with unit normals: every line is tangent to one circle about the
+            // origin, so every direction is an edge (nothing to prune, no sweep needed).
+            sort_lines(&mut lines);
+            merge_parallel(&mut lines);
+            circumscribed(lines)
+        } else {
+            let Some(polygon) = general(lines, &best) else {
+                return Intersection::Empty;
+            };
+            Some(polygon)
+        };
+        let Some(polygon) = swept.filter(|p| !p.touches_box()) else {
+            // Unbounded, or bounded beyond the box: the reference's exact half-circle test and
+            // larger box decide.
+            return reference();
+        };
+        let mut vertices = polygon.vertices;
+        for v in &mut vertices {
+            *v *= scale;
+        }
+        Intersection::Bounded(ConvexPolygon {
+            vertices,
+            edge_tags: polygon.lines.iter().map(|l| l.tag).collect(),
+        })
+    }
+}
+
 /// [`intersect_half_planes`] of the half-planes `plane(0), …, plane(count − 1)`, without
 /// materialising them (the estimators generate theirs from the vehicles). `plane` is called
 /// once per half-plane (and once more each in the rare fallback to the reference).
 pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane) -> Intersection {
-    if count == 0 {
-        return Intersection::Unbounded;
-    }
-    let mut scale = 0.0_f64;
-    let (mut lowest, mut highest) = (f64::INFINITY, f64::NEG_INFINITY);
-    let (mut finite, mut finite_keys) = (true, true);
-    let mut lines: Vec<Line> = Vec::with_capacity(count + 4);
-    // The tightest line per direction bucket seen from the origin, for the seed polygon.
-    let mut best: Tightest = [None; BUCKETS];
+    let mut built = Built::with_capacity(count);
     for i in 0..count {
         let h = plane(i);
-        finite &= h.offset.is_finite() && h.normal.x.is_finite() && h.normal.y.is_finite();
-        scale = scale.max(h.offset.abs());
-        lowest = lowest.min(h.offset);
-        highest = highest.max(h.offset);
-        let line = Line::new(h.normal.x, h.normal.y, h.offset, h.tag);
-        finite_keys &= line.key.is_finite();
-        record_tightest(&mut best, &line, h.offset, i);
-        lines.push(line);
+        built.push(&h, pseudo_angle(h.normal.x, h.normal.y));
     }
-    if !finite {
-        return Intersection::Empty;
+    built.finish(|| intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>()))
+}
+
+/// Two intersections of half-planes with the same normals and different offsets, in one pass
+/// over the input: `plane(i) = (h, g)` with `h.normal == g.normal` gives the first set's
+/// `h`s and the second's `g`s (the estimator's Ω and Ω₀). Each result is that of
+/// [`intersect_half_planes`].
+pub(crate) fn intersect_indexed_pair(
+    count: usize,
+    plane: impl Fn(usize) -> (HalfPlane, HalfPlane),
+) -> (Intersection, Intersection) {
+    let mut first = Built::with_capacity(count);
+    let mut second = Built::with_capacity(count);
+    for i in 0..count {
+        let (h, g) = plane(i);
+        let key = pseudo_angle(h.normal.x, h.normal.y);
+        first.push(&h, key);
+        if g.normal == h.normal {
+            second.push(&g, key);
+        } else {
+            second.push(&g, pseudo_angle(g.normal.x, g.normal.y));
+        }
     }
-    if !finite_keys {
-        // A zero normal: the reference's rules apply.
-        return intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>());
-    }
-    let scale = if scale > 0.0 { scale } else { 1.0 };
-    let inverse_scale = 1.0 / scale;
-    for line in &mut lines {
-        line.b *= inverse_scale;
-    }
-    let swept = if lowest == highest && lowest > 0.0 {
-        // Equal offsets with unit normals: every line is tangent to one circle about the
-        // origin, so every direction is an edge (nothing to prune, no sweep needed).
-        sort_lines(&mut lines);
-        merge_parallel(&mut lines);
-        circumscribed(lines)
-    } else {
-        let Some(polygon) = general(lines, &best) else {
-            return Intersection::Empty;
-        };
-        Some(polygon)
+    let reference = |pick: fn((HalfPlane, HalfPlane)) -> HalfPlane| {
+        intersect_half_planes_reference(&(0..count).map(|i| pick(plane(i))).collect::<Vec<_>>())
     };
-    let Some(polygon) = swept.filter(|p| !p.touches_box()) else {
-        // Unbounded, or bounded beyond the box: the reference's exact half-circle test and
-        // larger box decide.
-        return intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>());
-    };
-    let mut vertices = polygon.vertices;
-    for v in &mut vertices {
-        *v *= scale;
-    }
-    Intersection::Bounded(ConvexPolygon {
-        vertices,
-        edge_tags: polygon.lines.iter().map(|l| l.tag).collect(),
-    })
+    (
+        first.finish(|| reference(|(h, _)| h)),
+        second.finish(|| reference(|(_, g)| g)),
+    )
 }
 
 /// Prune, sort and sweep for the general case (`best`: the tightest line per bucket seen from

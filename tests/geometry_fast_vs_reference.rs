@@ -1,0 +1,427 @@
+//! The near-linear half-plane intersection (`intersect_half_planes`, with pruning, bucket sort
+//! and the tangent-circle case) against the classic O(N log N) angle sort and deque sweep it
+//! replaced (`intersect_half_planes_reference`), and `estimate_centroid` against an estimate
+//! assembled here from the reference polygon: seeded proptests on random configurations,
+//! including degenerate ones (parallel and duplicate constraints, empty and unbounded Ω,
+//! areas near `MIN_AREA_M2`, equal offsets, far-away polygons).
+
+use std::collections::HashMap;
+use std::f64::consts::PI;
+
+use cmm_accuracy::estimator::centroid::MIN_AREA_M2;
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::geometry::{
+    intersect_half_planes, intersect_half_planes_reference, ConvexPolygon, HalfPlane,
+    Intersection,
+};
+use nalgebra::{Matrix2, Vector2};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+mod proptest_support;
+use proptest_support::deterministic;
+
+fn unit(angle: f64) -> Vector2<f64> {
+    Vector2::new(angle.cos(), angle.sin())
+}
+
+/// Half-planes of one of eight kinds, from a ChaCha stream.
+fn planes(kind: u8, n: usize, seed: u64) -> Vec<HalfPlane> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let centre = Vector2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+    let plane = |normal: Vector2<f64>, slack: f64, tag: usize| HalfPlane {
+        normal,
+        offset: slack + normal.dot(&centre),
+        tag,
+    };
+    let mut out: Vec<HalfPlane> = Vec::with_capacity(n + 8);
+    match kind {
+        // Random directions and offsets about a random centre.
+        0 => {
+            for k in 0..n {
+                out.push(plane(
+                    unit(rng.random_range(0.0..2.0 * PI)),
+                    rng.random_range(0.5..3.0),
+                    k,
+                ));
+            }
+        }
+        // Like the estimator's noisy Ω at large N: slack w − noise, most lines redundant.
+        1 => {
+            for k in 0..n * 8 {
+                out.push(plane(
+                    unit(rng.random_range(0.0..2.0 * PI)),
+                    2.0 - rng.random_range(-1.5..1.5),
+                    k,
+                ));
+            }
+        }
+        // Equal offsets (tangents to one circle about the origin), with duplicate normals.
+        2 => {
+            let w = rng.random_range(0.1..10.0);
+            for k in 0..n {
+                let normal = if k > 2 && rng.random_bool(0.2) {
+                    out[rng.random_range(0..k)].normal
+                } else {
+                    unit(rng.random_range(0.0..2.0 * PI))
+                };
+                out.push(HalfPlane {
+                    normal,
+                    offset: w,
+                    tag: k,
+                });
+            }
+        }
+        // Few directions, several parallel offsets each, exact duplicates.
+        3 => {
+            let directions: Vec<Vector2<f64>> = (0..rng.random_range(3..8))
+                .map(|_| unit(rng.random_range(0.0..2.0 * PI)))
+                .collect();
+            for k in 0..n {
+                let normal = directions[k % directions.len()];
+                let slack = [1.0, 1.5, rng.random_range(0.5..3.0)][rng.random_range(0..3)];
+                out.push(plane(normal, slack, k));
+            }
+        }
+        // Empty: random lines plus a strip of negative width.
+        4 => {
+            for k in 0..n {
+                out.push(plane(
+                    unit(rng.random_range(0.0..2.0 * PI)),
+                    rng.random_range(0.5..3.0),
+                    k,
+                ));
+            }
+            let normal = unit(rng.random_range(0.0..2.0 * PI));
+            let gap = [0.0, 1e-9, 0.3][rng.random_range(0..3)];
+            out.push(plane(normal, 0.2, n));
+            out.push(plane(-normal, -0.2 - gap, n + 1));
+        }
+        // Unbounded: every normal in a half-circle (closed, when an end is hit exactly).
+        5 => {
+            let start = rng.random_range(0.0..2.0 * PI);
+            for k in 0..n {
+                let a = if k < 2 {
+                    start + PI * k as f64
+                } else {
+                    start + rng.random_range(0.0..PI)
+                };
+                out.push(plane(unit(a), rng.random_range(0.5..3.0), k));
+            }
+        }
+        // A square of side near 1e-6 (area near 1e-12) among redundant lines.
+        6 => {
+            let side = 1e-6 * rng.random_range(0.99..1.01);
+            let turn = rng.random_range(0.0..PI);
+            for k in 0..4 {
+                out.push(plane(unit(turn + PI / 2.0 * k as f64), side / 2.0, k));
+            }
+            for k in 4..n.max(4) {
+                out.push(plane(
+                    unit(rng.random_range(0.0..2.0 * PI)),
+                    rng.random_range(1e-6..3.0),
+                    k,
+                ));
+            }
+        }
+        // Far from the origin: offsets near 1e5, polygon of size 1.
+        _ => {
+            let far = Vector2::new(1e5, -7e4);
+            for k in 0..n {
+                let normal = unit(rng.random_range(0.0..2.0 * PI));
+                out.push(HalfPlane {
+                    normal,
+                    offset: rng.random_range(0.5..3.0) + normal.dot(&far),
+                    tag: k,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// `∂c/∂b` summed per group of identical half-planes (which of them carries an edge is
+/// unspecified), keyed by the group's smallest tag.
+fn jacobian_by_group(planes: &[HalfPlane], polygon: &ConvexPolygon) -> HashMap<usize, Vector2<f64>> {
+    let mut group: HashMap<usize, usize> = HashMap::new();
+    let mut first: HashMap<(u64, u64, u64), usize> = HashMap::new();
+    for h in planes {
+        let key = (h.normal.x.to_bits(), h.normal.y.to_bits(), h.offset.to_bits());
+        let leader = *first.entry(key).or_insert(h.tag);
+        group.insert(h.tag, leader);
+    }
+    let mut sums: HashMap<usize, Vector2<f64>> = HashMap::new();
+    for (tag, j) in polygon.centroid_offset_jacobian() {
+        *sums.entry(group[&tag]).or_insert_with(Vector2::zeros) += j;
+    }
+    sums
+}
+
+/// Compares the two algorithms. Areas and centroids agree to 1e-9 of the polygon's size (plus
+/// the rounding of its coordinates); per-edge Jacobians to `jacobian_tol` × the largest, and
+/// always `Σ |∂c/∂b|²` (eq. 24's noise term) to 1e-6. Nearly parallel neighbours make single
+/// edges ill-conditioned (a vertex moves by ε / angle), so at large N the sum is the test.
+fn compare(planes: &[HalfPlane], jacobian_tol: Option<f64>) -> Result<(), TestCaseError> {
+    let fast = intersect_half_planes(planes);
+    let reference = intersect_half_planes_reference(planes);
+    match (&fast, &reference) {
+        (Intersection::Bounded(f), Intersection::Bounded(r)) => {
+            let size = r
+                .vertices
+                .iter()
+                .map(|v| (v - r.centroid()).norm())
+                .fold(0.0, f64::max);
+            let tol = 1e-9 * size + 1e-12 * (1.0 + r.centroid().norm());
+            prop_assert!(
+                (f.area() - r.area()).abs() <= 1e-9 * r.area() + tol * size,
+                "area {} against {}",
+                f.area(),
+                r.area()
+            );
+            prop_assert!(
+                (f.centroid() - r.centroid()).norm() <= tol,
+                "centroid {:?} against {:?}",
+                f.centroid(),
+                r.centroid()
+            );
+            let (jf, jr) = (jacobian_by_group(planes, f), jacobian_by_group(planes, r));
+            let largest = jr.values().map(|j| j.norm()).fold(0.0, f64::max);
+            let square_sum = |j: &HashMap<usize, Vector2<f64>>| -> f64 {
+                j.values().map(|j| j.norm_squared()).sum()
+            };
+            prop_assert!(
+                (square_sum(&jf) - square_sum(&jr)).abs() <= 1e-6 * square_sum(&jr),
+                "noise terms {} against {}",
+                square_sum(&jf),
+                square_sum(&jr)
+            );
+            let Some(jacobian_tol) = jacobian_tol else {
+                return Ok(());
+            };
+            for tag in jf.keys().chain(jr.keys()) {
+                let a = jf.get(tag).copied().unwrap_or_else(Vector2::zeros);
+                let b = jr.get(tag).copied().unwrap_or_else(Vector2::zeros);
+                prop_assert!(
+                    (a - b).norm() <= jacobian_tol * largest,
+                    "tag {tag}: {a:?} against {b:?}"
+                );
+            }
+        }
+        (f, r) => prop_assert_eq!(f, r),
+    }
+    Ok(())
+}
+
+/// One-sided and two-sided vehicles whose half-planes are those of `planes(kind, ..)` (tags
+/// follow the vehicle order), σ from 0.1 to 1 m.
+fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool) -> Vec<Vehicle> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    planes(kind, n, seed)
+        .into_iter()
+        .map(|h| {
+            // −n·τ < w − d with n = −h.normal: w − d = h.offset.
+            let normal = -h.normal;
+            let w = rng.random_range(0.5..3.0);
+            let d = w - h.offset;
+            let lane = [rng.random_range(-100.0..100.0), rng.random_range(-100.0..100.0)];
+            let fix = [lane[0] + d * normal.x, lane[1] + d * normal.y];
+            let sigma = if rng.random_bool(0.5) { 0.3 } else { rng.random_range(0.1..1.0) };
+            Vehicle::new(
+                0,
+                fix,
+                lane,
+                [normal.x, normal.y],
+                w,
+                sigma,
+                two_sided && rng.random_bool(0.3),
+                &VehicleLimits::default(),
+            )
+            .expect("valid vehicle")
+        })
+        .collect()
+}
+
+/// The half-planes of the vehicles, as the paper writes Ω (eq. 4), or Ω₀ with `d_i = 0`.
+fn vehicle_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
+    let mut out = Vec::new();
+    for (i, v) in vehicles.iter().enumerate() {
+        let d = if noise_free {
+            0.0
+        } else {
+            (v.fix - v.lane_point).dot(&v.normal)
+        };
+        out.push(HalfPlane {
+            normal: -v.normal,
+            offset: v.half_width - d,
+            tag: 2 * i,
+        });
+        if v.two_sided {
+            out.push(HalfPlane {
+                normal: v.normal,
+                offset: v.half_width + d,
+                tag: 2 * i + 1,
+            });
+        }
+    }
+    out
+}
+
+/// Per-vehicle `∂c/∂d_i` on the reference polygon: `−∂c/∂b_{2i} + ∂c/∂b_{2i+1}`.
+fn reference_jacobians(polygon: &ConvexPolygon, count: usize) -> Vec<Vector2<f64>> {
+    let mut j = vec![Vector2::zeros(); count];
+    for (tag, g) in polygon.centroid_offset_jacobian() {
+        if tag % 2 == 0 {
+            j[tag / 2] -= g;
+        } else {
+            j[tag / 2] += g;
+        }
+    }
+    j
+}
+
+/// True when two vehicles give identical half-planes (their Jacobians may be swapped).
+fn has_duplicates(planes: &[HalfPlane]) -> bool {
+    let mut seen = std::collections::HashSet::new();
+    !planes
+        .iter()
+        .all(|h| seen.insert((h.normal.x.to_bits(), h.normal.y.to_bits(), h.offset.to_bits())))
+}
+
+fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
+    let estimate = estimate_centroid(vehicles);
+    let omega = vehicle_planes(vehicles, false);
+    let omega0 = vehicle_planes(vehicles, true);
+    // Ω₀: eq. 24 with exact geometry, from the reference polygon.
+    let predicted = match intersect_half_planes_reference(&omega0) {
+        Intersection::Bounded(p) => {
+            let j = reference_jacobians(&p, vehicles.len());
+            let noise: f64 = vehicles
+                .iter()
+                .zip(&j)
+                .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
+                .sum();
+            Some((p.centroid().norm_squared() + noise).sqrt())
+        }
+        _ => None,
+    };
+    match (estimate.predicted_rms_m, predicted) {
+        (Some(a), Some(b)) if !has_duplicates(&omega0) => {
+            prop_assert!((a - b).abs() <= 1e-8 * b, "predicted {a} against {b}")
+        }
+        (Some(_), Some(_)) => {}
+        (a, b) => prop_assert_eq!(a, b),
+    }
+    let expected_status = match intersect_half_planes_reference(&omega) {
+        Intersection::Bounded(p) if p.area() >= MIN_AREA_M2 => {
+            let j = reference_jacobians(&p, vehicles.len());
+            let c = p.centroid();
+            let size = p.vertices.iter().map(|v| (v - c).norm()).fold(0.0, f64::max);
+            let got = estimate.common_error.expect("Ok has a centroid");
+            prop_assert!(
+                (got - c).norm() <= 1e-9 * size + 1e-12 * (1.0 + c.norm()),
+                "{got:?} against {c:?}"
+            );
+            let area = estimate.area_m2.expect("Ok has an area");
+            prop_assert!((area - p.area()).abs() <= 1e-9 * p.area());
+            if !has_duplicates(&omega) {
+                let covariance: Matrix2<f64> = vehicles
+                    .iter()
+                    .zip(&j)
+                    .map(|(v, j)| j * j.transpose() * (v.sigma * v.sigma))
+                    .sum();
+                let got = estimate.covariance.expect("Ok has a covariance");
+                prop_assert!(
+                    (got - covariance).norm() <= 1e-8 * covariance.norm() + 1e-30,
+                    "{got:?} against {covariance:?}"
+                );
+                for (a, b) in estimate.jacobians.iter().zip(&j) {
+                    prop_assert!((a - b).norm() <= 1e-7 * (1.0 + b.norm()));
+                }
+            }
+            Status::Ok
+        }
+        Intersection::Bounded(_) | Intersection::Empty => Status::Infeasible,
+        Intersection::Unbounded => Status::Unbounded,
+    };
+    prop_assert_eq!(estimate.status, expected_status);
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(deterministic(400, 9))]
+
+    #[test]
+    fn fast_intersection_matches_the_reference(
+        kind in 0u8..8,
+        n in prop_oneof![3usize..20, 20usize..300, 300usize..3000],
+        seed in any::<u64>(),
+    ) {
+        compare(&planes(kind, n, seed), Some(1e-7))?;
+    }
+
+    #[test]
+    fn estimate_matches_one_built_on_the_reference_polygon(
+        kind in 0u8..8,
+        n in prop_oneof![3usize..20, 20usize..300, 300usize..1500],
+        seed in any::<u64>(),
+        two_sided in any::<bool>(),
+    ) {
+        compare_estimates(&vehicles(kind, n, seed, two_sided))?;
+    }
+}
+
+#[test]
+fn large_noisy_configurations_match_the_reference() {
+    for (kind, n) in [(1u8, 20_000usize), (0, 50_000), (3, 30_000)] {
+        compare(&planes(kind, n, 77), None).unwrap();
+    }
+}
+
+/// 65 536 tangents to one circle (a fifth of them duplicates), against the closed form of the
+/// circumscribed polygon from the sorted distinct angles: edge k touches the circle at
+/// `w u(θ_k)` and runs `w tan(Δ_{k−1}/2)` back and `w tan(Δ_k/2)` on along the tangent, so
+/// `S = Σ w L_k / 2` and `c = Σ (w L_k / 2)(2 m_k / 3) / S`. Here the reference's Cramer-rule
+/// vertices of nearly parallel neighbours (gaps of 1e-9 rad) are off by ε / gap and it drops
+/// some edges, so the closed form, not the reference, is the independent value.
+#[test]
+fn large_tangent_configuration_matches_the_closed_form() {
+    let p = planes(2, 65_536, 77);
+    let w = p[0].offset;
+    let Intersection::Bounded(polygon) = intersect_half_planes(&p) else {
+        panic!("bounded")
+    };
+    let mut angles: Vec<f64> = p.iter().map(|h| h.normal.y.atan2(h.normal.x)).collect();
+    angles.sort_by(f64::total_cmp);
+    angles.dedup();
+    assert_eq!(polygon.len(), angles.len(), "every distinct direction is an edge");
+    let m = angles.len();
+    let gap = |k: usize| {
+        let next = if k + 1 == m { angles[0] + 2.0 * PI } else { angles[k + 1] };
+        next - angles[k]
+    };
+    let (mut area, mut moment) = (0.0, Vector2::zeros());
+    let mut edges = Vec::with_capacity(m);
+    for k in 0..m {
+        let (back, on) = ((gap((k + m - 1) % m) / 2.0).tan(), (gap(k) / 2.0).tan());
+        let (u, t) = (unit(angles[k]), unit(angles[k] + PI / 2.0));
+        let length = w * (back + on);
+        let midpoint = w * u + t * (w * (on - back) / 2.0);
+        area += w * length / 2.0;
+        moment += midpoint * (w * length / 2.0 * 2.0 / 3.0);
+        edges.push((length, midpoint));
+    }
+    let centroid = moment / area;
+    assert!((polygon.area() - area).abs() < 1e-12 * area);
+    assert!((polygon.centroid() - centroid).norm() < 1e-12 * w);
+    let noise: f64 = edges
+        .iter()
+        .map(|(l, mid)| ((mid - centroid) * (l / area)).norm_squared())
+        .sum();
+    let ours: f64 = polygon
+        .centroid_offset_jacobian()
+        .iter()
+        .map(|(_, j)| j.norm_squared())
+        .sum();
+    assert!((ours - noise).abs() < 1e-9 * noise, "{ours} against {noise}");
+}
