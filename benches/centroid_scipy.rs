@@ -83,7 +83,9 @@ fn time(n: usize) -> (f64, usize) {
     let start = Instant::now();
     let mut calls = 0usize;
     while start.elapsed().as_secs_f64() < BATCH_SECONDS && calls < 1_000_000 {
-        black_box(estimate_centroid(black_box(&configs[calls % configs.len()])));
+        black_box(estimate_centroid(black_box(
+            &configs[calls % configs.len()],
+        )));
         calls += 1;
     }
     let per_batch = calls.max(configs.len());

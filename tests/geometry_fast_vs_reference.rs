@@ -11,8 +11,7 @@ use std::f64::consts::PI;
 use cmm_accuracy::estimator::centroid::MIN_AREA_M2;
 use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
 use cmm_accuracy::geometry::{
-    intersect_half_planes, intersect_half_planes_reference, ConvexPolygon, HalfPlane,
-    Intersection,
+    intersect_half_planes, intersect_half_planes_reference, ConvexPolygon, HalfPlane, Intersection,
 };
 use nalgebra::{Matrix2, Vector2};
 use proptest::prelude::*;
@@ -143,11 +142,18 @@ fn planes(kind: u8, n: usize, seed: u64) -> Vec<HalfPlane> {
 
 /// `∂c/∂b` summed per group of identical half-planes (which of them carries an edge is
 /// unspecified), keyed by the group's smallest tag.
-fn jacobian_by_group(planes: &[HalfPlane], polygon: &ConvexPolygon) -> HashMap<usize, Vector2<f64>> {
+fn jacobian_by_group(
+    planes: &[HalfPlane],
+    polygon: &ConvexPolygon,
+) -> HashMap<usize, Vector2<f64>> {
     let mut group: HashMap<usize, usize> = HashMap::new();
     let mut first: HashMap<(u64, u64, u64), usize> = HashMap::new();
     for h in planes {
-        let key = (h.normal.x.to_bits(), h.normal.y.to_bits(), h.offset.to_bits());
+        let key = (
+            h.normal.x.to_bits(),
+            h.normal.y.to_bits(),
+            h.offset.to_bits(),
+        );
         let leader = *first.entry(key).or_insert(h.tag);
         group.insert(h.tag, leader);
     }
@@ -224,9 +230,16 @@ fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool) -> Vec<Vehicle> {
             let normal = -h.normal;
             let w = rng.random_range(0.5..3.0);
             let d = w - h.offset;
-            let lane = [rng.random_range(-100.0..100.0), rng.random_range(-100.0..100.0)];
+            let lane = [
+                rng.random_range(-100.0..100.0),
+                rng.random_range(-100.0..100.0),
+            ];
             let fix = [lane[0] + d * normal.x, lane[1] + d * normal.y];
-            let sigma = if rng.random_bool(0.5) { 0.3 } else { rng.random_range(0.1..1.0) };
+            let sigma = if rng.random_bool(0.5) {
+                0.3
+            } else {
+                rng.random_range(0.1..1.0)
+            };
             Vehicle::new(
                 0,
                 fix,
@@ -283,9 +296,13 @@ fn reference_jacobians(polygon: &ConvexPolygon, count: usize) -> Vec<Vector2<f64
 /// True when two vehicles give identical half-planes (their Jacobians may be swapped).
 fn has_duplicates(planes: &[HalfPlane]) -> bool {
     let mut seen = std::collections::HashSet::new();
-    !planes
-        .iter()
-        .all(|h| seen.insert((h.normal.x.to_bits(), h.normal.y.to_bits(), h.offset.to_bits())))
+    !planes.iter().all(|h| {
+        seen.insert((
+            h.normal.x.to_bits(),
+            h.normal.y.to_bits(),
+            h.offset.to_bits(),
+        ))
+    })
 }
 
 fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
@@ -316,7 +333,11 @@ fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
         Intersection::Bounded(p) if p.area() >= MIN_AREA_M2 => {
             let j = reference_jacobians(&p, vehicles.len());
             let c = p.centroid();
-            let size = p.vertices.iter().map(|v| (v - c).norm()).fold(0.0, f64::max);
+            let size = p
+                .vertices
+                .iter()
+                .map(|v| (v - c).norm())
+                .fold(0.0, f64::max);
             let got = estimate.common_error.expect("Ok has a centroid");
             prop_assert!(
                 (got - c).norm() <= 1e-9 * size + 1e-12 * (1.0 + c.norm()),
@@ -394,17 +415,25 @@ fn large_tangent_configuration_matches_the_closed_form() {
     let mut angles: Vec<f64> = p.iter().map(|h| h.normal.y.atan2(h.normal.x)).collect();
     angles.sort_by(f64::total_cmp);
     angles.dedup();
-    assert_eq!(polygon.len(), angles.len(), "every distinct direction is an edge");
+    assert_eq!(
+        polygon.len(),
+        angles.len(),
+        "every distinct direction is an edge"
+    );
     let m = angles.len();
     let gap = |k: usize| {
-        let next = if k + 1 == m { angles[0] + 2.0 * PI } else { angles[k + 1] };
+        let next = if k + 1 == m {
+            angles[0] + 2.0 * PI
+        } else {
+            angles[k + 1]
+        };
         next - angles[k]
     };
     let (mut area, mut moment) = (0.0, Vector2::zeros());
     let mut edges = Vec::with_capacity(m);
-    for k in 0..m {
+    for (k, &angle) in angles.iter().enumerate() {
         let (back, on) = ((gap((k + m - 1) % m) / 2.0).tan(), (gap(k) / 2.0).tan());
-        let (u, t) = (unit(angles[k]), unit(angles[k] + PI / 2.0));
+        let (u, t) = (unit(angle), unit(angle + PI / 2.0));
         let length = w * (back + on);
         let midpoint = w * u + t * (w * (on - back) / 2.0);
         area += w * length / 2.0;
@@ -423,5 +452,8 @@ fn large_tangent_configuration_matches_the_closed_form() {
         .iter()
         .map(|(_, j)| j.norm_squared())
         .sum();
-    assert!((ours - noise).abs() < 1e-9 * noise, "{ours} against {noise}");
+    assert!(
+        (ours - noise).abs() < 1e-9 * noise,
+        "{ours} against {noise}"
+    );
 }

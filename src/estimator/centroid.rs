@@ -93,7 +93,9 @@ fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersectio
         feasible_set_half_planes(vehicles, noise_free, &mut planes);
         return intersect_half_planes(&planes);
     }
-    intersect_indexed(vehicles.len(), |i| one_sided_half_plane(vehicles, i, noise_free))
+    intersect_indexed(vehicles.len(), |i| {
+        one_sided_half_plane(vehicles, i, noise_free)
+    })
 }
 
 /// Ω and Ω₀ of the vehicles, and their common σ if they share one. For one-sided lanes both
@@ -243,7 +245,9 @@ fn linearized_error_of(
     } else {
         // One edge per vehicle at most: J_i = −∂c/∂b_{2i}.
         edges
-            .map(|(tag, g)| vehicles.get(tag / 2).map_or(0.0, |v| v.sigma * v.sigma) * g.norm_squared())
+            .map(|(tag, g)| {
+                vehicles.get(tag / 2).map_or(0.0, |v| v.sigma * v.sigma) * g.norm_squared()
+            })
             .sum()
     };
     // With τ' = x^C − τ the error is the centroid of {τ' : n_i·τ' < w_i} (eq. 10); in the τ

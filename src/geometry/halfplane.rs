@@ -19,7 +19,7 @@
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, record_tightest, Seed, Tightest, BUCKETS};
+use super::prune::{prune, record_tightest, Seed, Tightest, NO_TIGHTEST};
 use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
@@ -102,17 +102,27 @@ impl Built {
             highest: f64::NEG_INFINITY,
             finite: true,
             finite_keys: true,
-            best: [None; BUCKETS],
+            best: NO_TIGHTEST,
         }
     }
 
-    /// Adds half-plane `h`, whose normal has pseudo-angle `key`.
+    /// Adds half-plane `h`, whose normal has pseudo-angle `key`. (Inlined into the build
+    /// loops; the comparisons are written out so that they compile to min/max instructions.
+    /// NaN offsets are caught by `finite`, so min/max need no NaN rules.)
+    #[inline(always)]
     fn push(&mut self, h: &HalfPlane, key: f64) {
         self.finite &= h.offset.is_finite() && h.normal.x.is_finite() && h.normal.y.is_finite();
         self.finite_keys &= key.is_finite();
-        self.scale = self.scale.max(h.offset.abs());
-        self.lowest = self.lowest.min(h.offset);
-        self.highest = self.highest.max(h.offset);
+        let magnitude = h.offset.abs();
+        if magnitude > self.scale {
+            self.scale = magnitude;
+        }
+        if h.offset < self.lowest {
+            self.lowest = h.offset;
+        }
+        if h.offset > self.highest {
+            self.highest = h.offset;
+        }
         let line = Line {
             key,
             nx: h.normal.x,

@@ -12,7 +12,7 @@ mod prune;
 mod reference;
 mod sweep;
 
-pub(crate) use halfplane::{intersect_indexed, intersect_indexed_pair};
 pub use halfplane::{intersect_half_planes, HalfPlane, Intersection};
+pub(crate) use halfplane::{intersect_indexed, intersect_indexed_pair};
 pub use polygon::ConvexPolygon;
 pub use reference::intersect_half_planes_reference;

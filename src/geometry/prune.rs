@@ -54,25 +54,31 @@ fn buckets() -> &'static Buckets {
 }
 
 /// The bucket of a pseudo-angle key (keys are in [0, 4]; 4 joins the last bucket).
+#[inline(always)]
 pub(super) fn bucket_of(key: f64) -> usize {
     ((key * (BUCKETS as f64 / 4.0)) as usize).min(BUCKETS - 1)
 }
 
-/// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`.
-pub(super) type Tightest = [Option<(f64, usize)>; BUCKETS];
+/// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`; an empty
+/// bucket has slack +∞.
+pub(super) type Tightest = [(f64, usize); BUCKETS];
+
+/// No line seen in any bucket.
+pub(super) const NO_TIGHTEST: Tightest = [(f64::INFINITY, 0); BUCKETS];
 
 /// Records `line` (at `position`) in `best` if it is the tightest of its bucket seen from the
 /// point where its slack is measured.
+#[inline(always)]
 pub(super) fn record_tightest(best: &mut Tightest, line: &Line, slack: f64, position: usize) {
     let slot = &mut best[bucket_of(line.key)];
-    if slot.is_none_or(|(s, _)| slack < s) {
-        *slot = Some((slack, position));
+    if slack < slot.0 {
+        *slot = (slack, position);
     }
 }
 
 /// The tightest line per bucket as seen from `origin`.
 fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
-    let mut best: Tightest = [None; BUCKETS];
+    let mut best = NO_TIGHTEST;
     for (i, line) in lines.iter().enumerate() {
         let slack = line.b - (line.nx * origin.x + line.ny * origin.y);
         record_tightest(&mut best, line, slack, i);
@@ -82,7 +88,11 @@ fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
 
 /// The seed lines plus the bounding box, sorted and merged for the sweep.
 fn seed_lines(lines: &[Line], best: &Tightest) -> Vec<Line> {
-    let mut seed: Vec<Line> = best.iter().flatten().map(|&(_, i)| lines[i]).collect();
+    let mut seed: Vec<Line> = best
+        .iter()
+        .filter(|(slack, _)| *slack < f64::INFINITY)
+        .map(|&(_, i)| lines[i])
+        .collect();
     seed.extend(box_lines());
     sort_lines(&mut seed);
     merge_parallel(&mut seed);

@@ -38,6 +38,7 @@ pub(super) struct Line {
 /// `(0, −1)` through 1 at `(1, 0)`, 2 at `(0, 1)` and 3 at `(−1, 0)` to 4 at `(0, −1)` again,
 /// with `dkey/dθ` between ½ and 1, so a key difference below [`PARALLEL_TOL`] means directions
 /// within 2·[`PARALLEL_TOL`] radians. One division, no `atan2`.
+#[inline(always)]
 pub(super) fn pseudo_angle(x: f64, y: f64) -> f64 {
     let t = y / (x.abs() + y.abs());
     if x < 0.0 {
