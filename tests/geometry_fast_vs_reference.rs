@@ -255,7 +255,9 @@ fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool) -> Vec<Vehicle> {
         .collect()
 }
 
-/// The half-planes of the vehicles, as the paper writes Ω (eq. 4), or Ω₀ with `d_i = 0`.
+/// The half-planes of the vehicles, as the paper writes Ω (eq. 4), or Ω₀ with `d_i = 0`: side
+/// `s = −1` is `−n_i·τ < w_i − d_i` (tag `2i`), side `s = +1` of a two-sided lane
+/// `n_i·τ < w_i + d_i` (tag `2i + 1`), i.e. `s n_i·τ < w_i + s d_i`.
 fn vehicle_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
     let mut out = Vec::new();
     for (i, v) in vehicles.iter().enumerate() {
@@ -264,18 +266,12 @@ fn vehicle_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
         } else {
             (v.fix - v.lane_point).dot(&v.normal)
         };
-        out.push(HalfPlane {
-            normal: -v.normal,
-            offset: v.half_width - d,
-            tag: 2 * i,
-        });
-        if v.two_sided {
-            out.push(HalfPlane {
-                normal: v.normal,
-                offset: v.half_width + d,
-                tag: 2 * i + 1,
-            });
-        }
+        let sides: &[f64] = if v.two_sided { &[-1.0, 1.0] } else { &[-1.0] };
+        out.extend(sides.iter().map(|&s| HalfPlane {
+            normal: v.normal * s,
+            offset: v.half_width + s * d,
+            tag: 2 * i + usize::from(s > 0.0),
+        }));
     }
     out
 }
