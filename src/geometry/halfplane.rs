@@ -149,31 +149,38 @@ impl Built {
         let Built {
             mut lines, best, ..
         } = self;
-        let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
-        let inverse_scale = 1.0 / scale;
-        for line in &mut lines {
-            line.b *= inverse_scale;
-        }
-        let swept = if self.lowest == self.highest && self.lowest > 0.0 {
+        let (polygon, scale) = if self.lowest == self.highest && self.lowest > 0.0 {
             // Equal offsets with unit normals: every line is tangent to one circle about the
-            // origin, so every direction is an edge (nothing to prune, no sweep needed).
+            // origin, so every direction is an edge (nothing to prune, no sweep, no box, and
+            // no tolerance that needs normalised offsets).
             sort_lines(&mut lines);
             merge_parallel(&mut lines);
-            circumscribed(lines)
+            let Some(polygon) = circumscribed(lines) else {
+                // Unbounded (or fewer than three directions): the reference decides.
+                return reference();
+            };
+            (polygon, 1.0)
         } else {
+            let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
+            let inverse_scale = 1.0 / scale;
+            for line in &mut lines {
+                line.b *= inverse_scale;
+            }
             let Some(polygon) = general(lines, &best) else {
                 return Intersection::Empty;
             };
-            Some(polygon)
-        };
-        let Some(polygon) = swept.filter(|p| !p.touches_box()) else {
-            // Unbounded, or bounded beyond the box: the reference's exact half-circle test and
-            // larger box decide.
-            return reference();
+            if polygon.touches_box() {
+                // Unbounded, or bounded beyond the box: the reference's exact half-circle
+                // test and larger box decide.
+                return reference();
+            }
+            (polygon, scale)
         };
         let mut vertices = polygon.vertices;
-        for v in &mut vertices {
-            *v *= scale;
+        if scale != 1.0 {
+            for v in &mut vertices {
+                *v *= scale;
+            }
         }
         Intersection::Bounded(ConvexPolygon {
             vertices,
