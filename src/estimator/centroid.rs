@@ -51,12 +51,11 @@ impl LinearizedError {
     }
 }
 
-/// Writes the vehicles' half-planes in τ into `planes`: `−n_i·τ < w_i − d_i` (tag `2i`) and,
-/// for two-sided lanes, `n_i·τ < w_i + d_i` (tag `2i + 1`). With `noise_free` every `d_i` is
-/// taken as 0: the half-planes of Ω₀ (fixes and lane points ignored).
-fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut Vec<HalfPlane>) {
-    planes.clear();
-    planes.reserve(vehicles.len() * 2);
+/// The vehicles' half-planes in τ: `−n_i·τ < w_i − d_i` (tag `2i`) and, for two-sided lanes,
+/// `n_i·τ < w_i + d_i` (tag `2i + 1`). With `noise_free` every `d_i` is taken as 0: the
+/// half-planes of Ω₀ (fixes and lane points ignored).
+fn half_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
+    let mut planes = Vec::with_capacity(vehicles.len() * 2);
     for (i, v) in vehicles.iter().enumerate() {
         let d = if noise_free { 0.0 } else { v.offset() };
         planes.push(HalfPlane {
@@ -72,6 +71,12 @@ fn feasible_set_half_planes(vehicles: &[Vehicle], noise_free: bool, planes: &mut
             });
         }
     }
+    planes
+}
+
+/// The half-planes of Ω (paper eq. 4), as [`half_planes`] writes them.
+fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
+    half_planes(vehicles, false)
 }
 
 /// The half-plane of one-sided vehicle `i`: `−n_i·τ < w_i − d_i`, tag `2i` (`d_i = 0` for Ω₀).
@@ -89,8 +94,11 @@ fn one_sided_half_plane(vehicles: &[Vehicle], i: usize, noise_free: bool) -> Hal
 /// through a vector of half-planes.
 fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersection {
     if vehicles.iter().any(|v| v.two_sided) {
-        let mut planes = Vec::new();
-        feasible_set_half_planes(vehicles, noise_free, &mut planes);
+        let planes = if noise_free {
+            half_planes(vehicles, true)
+        } else {
+            feasible_set_half_planes(vehicles)
+        };
         return intersect_half_planes(&planes);
     }
     intersect_indexed(vehicles.len(), |i| {
