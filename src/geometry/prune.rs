@@ -20,7 +20,7 @@ use std::sync::OnceLock;
 
 use nalgebra::Vector2;
 
-use super::sweep::{box_lines, direction_of_key, merge_parallel, sort_lines, sweep, Line};
+use super::sweep::{box_lines, direction_of_key, insertion_sort, merge_parallel, sweep, Line};
 
 /// Direction buckets of the seed polygon.
 pub(super) const BUCKETS: usize = 64;
@@ -93,8 +93,9 @@ fn seed_lines(lines: &[Line], best: &Tightest) -> Vec<Line> {
         .filter(|(slack, _)| *slack < f64::INFINITY)
         .map(|&(_, i)| lines[i])
         .collect();
+    // Bucket order is key order: only the four box lines need moving into place.
     seed.extend(box_lines());
-    sort_lines(&mut seed);
+    insertion_sort(&mut seed);
     merge_parallel(&mut seed);
     seed
 }
@@ -145,16 +146,7 @@ pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
 /// to be redundant (module docs).
 fn remove_redundant(lines: &mut Vec<Line>, vertices: &[Vector2<f64>], centre: Vector2<f64>) {
     let table = buckets();
-    let support: Vec<f64> = table
-        .boundaries
-        .iter()
-        .map(|u| {
-            vertices
-                .iter()
-                .map(|v| (v - centre).dot(u))
-                .fold(f64::NEG_INFINITY, f64::max)
-        })
-        .collect();
+    let support = support_at(vertices, centre, &table.boundaries);
     let margin = PRUNE_MARGIN * (1.0 + centre.x.abs() + centre.y.abs());
     let bound: Vec<f64> = (0..BUCKETS)
         .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
@@ -162,4 +154,36 @@ fn remove_redundant(lines: &mut Vec<Line>, vertices: &[Vector2<f64>], centre: Ve
     lines.retain(|line| {
         line.b - (line.nx * centre.x + line.ny * centre.y) <= bound[bucket_of(line.key)]
     });
+}
+
+/// `h(u) = max_k (v_k − centre)·u` for each direction `u`, with the vertices counter-clockwise
+/// and the directions in increasing angle: the maximising vertex only moves forward, so after
+/// one full scan for the first direction each step is a short walk (O(V + directions) in all;
+/// each walk is capped at V steps). On a convex polygon the dot products along the vertices are
+/// unimodal, so the walk stops at the maximum, up to rounding on a near-plateau (far below
+/// [`PRUNE_MARGIN`]).
+fn support_at(
+    vertices: &[Vector2<f64>],
+    centre: Vector2<f64>,
+    directions: &[Vector2<f64>],
+) -> Vec<f64> {
+    let v: Vec<Vector2<f64>> = vertices.iter().map(|p| p - centre).collect();
+    let n = v.len();
+    let Some(first) = directions.first() else {
+        return Vec::new();
+    };
+    let mut k = (0..n)
+        .max_by(|&a, &b| v[a].dot(first).total_cmp(&v[b].dot(first)))
+        .unwrap_or(0);
+    directions
+        .iter()
+        .map(|u| {
+            let mut steps = 0;
+            while steps < n && v[(k + 1) % n].dot(u) >= v[k].dot(u) {
+                k = (k + 1) % n;
+                steps += 1;
+            }
+            v.get(k).map_or(f64::INFINITY, |p| p.dot(u))
+        })
+        .collect()
 }
