@@ -19,7 +19,7 @@
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, record_tightest, Seed, Tightest, NO_TIGHTEST};
+use super::prune::{prune, record_tightest, tightest, Seed, Tightest, NO_TIGHTEST};
 use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
@@ -89,12 +89,15 @@ struct Built {
     highest: f64,
     finite: bool,
     finite_keys: bool,
-    /// The tightest line per direction bucket seen from the origin, for the seed polygon.
-    best: Tightest,
+    /// The tightest line per direction bucket seen from the origin, for the seed polygon;
+    /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
+    best: Option<Tightest>,
 }
 
 impl Built {
-    fn with_capacity(count: usize) -> Self {
+    /// `track_tightest`: record the seed lines while building (else `finish` finds them in a
+    /// pass of its own, only if it needs them).
+    fn with_capacity(count: usize, track_tightest: bool) -> Self {
         Self {
             lines: Vec::with_capacity(count + 4),
             scale: 0.0,
@@ -102,7 +105,7 @@ impl Built {
             highest: f64::NEG_INFINITY,
             finite: true,
             finite_keys: true,
-            best: NO_TIGHTEST,
+            best: track_tightest.then_some(NO_TIGHTEST),
         }
     }
 
@@ -130,7 +133,9 @@ impl Built {
             b: h.offset,
             tag: h.tag,
         };
-        record_tightest(&mut self.best, &line, h.offset, self.lines.len());
+        if let Some(best) = &mut self.best {
+            record_tightest(best, &line, h.offset, self.lines.len());
+        }
         self.lines.push(line);
     }
 
@@ -166,6 +171,7 @@ impl Built {
             for line in &mut lines {
                 line.b *= inverse_scale;
             }
+            let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
             let Some(polygon) = general(lines, &best) else {
                 return Intersection::Empty;
             };
@@ -193,7 +199,7 @@ impl Built {
 /// materialising them (the estimators generate theirs from the vehicles). `plane` is called
 /// once per half-plane (and once more each in the rare fallback to the reference).
 pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane) -> Intersection {
-    let mut built = Built::with_capacity(count);
+    let mut built = Built::with_capacity(count, true);
     for i in 0..count {
         let h = plane(i);
         built.push(&h, pseudo_angle(h.normal.x, h.normal.y));
@@ -209,8 +215,9 @@ pub(crate) fn intersect_indexed_pair(
     count: usize,
     plane: impl Fn(usize) -> (HalfPlane, HalfPlane),
 ) -> (Intersection, Intersection) {
-    let mut first = Built::with_capacity(count);
-    let mut second = Built::with_capacity(count);
+    // The second set is Ω₀ for the estimator: usually equal offsets, which need no seed.
+    let mut first = Built::with_capacity(count, true);
+    let mut second = Built::with_capacity(count, false);
     for i in 0..count {
         let (h, g) = plane(i);
         let key = pseudo_angle(h.normal.x, h.normal.y);

@@ -56,7 +56,8 @@ fn buckets() -> &'static Buckets {
 /// The bucket of a pseudo-angle key (keys are in [0, 4]; 4 joins the last bucket).
 #[inline(always)]
 pub(super) fn bucket_of(key: f64) -> usize {
-    ((key * (BUCKETS as f64 / 4.0)) as usize).min(BUCKETS - 1)
+    // Via i32: one conversion instruction (the cast saturates; NaN gives 0).
+    ((key * (BUCKETS as f64 / 4.0)) as i32).clamp(0, BUCKETS as i32 - 1) as usize
 }
 
 /// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`; an empty
@@ -77,7 +78,7 @@ pub(super) fn record_tightest(best: &mut Tightest, line: &Line, slack: f64, posi
 }
 
 /// The tightest line per bucket as seen from `origin`.
-fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
+pub(super) fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
     let mut best = NO_TIGHTEST;
     for (i, line) in lines.iter().enumerate() {
         let slack = line.b - (line.nx * origin.x + line.ny * origin.y);
