@@ -5,9 +5,10 @@
 //!    normal gets a pseudo-angle key (`sweep::pseudo_angle`, one division, no `atan2`).
 //! 2. From 128 lines on, redundant lines are discarded in linear time (`prune`): the tightest
 //!    line of each of 64 direction buckets gives a seed polygon containing Ω, and a line is
-//!    dropped when the seed's support function bounds it away. At large N this leaves a few
-//!    hundred of the N lines for noisy data, and all of them when every line touches Ω (e.g.
-//!    tangents to one circle).
+//!    dropped when the seed's support function bounds it away. On the estimator's noisy Ω
+//!    this leaves 11 of 256, 25 of 4 096 and about 105 of 65 536 lines (benches/estimate's
+//!    roads, after two rounds), and all of them when every line touches Ω (e.g. tangents to
+//!    one circle).
 //! 3. The rest are sorted by key with a bucket sort (linear for spread-out directions) and
 //!    swept with a deque inside a bounding box, as in the reference.
 //! 4. When the bounding box is an edge of the result (Ω unbounded, or bounded but larger than
