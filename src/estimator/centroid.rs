@@ -4,7 +4,11 @@
 use nalgebra::{Matrix2, Vector2};
 
 use super::{Status, Vehicle};
-use crate::geometry::{intersect_half_planes, ConvexPolygon, HalfPlane, Intersection};
+use std::cell::Cell;
+
+use crate::geometry::{
+    intersect_half_planes, intersect_indexed, intersect_indexed_pair, HalfPlane, Intersection,
+};
 
 /// Smallest area of Ω that counts as feasible, m² (a 1 µm × 1 µm square). Below it Ω is
 /// numerically meaningless (far below any GNSS or lane-geometry precision; at 5e-324 m
@@ -47,12 +51,13 @@ impl LinearizedError {
     }
 }
 
-/// Converts the vehicles to half-planes in τ: `−n_i·τ < w_i − d_i` (tag `2i`) and, for
-/// two-sided lanes, `n_i·τ < w_i + d_i` (tag `2i + 1`).
-fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
+/// The vehicles' half-planes in τ: `−n_i·τ < w_i − d_i` (tag `2i`) and, for two-sided lanes,
+/// `n_i·τ < w_i + d_i` (tag `2i + 1`). With `noise_free` every `d_i` is taken as 0: the
+/// half-planes of Ω₀ (fixes and lane points ignored).
+fn half_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
     let mut planes = Vec::with_capacity(vehicles.len() * 2);
     for (i, v) in vehicles.iter().enumerate() {
-        let d = v.offset();
+        let d = if noise_free { 0.0 } else { v.offset() };
         planes.push(HalfPlane {
             normal: -v.normal,
             offset: v.half_width - d,
@@ -69,34 +74,91 @@ fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
     planes
 }
 
-/// Per-vehicle `∂c/∂d_i` from the per-half-plane `∂c/∂b`: `b = w − d` for the outer side and
-/// `b = w + d` for the inner side, so `∂c/∂d_i = −∂c/∂b_{2i} + ∂c/∂b_{2i+1}`.
-fn per_vehicle_jacobians(polygon: &ConvexPolygon, count: usize) -> Vec<Vector2<f64>> {
-    let mut jacobians = vec![Vector2::zeros(); count];
-    for (tag, d_centroid_d_offset) in polygon.centroid_offset_jacobian() {
-        let Some(j) = jacobians.get_mut(tag / 2) else {
-            continue;
-        };
-        if tag % 2 == 0 {
-            *j -= d_centroid_d_offset;
-        } else {
-            *j += d_centroid_d_offset;
-        }
-    }
-    jacobians
+/// The half-planes of Ω (paper eq. 4), as [`half_planes`] writes them.
+fn feasible_set_half_planes(vehicles: &[Vehicle]) -> Vec<HalfPlane> {
+    half_planes(vehicles, false)
 }
 
-fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> {
-    vehicles
+/// The half-plane of one-sided vehicle `i`: `−n_i·τ < w_i − d_i`, tag `2i` (`d_i = 0` for Ω₀).
+fn one_sided_half_plane(vehicles: &[Vehicle], i: usize, noise_free: bool) -> HalfPlane {
+    let v = &vehicles[i];
+    let d = if noise_free { 0.0 } else { v.offset() };
+    HalfPlane {
+        normal: -v.normal,
+        offset: v.half_width - d,
+        tag: 2 * i,
+    }
+}
+
+/// Ω (or Ω₀) of the vehicles. One-sided lanes are generated on the fly; two-sided lanes go
+/// through a vector of half-planes.
+fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersection {
+    if vehicles.iter().any(|v| v.two_sided) {
+        let planes = if noise_free {
+            half_planes(vehicles, true)
+        } else {
+            feasible_set_half_planes(vehicles)
+        };
+        return intersect_half_planes(&planes);
+    }
+    intersect_indexed(vehicles.len(), |i| {
+        one_sided_half_plane(vehicles, i, noise_free)
+    })
+}
+
+/// Ω and Ω₀ of the vehicles, and their common σ if they share one. For one-sided lanes both
+/// come from one pass over the vehicles (same normals, so one pseudo-angle each).
+fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, Intersection, Option<f64>) {
+    let first_sigma = vehicles.first().map_or(0.0, |v| v.sigma);
+    if vehicles.iter().any(|v| v.two_sided) {
+        let common = vehicles.iter().all(|v| v.sigma == first_sigma);
+        return (
+            intersect_feasible_set(vehicles, false),
+            intersect_feasible_set(vehicles, true),
+            common.then_some(first_sigma),
+        );
+    }
+    let common = Cell::new(true);
+    let (omega, omega0) = intersect_indexed_pair(vehicles.len(), |i| {
+        if vehicles[i].sigma != first_sigma {
+            common.set(false);
+        }
+        let h = one_sided_half_plane(vehicles, i, false);
+        let offset = vehicles[i].half_width;
+        (h, HalfPlane { offset, ..h })
+    });
+    (omega, omega0, common.get().then_some(first_sigma))
+}
+
+/// Adds one half-plane's `∂c/∂b` to its vehicle's `∂c/∂d_i`: `b = w − d` for the outer side
+/// (even tag) and `b = w + d` for the inner side (odd tag), so
+/// `∂c/∂d_i = −∂c/∂b_{2i} + ∂c/∂b_{2i+1}`.
+fn add_to_vehicle(jacobians: &mut [Vector2<f64>], tag: usize, d_centroid_d_offset: Vector2<f64>) {
+    let Some(j) = jacobians.get_mut(tag / 2) else {
+        return;
+    };
+    if tag % 2 == 0 {
+        *j -= d_centroid_d_offset;
+    } else {
+        *j += d_centroid_d_offset;
+    }
+}
+
+/// `Σ σ_i² J_i J_iᵀ`, m², over the vehicles `touched` (the only ones with `J_i ≠ 0`).
+fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>], touched: &[usize]) -> Matrix2<f64> {
+    touched
         .iter()
-        .zip(jacobians)
-        .map(|(v, j)| j * j.transpose() * (v.sigma * v.sigma))
+        .map(|&i| {
+            let (v, j) = (&vehicles[i], jacobians[i]);
+            j * j.transpose() * (v.sigma * v.sigma)
+        })
         .sum()
 }
 
 /// The centroid rule on Ω = ∩ᵢ {τ : (x_i − τ − p_i)·n_i < w_i} (paper eqs. 4 and 7).
 ///
-/// Exact polygon geometry, O(N log N). An empty slice gives `Unbounded` (Ω is the plane).
+/// Exact polygon geometry, near-linear in N (see [`crate::geometry::intersect_half_planes`]).
+/// An empty slice gives `Unbounded` (Ω is the plane).
 /// A bounded Ω with area below [`MIN_AREA_M2`] is `Infeasible`.
 ///
 /// ```
@@ -115,7 +177,9 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>]) -> Matrix2<f64> 
 /// # Ok::<(), cmm_accuracy::estimator::EstimatorError>(())
 /// ```
 pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
-    let predicted_rms_m = linearized_error_for(vehicles).map(|e| e.mean_square_m2().sqrt());
+    let (omega, omega0, common_sigma) = omega_and_omega0(vehicles);
+    let predicted_rms_m =
+        linearized_error_of(vehicles, omega0, common_sigma).map(|e| e.mean_square_m2().sqrt());
     let mut result = CentroidEstimate {
         status: Status::Infeasible,
         common_error: None,
@@ -124,22 +188,32 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
         predicted_rms_m,
         jacobians: Vec::new(),
     };
-    match intersect_half_planes(&feasible_set_half_planes(vehicles)) {
+    match omega {
         Intersection::Empty => result.status = Status::Infeasible,
         Intersection::Unbounded => result.status = Status::Unbounded,
-        // A polygon of (near) zero area in metres is no feasible set: f64 scale-free geometry
-        // can find a clean square of side 1e-323 m (half-widths of 5e-324 m), whose area
-        // underflows to 0. Such an Ω is infeasible, as the README defines it.
-        Intersection::Bounded(polygon) if !(polygon.area() >= MIN_AREA_M2) => {
-            result.status = Status::Infeasible;
-        }
         Intersection::Bounded(polygon) => {
-            let jacobians = per_vehicle_jacobians(&polygon, vehicles.len());
-            result.status = Status::Ok;
-            result.common_error = Some(polygon.centroid());
-            result.covariance = Some(covariance(vehicles, &jacobians));
-            result.area_m2 = Some(polygon.area());
-            result.jacobians = jacobians;
+            let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
+            // A polygon of (near) zero area in metres is no feasible set: f64 scale-free
+            // geometry can find a clean square of side 1e-323 m (half-widths of 5e-324 m),
+            // whose area underflows to 0. Such an Ω is infeasible, as the README defines it.
+            if area >= MIN_AREA_M2 {
+                let mut jacobians = vec![Vector2::zeros(); vehicles.len()];
+                // The vehicles with an edge on Ω: the rest have J_i = 0.
+                let mut touched: Vec<usize> = Vec::with_capacity(polygon.len());
+                for (tag, g) in edges {
+                    add_to_vehicle(&mut jacobians, tag, g);
+                    if tag / 2 < vehicles.len() {
+                        touched.push(tag / 2);
+                    }
+                }
+                touched.sort_unstable();
+                touched.dedup();
+                result.status = Status::Ok;
+                result.common_error = Some(centroid);
+                result.covariance = Some(covariance(vehicles, &jacobians, &touched));
+                result.area_m2 = Some(area);
+                result.jacobians = jacobians;
+            }
         }
     }
     result
@@ -148,32 +222,48 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
 /// Eq. 24 on the noise-free geometry Ω₀ = ∩ᵢ {t : n_i·t < w_i} of the given vehicles (their
 /// fixes and lane points are ignored). `None` when Ω₀ is unbounded.
 pub fn linearized_error_for(vehicles: &[Vehicle]) -> Option<LinearizedError> {
-    let noise_free: Vec<Vehicle> = vehicles
-        .iter()
-        .map(|v| Vehicle {
-            fix: Vector2::zeros(),
-            lane_point: Vector2::zeros(),
-            ..*v
-        })
-        .collect();
-    let Intersection::Bounded(polygon) =
-        intersect_half_planes(&feasible_set_half_planes(&noise_free))
-    else {
+    linearized_error_of(vehicles, intersect_feasible_set(vehicles, true), None)
+}
+
+/// Eq. 24 from Ω₀ of the vehicles; `common_sigma`, when all vehicles share it, saves looking
+/// each edge's σ up.
+fn linearized_error_of(
+    vehicles: &[Vehicle],
+    omega0: Intersection,
+    common_sigma: Option<f64>,
+) -> Option<LinearizedError> {
+    let Intersection::Bounded(polygon) = omega0 else {
         return None;
     };
-    let jacobians = per_vehicle_jacobians(&polygon, noise_free.len());
+    let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
+    let noise_variance_m2 = if vehicles.iter().any(|v| v.two_sided) {
+        // Both sides of a strip may be edges: sum per vehicle first.
+        let mut jacobians = vec![Vector2::zeros(); vehicles.len()];
+        for (tag, g) in edges {
+            add_to_vehicle(&mut jacobians, tag, g);
+        }
+        vehicles
+            .iter()
+            .zip(&jacobians)
+            .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
+            .sum()
+    } else if let Some(sigma) = common_sigma {
+        // One edge per vehicle at most (J_i = −∂c/∂b_{2i}), all with the same σ.
+        sigma * sigma * edges.map(|(_, g)| g.norm_squared()).sum::<f64>()
+    } else {
+        // One edge per vehicle at most: J_i = −∂c/∂b_{2i}.
+        edges
+            .map(|(tag, g)| {
+                vehicles.get(tag / 2).map_or(0.0, |v| v.sigma * v.sigma) * g.norm_squared()
+            })
+            .sum()
+    };
     // With τ' = x^C − τ the error is the centroid of {τ' : n_i·τ' < w_i} (eq. 10); in the τ
     // frame used above (d_i = 0) that set is its mirror image, so e₀ = −c.
-    let bias = -polygon.centroid();
-    let noise_variance_m2 = noise_free
-        .iter()
-        .zip(&jacobians)
-        .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
-        .sum();
     Some(LinearizedError {
-        bias,
+        bias: -centroid,
         noise_variance_m2,
-        area_m2: polygon.area(),
+        area_m2: area,
     })
 }
 

@@ -1,0 +1,190 @@
+//! Discarding redundant half-planes in linear time before the sort.
+//!
+//! At large N most constraints of Ω do not touch it. One pass keeps, for each of
+//! [`BUCKETS`] direction buckets (equal ranges of the pseudo-angle key), the tightest line seen
+//! from a point `r`; their intersection, the seed polygon `P`, contains Ω. The support
+//! function of `P` about `r`, `h(u) = max_{v ∈ P} (v − r)·u`, is evaluated at the bucket
+//! boundaries `u_j`. For a unit `a` between `u_j` and `u_{j+1}` (an arc of angle `δ_j < π/2`),
+//! `a = α u_j + β u_{j+1}` with `α, β ≥ 0` and `α + β ≤ 1 / cos(δ_j / 2)`, and `h` is
+//! sublinear, so `h(a) ≤ H_j = max(h(u_j), h(u_{j+1}), 0) / cos(δ_j / 2)`. A line
+//! `a·t < b` with `b − a·r > H_j + margin` contains `P`, hence Ω, and is dropped: its removal
+//! changes nothing. The margin (`PRUNE_MARGIN · (1 + |r|₁)`, normalised units) is far above
+//! the rounding of `P`'s vertices. Seed lines satisfy `b − a·r ≤ h(a) ≤ H_j` and stay.
+//!
+//! When `r` is far from Ω the tightest line of a bucket seen from `r` is only roughly the
+//! tightest seen from Ω (errors up to `δ·|r − Ω|`), so the pruning is repeated: a new seed
+//! from the kept lines, seen from the first seed's vertex mean (any subset's intersection
+//! contains Ω, so every round is exact).
+
+use std::sync::OnceLock;
+
+use nalgebra::Vector2;
+
+use super::sweep::{box_lines, direction_of_key, insertion_sort, merge_parallel, sweep, Line};
+
+/// Direction buckets of the seed polygon.
+pub(super) const BUCKETS: usize = 64;
+/// Seed-and-prune rounds at most.
+const ROUNDS: usize = 3;
+/// Safety margin of the redundancy test, relative to `1 + |r|₁` in normalised units.
+const PRUNE_MARGIN: f64 = 1e-9;
+
+/// Bucket boundary directions `u_j` (j = 0 ..= BUCKETS) and `1 / cos(δ_j / 2)` per bucket.
+struct Buckets {
+    boundaries: Vec<Vector2<f64>>,
+    inverse_cos_half: Vec<f64>,
+}
+
+fn buckets() -> &'static Buckets {
+    static TABLE: OnceLock<Buckets> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let boundaries: Vec<Vector2<f64>> = (0..=BUCKETS)
+            .map(|j| direction_of_key(4.0 * j as f64 / BUCKETS as f64))
+            .collect();
+        let inverse_cos_half = boundaries
+            .windows(2)
+            // cos(δ/2) = sqrt((1 + cos δ) / 2); a hair below it keeps the bound conservative.
+            .map(|w| 1.0 / (((1.0 + w[0].dot(&w[1])) / 2.0).sqrt() * (1.0 - 1e-12)))
+            .collect();
+        Buckets {
+            boundaries,
+            inverse_cos_half,
+        }
+    })
+}
+
+/// The bucket of a pseudo-angle key (keys are in [0, 4]; 4 joins the last bucket).
+#[inline(always)]
+pub(super) fn bucket_of(key: f64) -> usize {
+    // Via i32: one conversion instruction (the cast saturates; NaN gives 0).
+    ((key * (BUCKETS as f64 / 4.0)) as i32).clamp(0, BUCKETS as i32 - 1) as usize
+}
+
+/// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`; an empty
+/// bucket has slack +∞.
+pub(super) type Tightest = [(f64, usize); BUCKETS];
+
+/// No line seen in any bucket.
+pub(super) const NO_TIGHTEST: Tightest = [(f64::INFINITY, 0); BUCKETS];
+
+/// Records `line` (at `position`) in `best` if it is the tightest of its bucket seen from the
+/// point where its slack is measured.
+#[inline(always)]
+pub(super) fn record_tightest(best: &mut Tightest, line: &Line, slack: f64, position: usize) {
+    let slot = &mut best[bucket_of(line.key)];
+    if slack < slot.0 {
+        *slot = (slack, position);
+    }
+}
+
+/// The tightest line per bucket as seen from `origin`.
+pub(super) fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
+    let mut best = NO_TIGHTEST;
+    for (i, line) in lines.iter().enumerate() {
+        let slack = line.b - (line.nx * origin.x + line.ny * origin.y);
+        record_tightest(&mut best, line, slack, i);
+    }
+    best
+}
+
+/// The seed lines plus the bounding box, sorted and merged for the sweep.
+fn seed_lines(lines: &[Line], best: &Tightest) -> Vec<Line> {
+    let mut seed: Vec<Line> = best
+        .iter()
+        .filter(|(slack, _)| *slack < f64::INFINITY)
+        .map(|&(_, i)| lines[i])
+        .collect();
+    // Bucket order is key order: only the four box lines need moving into place.
+    seed.extend(box_lines());
+    insertion_sort(&mut seed);
+    merge_parallel(&mut seed);
+    seed
+}
+
+/// What the seed says about the whole set.
+pub(super) enum Seed {
+    /// The seed polygon is empty: so is the intersection of all lines.
+    Empty,
+    /// Redundant lines were removed from the set (the rest is unsorted).
+    Pruned,
+    /// The seed touches the bounding box: nothing can be removed.
+    Unknown,
+}
+
+/// Removes from `lines` every line that provably contains the intersection (module docs).
+/// `best` is the tightest line per bucket seen from the origin (recorded while the lines were
+/// built). One linear pass over all lines; when the seed's centre is far from the point the
+/// seed was chosen from, the seed is chosen again from that centre among the lines kept (a
+/// small fraction) and they are pruned again, at most [`ROUNDS`] times in all.
+pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
+    let mut origin = Vector2::zeros();
+    let mut best = *best;
+    for _round in 0..ROUNDS {
+        let Some(seed) = sweep(seed_lines(lines, &best)) else {
+            return Seed::Empty;
+        };
+        if seed.touches_box() {
+            return Seed::Unknown;
+        }
+        let mean = seed.vertices.iter().sum::<Vector2<f64>>() / seed.vertices.len() as f64;
+        let radius = seed
+            .vertices
+            .iter()
+            .map(|v| (v - mean).amax())
+            .fold(0.0, f64::max);
+        let far = (mean - origin).amax() > 0.05 * radius;
+        remove_redundant(lines, &seed.vertices, mean);
+        if !far {
+            break;
+        }
+        origin = mean;
+        best = tightest(lines, origin);
+    }
+    Seed::Pruned
+}
+
+/// Keeps the lines that the polygon with these vertices, containing `centre`, does not show
+/// to be redundant (module docs).
+fn remove_redundant(lines: &mut Vec<Line>, vertices: &[Vector2<f64>], centre: Vector2<f64>) {
+    let table = buckets();
+    let support = support_at(vertices, centre, &table.boundaries);
+    let margin = PRUNE_MARGIN * (1.0 + centre.x.abs() + centre.y.abs());
+    let bound: Vec<f64> = (0..BUCKETS)
+        .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
+        .collect();
+    lines.retain(|line| {
+        line.b - (line.nx * centre.x + line.ny * centre.y) <= bound[bucket_of(line.key)]
+    });
+}
+
+/// `h(u) = max_k (v_k − centre)·u` for each direction `u`, with the vertices counter-clockwise
+/// and the directions in increasing angle: the maximising vertex only moves forward, so after
+/// one full scan for the first direction each step is a short walk (O(V + directions) in all;
+/// each walk is capped at V steps). On a convex polygon the dot products along the vertices are
+/// unimodal, so the walk stops at the maximum, up to rounding on a near-plateau (far below
+/// [`PRUNE_MARGIN`]).
+fn support_at(
+    vertices: &[Vector2<f64>],
+    centre: Vector2<f64>,
+    directions: &[Vector2<f64>],
+) -> Vec<f64> {
+    let v: Vec<Vector2<f64>> = vertices.iter().map(|p| p - centre).collect();
+    let n = v.len();
+    let Some(first) = directions.first() else {
+        return Vec::new();
+    };
+    let mut k = (0..n)
+        .max_by(|&a, &b| v[a].dot(first).total_cmp(&v[b].dot(first)))
+        .unwrap_or(0);
+    directions
+        .iter()
+        .map(|u| {
+            let mut steps = 0;
+            while steps < n && v[(k + 1) % n].dot(u) >= v[k].dot(u) {
+                k = (k + 1) % n;
+                steps += 1;
+            }
+            v.get(k).map_or(f64::INFINITY, |p| p.dot(u))
+        })
+        .collect()
+}
