@@ -294,7 +294,7 @@ pub fn linearized_error(
 /// the realised centroid draws of `/accuracy` need, at about half the cost. Same status rules
 /// as [`estimate_centroid`].
 pub fn centroid_of_omega(vehicles: &[Vehicle]) -> (Status, Option<Vector2<f64>>) {
-    match intersect_half_planes(&feasible_set_half_planes(vehicles)) {
+    match intersect_feasible_set(vehicles, false) {
         Intersection::Empty => (Status::Infeasible, None),
         Intersection::Unbounded => (Status::Unbounded, None),
         Intersection::Bounded(polygon) if !(polygon.area() >= MIN_AREA_M2) => {
