@@ -74,18 +74,18 @@ impl Polynomial {
             yp[d] = yp[d - 1] * z.y;
         }
         let (mut full, mut low) = (0.0, 0.0);
-        for a in 0..N {
+        for (a, (coefficients, x_power)) in self.k.iter().zip(xp).enumerate() {
             let mut row = 0.0;
             let mut row_low = 0.0;
-            for b in 0..N - a {
-                let t = self.k[a][b] * yp[b];
+            for (b, (k, y_power)) in coefficients.iter().zip(yp).take(N - a).enumerate() {
+                let t = k * y_power;
                 row += t;
                 if a + b <= LOW_DEGREE {
                     row_low += t;
                 }
             }
-            full += row * xp[a];
-            low += row_low * xp[a];
+            full += row * x_power;
+            low += row_low * x_power;
         }
         (full, low)
     }
@@ -267,6 +267,9 @@ fn integrate(
     })
 }
 
+/// A mean (metres) and covariance (m²) of τ.
+type MeanCovariance = (Vector2<f64>, Matrix2<f64>);
+
 /// The fast path's answer.
 pub(super) struct ExpansionResult {
     pub(super) summary: Summary,
@@ -292,7 +295,7 @@ pub(super) fn estimate_by_expansion(
     let collapsed = collapse(posterior, frame, x_max);
     let sharp_indices: Vec<usize> = collapsed.sharp.iter().map(|s| s.index).collect();
 
-    let mut previous: Option<((Vector2<f64>, Matrix2<f64>), bool)> = None;
+    let mut previous: Option<(MeanCovariance, bool)> = None;
     let mut nodes = 0;
     for order in EXPANSION_ORDERS {
         let blind = hermite_blind_among(posterior, frame, order, &sharp_indices);
