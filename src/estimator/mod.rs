@@ -8,6 +8,7 @@
 //! `n_i·τ < w_i + d_i`.
 
 pub mod centroid;
+pub mod input;
 pub mod particle;
 pub mod study;
 pub mod vehicle;
@@ -17,7 +18,7 @@ pub use centroid::{
     centroid_of_omega, estimate_centroid, linearized_error, linearized_error_for, CentroidEstimate,
     LinearizedError,
 };
-pub use vehicle::{Vehicle, VehicleLimits};
+pub use vehicle::{Vehicle, VehicleLimits, VehicleReport};
 
 use serde::Serialize;
 

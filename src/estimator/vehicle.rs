@@ -41,7 +41,43 @@ pub struct Vehicle {
     pub two_sided: bool,
 }
 
+/// One vehicle's report before validation, in the local east/north frame (metres): the
+/// argument of [`Vehicle::from_report`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleReport {
+    /// GNSS fix `x_i`, metres.
+    pub fix: [f64; 2],
+    /// A point `p_i` on the lane centre line, metres.
+    pub lane_point: [f64; 2],
+    /// The lane's outward normal `n_i`, any non-zero length.
+    pub normal: [f64; 2],
+    /// Lane half-width `w_i`, metres, > 0.
+    pub half_width: f64,
+    /// Standard deviation of the non-common error along `n_i`, metres, >= 0.
+    pub sigma: f64,
+    /// When true the lane is a strip: both `±(x_i − τ − p_i)·n_i < w_i` hold.
+    pub two_sided: bool,
+}
+
 impl Vehicle {
+    /// [`Vehicle::new`] with the report's fields named. `index` is used in error messages only.
+    pub fn from_report(
+        index: usize,
+        report: &VehicleReport,
+        limits: &VehicleLimits,
+    ) -> Result<Self, EstimatorError> {
+        Self::new(
+            index,
+            report.fix,
+            report.lane_point,
+            report.normal,
+            report.half_width,
+            report.sigma,
+            report.two_sided,
+            limits,
+        )
+    }
+
     /// Validates and normalises one report. `index` is used in error messages only.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
