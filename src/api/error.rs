@@ -146,6 +146,30 @@ impl From<crate::estimator::EstimatorError> for ApiError {
     }
 }
 
+impl From<crate::estimator::input::InputError> for ApiError {
+    /// Every invalid input is a 422 with the domain's code and message; the estimator
+    /// layer's own checks keep their mapping.
+    fn from(err: crate::estimator::input::InputError) -> Self {
+        use crate::estimator::input::InputError as I;
+        match err {
+            I::Estimator { source, .. } => ApiError::from(source),
+            I::UnknownMethod { .. }
+            | I::UnknownFrame { .. }
+            | I::NotApplicable { .. }
+            | I::MissingOrigin
+            | I::Position { .. }
+            | I::TooFarFromOrigin { .. }
+            | I::OutlierProbability { .. }
+            | I::PriorMean { .. }
+            | I::PriorStd { .. }
+            | I::ParticleCount { .. }
+            | I::ParticleEvaluations { .. }
+            | I::ParticleCenter { .. }
+            | I::ParticleHalfWidth { .. } => ApiError::unprocessable(err.code(), err.to_string()),
+        }
+    }
+}
+
 impl From<crate::geodesy::GeodesyError> for ApiError {
     fn from(err: crate::geodesy::GeodesyError) -> Self {
         ApiError::unprocessable(err.code(), err.to_string())

@@ -11,7 +11,7 @@ use axum::http::{header, HeaderValue};
 use axum::response::{IntoResponse, Response};
 use axum::routing::post;
 use axum::Router;
-use nalgebra::{Matrix2, Vector2, Vector3};
+use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Deserializer, Serialize};
 use utoipa::ToSchema;
 
@@ -19,36 +19,27 @@ use super::error::{ApiError, ErrorBody};
 use super::json::{parse_json, JsonBytes};
 use super::state::{AppState, Limits};
 use crate::cancel::CancelToken;
-use crate::estimator::particle::{estimate_particle, ParticleParams};
-use crate::estimator::weighted::{
-    estimate_weighted_with, Prior, WeightedParams, MAX_PRIOR_STD_M, MIN_PRIOR_STD_M,
+use crate::estimator::estimate_centroid;
+use crate::estimator::input::{
+    EstimateInput, Frame, InputWarning, Method, RawEstimate, RawOrigin, RawParticle, RawPrior,
+    RawVehicle,
 };
-use crate::estimator::{estimate_centroid, EstimatorError, Status, Vehicle, VehicleLimits};
-use crate::geodesy::hints::{looks_like_degrees, swap_hint, DEGREE_SPREAD};
-use crate::geodesy::{Geodetic, LocalTangentPlane};
-
-/// Default `sigma`, metres: σ² = 0.5 m², the non-common error variance of the paper's
-/// accuracy maps (section 4), so σ = √0.5 ≈ 0.7071 m.
-pub const DEFAULT_SIGMA_M: f64 = std::f64::consts::FRAC_1_SQRT_2;
-
-/// Most particles accepted for `method: "particle"`.
-pub const MAX_PARTICLES: usize = 100_000;
-/// Most particle-vehicle weight evaluations (particles × vehicles) in one request.
-pub const MAX_PARTICLE_EVALUATIONS: usize = 50_000_000;
-
-/// Largest accepted distance of a WGS84 position from the `origin`, metres. The tangent plane
-/// is a local approximation; V2V groups span a few kilometres.
-pub const MAX_WGS84_DISTANCE_M: f64 = 100_000.0;
+pub use crate::estimator::input::{
+    DEFAULT_SIGMA_M, MAX_PARTICLES, MAX_PARTICLE_EVALUATIONS, MAX_WGS84_DISTANCE_M,
+};
+use crate::estimator::particle::estimate_particle;
+use crate::estimator::weighted::estimate_weighted_with;
+use crate::estimator::{Status, VehicleLimits};
 
 /// The routes of this module.
 pub fn routes() -> Router<AppState> {
     Router::new().route("/cmm/estimate", post(estimate))
 }
 
-mod validate;
+mod respond;
 mod wire;
 
-pub use validate::ValidatedRequest;
+pub use respond::ValidatedRequest;
 pub use wire::*;
 
 /// Estimate the common GNSS error of a group of vehicles.

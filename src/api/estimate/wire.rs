@@ -16,33 +16,6 @@ pub enum EstimateMethod {
     Particle,
 }
 
-impl EstimateMethod {
-    const ALL: [(&'static str, EstimateMethod); 3] = [
-        ("centroid", EstimateMethod::Centroid),
-        ("weighted", EstimateMethod::Weighted),
-        ("particle", EstimateMethod::Particle),
-    ];
-
-    pub(super) fn parse(name: Option<&str>) -> Result<Self, ApiError> {
-        let Some(name) = name else {
-            return Ok(EstimateMethod::Centroid);
-        };
-        Self::ALL
-            .iter()
-            .find(|(n, _)| *n == name)
-            .map(|(_, m)| *m)
-            .ok_or_else(|| {
-                ApiError::unprocessable(
-                    "unknown_method",
-                    format!(
-                        "unknown method {name:?}; valid methods: {}",
-                        Self::ALL.map(|(n, _)| n).join(", ")
-                    ),
-                )
-            })
-    }
-}
-
 /// Coordinate frame of positions in the request and of `corrected` in the response.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -52,19 +25,6 @@ pub enum CoordinateFrame {
     /// `[latitude, longitude]` in degrees (WGS84), mapped to the east/north tangent plane at
     /// `origin`.
     Wgs84,
-}
-
-impl CoordinateFrame {
-    pub(super) fn parse(name: Option<&str>) -> Result<Self, ApiError> {
-        match name {
-            None | Some("enu") => Ok(CoordinateFrame::Enu),
-            Some("wgs84") => Ok(CoordinateFrame::Wgs84),
-            Some(other) => Err(ApiError::unprocessable(
-                "unknown_frame",
-                format!("unknown frame {other:?}; valid frames: enu, wgs84"),
-            )),
-        }
-    }
 }
 
 /// One coordinate of a position, |value| ≤ 10⁷: metres in the local east/north frame
@@ -298,24 +258,6 @@ pub struct Warning {
     pub code: &'static str,
     /// What looks wrong and how to fix it.
     pub message: String,
-}
-
-/// The warning for degrees sent in the metric frame (see
-/// [`crate::geodesy::hints::looks_like_degrees`]).
-pub(super) fn degrees_warning(vehicles: &[VehicleReport]) -> Option<Warning> {
-    let points: Vec<[f64; 2]> = vehicles
-        .iter()
-        .flat_map(|v| [v.fix, v.lane_point])
-        .collect();
-    (vehicles.len() >= 2 && looks_like_degrees(&points)).then(|| Warning {
-        code: "looks_like_wgs84",
-        message: format!(
-            "every fix and lane_point looks like [latitude, longitude] in degrees, but the \
-             frame is enu (metres, the default when \"frame\" is absent), so the vehicles were \
-             taken to lie within {DEGREE_SPREAD} m of each other; for WGS84 positions send \
-             \"frame\": \"wgs84\" and an \"origin\""
-        ),
-    })
 }
 
 /// Per-vehicle part of the response.

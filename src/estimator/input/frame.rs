@@ -58,13 +58,14 @@ pub(super) fn plane(
         (FrameName::Wgs84, None) => Err(InputError::MissingOrigin),
         (FrameName::Wgs84, Some(origin)) => {
             let height_m = origin.height_m.unwrap_or(0.0);
-            let origin = Geodetic::new(origin.lat, origin.lon, height_m, "origin").map_err(
-                |source| InputError::Position {
-                    path: FieldPath::root("origin"),
-                    source,
-                    hint: String::new(),
-                },
-            )?;
+            let origin =
+                Geodetic::new(origin.lat, origin.lon, height_m, "origin").map_err(|source| {
+                    InputError::Position {
+                        path: FieldPath::root("origin"),
+                        source,
+                        hint: String::new(),
+                    }
+                })?;
             Ok(Some(LocalTangentPlane::new(origin)))
         }
     }
@@ -86,12 +87,13 @@ pub(super) fn to_plane(
         ),
         None => String::new(),
     };
-    let position = Geodetic::new(lat_lon[0], lat_lon[1], origin.height_m, path.as_str())
-        .map_err(|source| InputError::Position {
+    let position = Geodetic::new(lat_lon[0], lat_lon[1], origin.height_m, path.as_str()).map_err(
+        |source| InputError::Position {
             path: path.clone(),
             source,
             hint: hint(),
-        })?;
+        },
+    )?;
     let enu = plane.to_enu(&position);
     let distance_m = enu.norm();
     if distance_m.is_nan() || distance_m > MAX_WGS84_DISTANCE_M {

@@ -235,9 +235,8 @@ impl EstimateInput {
 
     /// The settings of method `kind`, refusing the fields of the other methods.
     fn settings(kind: MethodName, raw: &RawEstimate) -> Result<Method, InputError> {
-        let not_applicable = |path: FieldPath, when: &'static str| {
-            Err(InputError::NotApplicable { path, when })
-        };
+        let not_applicable =
+            |path: FieldPath, when: &'static str| Err(InputError::NotApplicable { path, when });
         if kind != MethodName::Particle && raw.particle.is_some() {
             return not_applicable(FieldPath::root("particle"), "to method \"particle\"");
         }
@@ -247,8 +246,7 @@ impl EstimateInput {
                 return Ok(Method::Particle(params));
             }
             MethodName::Weighted => {
-                let params =
-                    params::weighted(raw.prior, raw.outlier_probability, &raw.vehicles)?;
+                let params = params::weighted(raw.prior, raw.outlier_probability, &raw.vehicles)?;
                 return Ok(Method::Weighted(params));
             }
             MethodName::Centroid => {}
