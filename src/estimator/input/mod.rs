@@ -294,3 +294,6 @@ impl EstimateInput {
         self.frame.corrected(&fixes, tau)
     }
 }
+
+#[cfg(test)]
+mod tests;
