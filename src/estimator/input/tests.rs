@@ -52,7 +52,8 @@ fn a_valid_input_keeps_the_vehicles_and_the_defaults() {
 
 #[test]
 fn vehicle_errors_name_the_vehicle_and_its_field() {
-    let cases: [(fn(&mut RawVehicle), &str, &str); 5] = [
+    type Spoil = fn(&mut RawVehicle);
+    let cases: [(Spoil, &str, &str); 5] = [
         (
             |v| v.half_width = 0.0,
             "vehicles[3].half_width",
