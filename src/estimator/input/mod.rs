@@ -240,17 +240,15 @@ impl EstimateInput {
         if kind != MethodName::Particle && raw.particle.is_some() {
             return not_applicable(FieldPath::root("particle"), "to method \"particle\"");
         }
-        match kind {
-            MethodName::Particle => {
-                let params = params::particle(raw.particle, raw.vehicles.len())?;
-                return Ok(Method::Particle(params));
-            }
+        // The particle settings are checked before the weighted-only fields are refused.
+        let particle = match kind {
+            MethodName::Particle => Some(params::particle(raw.particle, raw.vehicles.len())?),
             MethodName::Weighted => {
                 let params = params::weighted(raw.prior, raw.outlier_probability, &raw.vehicles)?;
                 return Ok(Method::Weighted(params));
             }
-            MethodName::Centroid => {}
-        }
+            MethodName::Centroid => None,
+        };
         let weighted_only = "to method \"weighted\"";
         if raw.prior.is_some() {
             return not_applicable(FieldPath::root("prior"), weighted_only);
@@ -265,7 +263,7 @@ impl EstimateInput {
         {
             return not_applicable(FieldPath::vehicle(i, "outlier_probability"), weighted_only);
         }
-        Ok(Method::Centroid)
+        Ok(particle.map_or(Method::Centroid, Method::Particle))
     }
 
     /// The estimator to run and its settings.

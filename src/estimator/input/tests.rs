@@ -135,6 +135,13 @@ fn particle_settings_are_bounded() {
         fails(raw.clone()),
         ("particle.particles".into(), "invalid_particle_settings")
     );
+    raw.particle = None;
+    raw.prior = Some(RawPrior {
+        mean: None,
+        std_m: None,
+    });
+    assert_eq!(fails(raw.clone()), ("prior".into(), "field_not_applicable"));
+    raw.prior = None;
     raw.particle = Some(RawParticle {
         particles: Some(7),
         center: Some([1.0, 2.0]),
