@@ -86,7 +86,7 @@ use adaptive::{adaptive, outlier_expectation_cells};
 use expansion::estimate_by_expansion;
 pub use expansion::{LOWEST_EXPANDED_U, MIN_EXPANDED_GAP, SMOOTH_SPAN};
 pub use gaussian::{log_ndtr, log_ndtr_interval};
-use posterior::{newton, newton_limited, Posterior};
+use posterior::{newton, newton_mode, Posterior};
 use quadrature::{gauss_hermite, hermite_blind, relative_difference, Frame, Summary};
 use validate::validate;
 pub use validate::{
@@ -250,14 +250,14 @@ pub fn estimate_weighted_with(
             None => {
                 let zeros = vec![0.0; vehicles.len()];
                 let log_concave = Posterior::new(vehicles, &params.prior, &zeros);
-                newton(&log_concave, first_start, cancel)?.0
+                newton(&log_concave, first_start, cancel)?.tau
             }
         };
         let mut best = newton(&posterior, start, cancel)?;
         // Other modes need a conflict: some vehicle more likely an outlier than not here.
         conflict = (0..posterior.len()).any(|i| {
             posterior
-                .log_mixture(i, posterior.standardized(i, &best.0))
+                .log_mixture(i, posterior.standardized(i, &best.tau))
                 .1
                 > 0.5
         });
@@ -271,7 +271,7 @@ pub fn estimate_weighted_with(
                 .map(|i| {
                     (
                         posterior
-                            .log_mixture(i, posterior.standardized(i, &best.0))
+                            .log_mixture(i, posterior.standardized(i, &best.tau))
                             .1,
                         i,
                     )
@@ -286,9 +286,9 @@ pub fn estimate_weighted_with(
                 caps.push(0.25 * v.half_width);
             }
             for (start, cap) in starts.into_iter().zip(caps) {
-                let candidate = newton_limited(&posterior, start, cap, cancel)?;
-                local_modes.push(candidate);
-                if candidate.1 < best.1 {
+                let candidate = newton_mode(&posterior, start, cap, cancel)?;
+                local_modes.push((candidate.tau, candidate.value));
+                if candidate.value < best.value {
                     best = candidate;
                 }
             }
@@ -297,9 +297,10 @@ pub fn estimate_weighted_with(
     } else {
         newton(&posterior, first_start, cancel)?
     };
-    let mode = best.0;
-    let reference = posterior.log_density(&mode);
-    let (_, _, hessian) = posterior.objective(&mode);
+    // Newton's last evaluation gives ln p and the Hessian at the mode: no new O(N) pass.
+    let mode = best.tau;
+    let reference = -best.value;
+    let hessian = best.hessian;
     let eigen_floor = (hessian.norm() * 1e-12).max(posterior.prior_precision * 1e-6);
     // Whitening root along the Hessian's eigenvectors, `L = V Λ^{-1/2}`: at a mode pressed
     // against a sharp constraint the axes of the frame (and the adaptive cells) then run along

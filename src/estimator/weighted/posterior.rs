@@ -243,18 +243,27 @@ pub(super) fn newton(
     posterior: &Posterior,
     start: Vector2<f64>,
     cancel: &CancelToken,
-) -> Result<(Vector2<f64>, f64), Cancelled> {
-    newton_limited(posterior, start, f64::INFINITY, cancel)
+) -> Result<Mode, Cancelled> {
+    newton_mode(posterior, start, f64::INFINITY, cancel)
+}
+
+/// A point Newton stopped at: τ, `−ln p(τ)` (up to the constant of [`Posterior::log_density`])
+/// and the Hessian of `−ln p` there, from the same evaluation.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Mode {
+    pub(super) tau: Vector2<f64>,
+    pub(super) value: f64,
+    pub(super) hessian: Matrix2<f64>,
 }
 
 /// [`newton`] with steps capped at `max_step` metres, so that it climbs to the local mode near
 /// `start` instead of jumping to a better one (used to find secondary modes).
-pub(super) fn newton_limited(
+pub(super) fn newton_mode(
     posterior: &Posterior,
     start: Vector2<f64>,
     max_step: f64,
     cancel: &CancelToken,
-) -> Result<(Vector2<f64>, f64), Cancelled> {
+) -> Result<Mode, Cancelled> {
     let floor = posterior.prior_precision * 1e-3;
     let mut tau = start;
     let (mut value, mut gradient, mut hessian) = posterior.objective(&tau);
@@ -304,5 +313,9 @@ pub(super) fn newton_limited(
             break;
         }
     }
-    Ok((tau, value))
+    Ok(Mode {
+        tau,
+        value,
+        hessian,
+    })
 }
