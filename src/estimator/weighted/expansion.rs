@@ -36,7 +36,7 @@
 
 use nalgebra::{Matrix2, Vector2};
 
-use super::posterior::{Posterior, FLAT_U as FLAT_MARGIN};
+use super::posterior::{Posterior, FLAT_U};
 use super::quadrature::{
     hermite_blind_among, hermite_rule, relative_difference, Frame, Moments, Summary,
     HERMITE_SAFE_RADIUS,
@@ -98,7 +98,8 @@ struct Sharp {
     c: Vector2<f64>,
 }
 
-/// A smooth vehicle kept for its outlier responsibility: index, `u_i(0)`, `c_i`, `g₁…g₄`.
+/// A smooth vehicle kept for its outlier responsibility: index, `c_i`, `g₁…g₄` at `u_i(0)` and
+/// `ln(ε_i c_i / M_i(u_i(0)))`.
 struct Smooth {
     index: usize,
     c: Vector2<f64>,
@@ -144,7 +145,7 @@ fn collapse(posterior: &Posterior, frame: &Frame, x_max: f64) -> Collapsed {
         let disc = HERMITE_SAFE_RADIUS * c.norm();
         let span = x_max * (c.x.abs() + c.y.abs());
         let (inlier, outlier) = (posterior.inlier_weight[i], posterior.outlier_weight[i]);
-        if u0 - disc > FLAT_MARGIN && (gap.is_infinite() || u0 + disc - gap < -FLAT_MARGIN) {
+        if u0 - disc > FLAT_U && (gap.is_infinite() || u0 + disc - gap < -FLAT_U) {
             if with_outliers {
                 flat.push((i, outlier / (inlier + outlier)));
             }

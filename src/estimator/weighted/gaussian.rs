@@ -56,6 +56,21 @@ fn log_cdf_ratio(lower: f64, upper: f64) -> f64 {
     }
 }
 
+/// `Φ(u) − Φ(l)` in linear space for `l < u` (`l = −∞` gives `Φ(u)`), from whichever tail
+/// avoids cancellation; may underflow to 0 far outside `[l, u]`.
+pub(super) fn ndtr_interval(lower: f64, upper: f64) -> f64 {
+    let cdf = |x: f64| 0.5 * libm::erfc(-x * FRAC_1_SQRT_2);
+    if lower == f64::NEG_INFINITY {
+        cdf(upper)
+    } else if upper <= 0.0 {
+        cdf(upper) - cdf(lower)
+    } else if lower >= 0.0 {
+        cdf(-lower) - cdf(-upper)
+    } else {
+        0.5 * (libm::erf(upper * FRAC_1_SQRT_2) - libm::erf(lower * FRAC_1_SQRT_2))
+    }
+}
+
 /// `ln(Φ(u) − Φ(l))` for `l < u`, without cancellation in either tail.
 pub fn log_ndtr_interval(lower: f64, upper: f64) -> f64 {
     if upper <= 0.0 {

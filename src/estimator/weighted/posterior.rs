@@ -1,7 +1,5 @@
 //! The posterior `ln p(τ)` in structure-of-arrays form, and its mode by damped Newton.
 
-use std::f64::consts::FRAC_1_SQRT_2;
-
 /// Standardized distance from a lane boundary beyond which a factor counts as flat
 /// (`1 − Φ(8.5) = 9.5e-18`).
 pub(super) const FLAT_U: f64 = 8.5;
@@ -11,7 +9,9 @@ const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
 use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 
-use super::gaussian::{log_add_exp, log_interval_derivatives, log_ndtr, log_ndtr_interval};
+use super::gaussian::{
+    log_add_exp, log_interval_derivatives, log_ndtr, log_ndtr_interval, ndtr_interval,
+};
 use super::{Prior, Vehicle, BROAD_CORRIDOR_M, SIGMA_FLOOR_M};
 use crate::cancel::{CancelToken, Cancelled};
 
@@ -110,20 +110,7 @@ impl Posterior {
 
     /// `L_i` in linear space (may underflow to 0 far outside the lane).
     pub(super) fn likelihood(&self, i: usize, upper: f64) -> f64 {
-        let gap = self.gap[i];
-        let cdf = |x: f64| 0.5 * libm::erfc(-x * FRAC_1_SQRT_2);
-        if gap.is_infinite() {
-            cdf(upper)
-        } else {
-            let lower = upper - gap;
-            if upper <= 0.0 {
-                cdf(upper) - cdf(lower)
-            } else if lower >= 0.0 {
-                cdf(-lower) - cdf(-upper)
-            } else {
-                0.5 * (libm::erf(upper * FRAC_1_SQRT_2) - libm::erf(lower * FRAC_1_SQRT_2))
-            }
-        }
+        ndtr_interval(upper - self.gap[i], upper)
     }
 
     /// `ln M_i(τ)` and the outlier responsibility `ε_i c_i / M_i` at standardized `u`.

@@ -12,7 +12,7 @@
 //! stays finite for any `u`; elsewhere `M` is bounded away from underflow where the fast path
 //! uses these coefficients (it refuses `u < −6` without outliers, see `expansion.rs`).
 
-use super::gaussian::{inverse_mills, log_ndtr, log_ndtr_interval, log_phi};
+use super::gaussian::{inverse_mills, log_ndtr, log_ndtr_interval, log_phi, ndtr_interval};
 
 /// Highest derivative computed.
 pub(super) const TAYLOR_DEGREE: usize = 8;
@@ -68,12 +68,7 @@ pub(super) fn log_factor_taylor(
             )
         }
     } else {
-        let mass = if one_sided {
-            log_ndtr(upper).exp()
-        } else {
-            log_ndtr_interval(lower, upper).exp()
-        };
-        let m = inlier * mass + outlier;
+        let m = inlier * ndtr_interval(lower, upper) + outlier;
         let pl = if one_sided { 0.0 } else { log_phi(lower).exp() };
         (m.ln(), inlier * log_phi(upper).exp() / m, inlier * pl / m)
     };
