@@ -5,17 +5,24 @@
 
 mod osm_support;
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::osm::{ingest, ClassWeights, OsmIngestConfig, OsmIngestOutcome, Presence};
 use cmm_accuracy::traffic::distribution::fnv1a64;
 use cmm_accuracy::traffic::TrafficDistribution;
 use serde_json::{json, Value};
 
+/// Ingests a synthetic city from a PBF file of its own: the tests run in parallel in one
+/// process, so each call writes a distinct file (a shared name let one test read the file
+/// while another was rewriting it, and fail with `EmptyInput`).
 fn city_outcome() -> OsmIngestOutcome {
+    static CALLS: AtomicUsize = AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, Ordering::Relaxed);
     let map = osm_support::city(42.2, -83.9, 3.0, 2, 5);
     let dir = std::env::temp_dir().join(format!("cmm-osm-product-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("city.osm.pbf");
+    let path = dir.join(format!("city-{call}.osm.pbf"));
     std::fs::write(&path, map.to_pbf(6)).unwrap();
     let config = OsmIngestConfig {
         name: "product-city".into(),
@@ -25,13 +32,15 @@ fn city_outcome() -> OsmIngestOutcome {
         threads: 2,
         weights: ClassWeights::default(),
     };
-    ingest(
+    let outcome = ingest(
         &path,
         &config,
         Presence::Model { penetration: 0.03 },
         &CancelToken::new(),
     )
-    .unwrap()
+    .unwrap();
+    std::fs::remove_file(&path).ok();
+    outcome
 }
 
 /// The version-2 payload line of a distribution (every profile and every entry, each float
