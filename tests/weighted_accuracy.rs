@@ -378,6 +378,30 @@ fn many_vehicle_realised_draws_take_the_expansion_path() {
     }
 }
 
+/// Realised draws with few to moderately many vehicles (N = 8 to 150, σ² = 0.5 m²), where
+/// the posterior is not near-Gaussian and the exact Gauss–Hermite ladder or the adaptive
+/// cells run, with every factor read from its table (`weighted/table.rs`: all vehicles share
+/// w, σ and ε): against brute force, which evaluates Φ with libm's erfc directly.
+#[test]
+fn tabulated_factors_match_brute_force_at_small_and_moderate_n() {
+    for (seed, count, eps) in [
+        (21, 8, 0.01),
+        (22, 12, 0.01),
+        (23, 12, 0.0),
+        (24, 30, 0.01),
+        (25, 50, 0.01),
+        (26, 50, 0.0),
+        (27, 100, 0.01),
+        (28, 150, 0.01),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (vehicles, truth) = realised_vehicles(&mut rng, count, 0.5f64.sqrt());
+        let reference = brute_force_around(&vehicles, eps, &prior(10.0), truth, 6.0, 120, 300);
+        let name = format!("realised N = {count}, eps = {eps}");
+        check_against(&name, &vehicles, eps, prior(10.0), &reference);
+    }
+}
+
 /// One sharp vehicle (σ = 2 cm) whose lane edge passes through the posterior of 2 000 soft
 /// ones: the fast path must evaluate it exactly (or refuse), never smooth it over.
 #[test]

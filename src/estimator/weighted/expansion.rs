@@ -41,12 +41,14 @@ use super::quadrature::{
     hermite_blind_among, hermite_rule, relative_difference, Frame, Moments, Summary,
     HERMITE_SAFE_RADIUS,
 };
-use super::taylor::{log_factor_taylor, TAYLOR_DEGREE};
+use super::taylor::{log_factor_taylor, taylor_from_ratios, TAYLOR_DEGREE};
 use super::{MEAN_TOLERANCE_M, RELATIVE_TOLERANCE};
 use crate::cancel::{CancelToken, Cancelled};
 
 /// Gauss–Hermite orders of the fast path (largest node 4.86).
 pub(super) const EXPANSION_ORDERS: [usize; 3] = [4, 6, 10];
+/// Largest share of sharp vehicles for which the fast path is tried.
+pub const MAX_SHARP_SHARE: f64 = 0.8;
 /// Largest change of `u_i` over the grid for which a vehicle's factor is expanded.
 pub const SMOOTH_SPAN: f64 = 2.5;
 /// Without outliers, factors whose `u` can fall below this are evaluated exactly.
@@ -136,7 +138,7 @@ fn collapse(posterior: &Posterior, frame: &Frame, x_max: f64) -> Collapsed {
     let mut sharp = Vec::new();
     let mut smooth = Vec::new();
     let mut flat = Vec::new();
-    let with_outliers = posterior.any_outlier;
+    let with_outliers = posterior.report_outliers;
     for i in 0..posterior.len() {
         let slope = Vector2::new(posterior.slope_east[i], posterior.slope_north[i]);
         let c = frame.map.transpose() * slope;
@@ -162,7 +164,11 @@ fn collapse(posterior: &Posterior, frame: &Frame, x_max: f64) -> Collapsed {
             sharp.push(Sharp { index: i, u0, c });
             continue;
         }
-        let g = log_factor_taylor(u0, gap, inlier, outlier);
+        // A tabulated one-sided factor gives g(u₀) and g′(u₀) = (1 − ε)φ(u₀)/M without erfc.
+        let g = match posterior.tabulated_derivatives(i, u0) {
+            Some((value, slope, _)) => taylor_from_ratios(u0, f64::NEG_INFINITY, value, slope, 0.0),
+            None => log_factor_taylor(u0, gap, inlier, outlier),
+        };
         if !g.iter().all(|v| v.is_finite()) {
             sharp.push(Sharp { index: i, u0, c });
             continue;
@@ -235,10 +241,17 @@ fn integrate(
             let z = Vector2::new(x, y);
             let (p_full, p_low) = collapsed.polynomial.eval(&z);
             let mut exact = 0.0;
-            for (s, r) in collapsed.sharp.iter().zip(node_outliers.iter_mut()) {
-                let (log_m, responsibility) = posterior.log_mixture(s.index, s.u0 + s.c.dot(&z));
-                exact += log_m;
-                *r = responsibility;
+            if posterior.report_outliers {
+                for (s, r) in collapsed.sharp.iter().zip(node_outliers.iter_mut()) {
+                    let (log_m, responsibility) =
+                        posterior.log_mixture(s.index, s.u0 + s.c.dot(&z));
+                    exact += log_m;
+                    *r = responsibility;
+                }
+            } else {
+                for s in &collapsed.sharp {
+                    exact += posterior.log_factor(s.index, s.u0 + s.c.dot(&z));
+                }
             }
             let base = lwx + lwy + 0.5 * (x * x + y * y) + exact - reference;
             let weight = (base + p_full).exp();
@@ -294,6 +307,11 @@ pub(super) fn estimate_by_expansion(
     let top = EXPANSION_ORDERS[EXPANSION_ORDERS.len() - 1];
     let x_max = hermite_rule(top).0.last().copied().unwrap_or(0.0).abs();
     let collapsed = collapse(posterior, frame, x_max);
+    // Mostly sharp: each node costs about an exact evaluation, and the exact ladder would redo
+    // these orders if the fast path were refused.
+    if collapsed.sharp.len() as f64 > MAX_SHARP_SHARE * posterior.len() as f64 {
+        return Ok(None);
+    }
     let sharp_indices: Vec<usize> = collapsed.sharp.iter().map(|s| s.index).collect();
 
     let mut previous: Option<(MeanCovariance, bool)> = None;

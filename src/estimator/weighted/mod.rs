@@ -76,6 +76,7 @@ mod expansion;
 mod gaussian;
 mod posterior;
 mod quadrature;
+mod table;
 mod taylor;
 mod validate;
 
@@ -228,11 +229,38 @@ pub fn estimate_weighted_with(
     params: &WeightedParams,
     cancel: &CancelToken,
 ) -> Result<WeightedEstimate, EstimatorError> {
+    estimate(vehicles, params, cancel, true)
+}
+
+/// [`estimate_weighted_with`] without the outlier probabilities (`outlier_probability` is
+/// empty): the quadratures skip each vehicle's responsibility `ε_i c_i / M_i` at every node,
+/// which the moments of τ do not use, so the mean, the covariance and the diagnostics are
+/// the same, bit for bit (`tests/weighted_properties.rs`). Used by the realised `/accuracy`
+/// draws, which need the mean only.
+pub fn estimate_weighted_mean_with(
+    vehicles: &[Vehicle],
+    params: &WeightedParams,
+    cancel: &CancelToken,
+) -> Result<WeightedEstimate, EstimatorError> {
+    let mut estimate = estimate(vehicles, params, cancel, false)?;
+    estimate.outlier_probability.clear();
+    Ok(estimate)
+}
+
+/// The weighted posterior (module docs); `report_outliers` selects whether the outlier
+/// probabilities are integrated too.
+fn estimate(
+    vehicles: &[Vehicle],
+    params: &WeightedParams,
+    cancel: &CancelToken,
+    report_outliers: bool,
+) -> Result<WeightedEstimate, EstimatorError> {
     let epsilon = validate(vehicles, params)?;
     cancel.check()?;
     let (status, centroid) = centroid_of_omega(vehicles);
     let feasible = status != Status::Infeasible;
-    let posterior = Posterior::new(vehicles, &params.prior, &epsilon);
+    let mut posterior = Posterior::new(vehicles, &params.prior, &epsilon);
+    posterior.report_outliers &= report_outliers;
 
     // Mode. With ε = 0 the posterior is log-concave: one start (the centroid of Ω when it
     // exists, else that of Ω widened by 3σ_i per lane, else the prior mean). With ε > 0 start
@@ -385,7 +413,7 @@ pub fn estimate_weighted_with(
         previous = current;
     }
 
-    let epsilon_positive = posterior.any_outlier;
+    let epsilon_positive = posterior.report_outliers;
     let (mean, covariance, diagnostics, outlier_probability) =
         if let (Some((order, mean_error, cov_error)), Some((summary, outliers))) =
             (accepted, previous)

@@ -12,8 +12,10 @@ use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 use super::gaussian::{
     log_add_exp, log_interval_derivatives, log_ndtr, log_ndtr_interval, ndtr_interval,
 };
+use super::table::{table_for, FactorTable, MAX_TABLE_CLASSES, MIN_TABLE_VEHICLES};
 use super::{Prior, Vehicle, BROAD_CORRIDOR_M, SIGMA_FLOOR_M};
 use crate::cancel::{CancelToken, Cancelled};
+use std::sync::Arc;
 
 /// `ln p(τ)` up to a constant, with each vehicle reduced to `u_i = b_i + a_i·τ`,
 /// `u_i = (w_i − d_i(τ))/σ_i`, and for two-sided lanes `l_i = u_i − 2w_i/σ_i`.
@@ -31,11 +33,21 @@ pub(super) struct Posterior {
     pub(super) inlier_weight: Vec<f64>,
     pub(super) outlier_weight: Vec<f64>,
     pub(super) any_outlier: bool,
+    /// Whether the quadratures also integrate each vehicle's outlier responsibility (only
+    /// with `any_outlier`; off for [`super::estimate_weighted_mean_with`]). The moments of τ
+    /// do not depend on it.
+    pub(super) report_outliers: bool,
     /// `ln(1 − ε_i + ε_i c_i)`: `ln M_i` where the factor is flat ([`Posterior::flat`]).
     pub(super) log_flat: Vec<f64>,
     pub(super) prior_mean: Vector2<f64>,
     pub(super) prior_precision: f64,
+    /// Index into `tables` of each vehicle's tabulated factor, [`NO_TABLE`] if exact.
+    table_of: Vec<u8>,
+    tables: Vec<Arc<FactorTable>>,
 }
+
+/// `table_of` entry of a vehicle whose factor is evaluated exactly.
+const NO_TABLE: u8 = u8::MAX;
 
 impl Posterior {
     pub(super) fn new(vehicles: &[Vehicle], prior: &Prior, epsilon: &[f64]) -> Self {
@@ -50,10 +62,14 @@ impl Posterior {
             inlier_weight: Vec::with_capacity(n),
             outlier_weight: Vec::with_capacity(n),
             any_outlier: epsilon.iter().any(|&e| e > 0.0),
+            report_outliers: epsilon.iter().any(|&e| e > 0.0),
             log_flat: Vec::with_capacity(n),
             prior_mean: prior.mean,
             prior_precision: 1.0 / (prior.std_m * prior.std_m),
+            table_of: vec![NO_TABLE; n],
+            tables: Vec::new(),
         };
+        let mut last: (Option<(u64, u64)>, [f64; 5]) = (None, [0.0; 5]);
         for (v, &eps) in vehicles.iter().zip(epsilon) {
             let sigma = v.sigma.max(SIGMA_FLOOR_M);
             model.slope_east.push(v.normal.x / sigma);
@@ -64,18 +80,96 @@ impl Posterior {
             } else {
                 f64::INFINITY
             });
-            model.log_inlier.push((-eps).ln_1p());
-            let broad = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
-            model.log_outlier.push((eps * broad).ln());
-            model.inlier_weight.push(1.0 - eps);
-            model.outlier_weight.push(eps * broad);
-            model.log_flat.push(if eps > 0.0 {
-                (1.0 - eps + eps * broad).ln()
-            } else {
-                0.0
-            });
+            // The logarithms depend on (ε_i, w_i) only: reuse them while these repeat.
+            let key = (eps.to_bits(), v.half_width.to_bits());
+            if last.0 != Some(key) {
+                let broad = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
+                let log_flat = if eps > 0.0 {
+                    (1.0 - eps + eps * broad).ln()
+                } else {
+                    0.0
+                };
+                last = (
+                    Some(key),
+                    [
+                        (-eps).ln_1p(),
+                        (eps * broad).ln(),
+                        1.0 - eps,
+                        eps * broad,
+                        log_flat,
+                    ],
+                );
+            }
+            let [log_inlier, log_outlier, inlier, outlier, log_flat] = last.1;
+            model.log_inlier.push(log_inlier);
+            model.log_outlier.push(log_outlier);
+            model.inlier_weight.push(inlier);
+            model.outlier_weight.push(outlier);
+            model.log_flat.push(log_flat);
         }
+        model.tabulate();
         model
+    }
+
+    /// Gives the largest classes of one-sided vehicles sharing `(1 − ε, εc)` a table
+    /// (`table.rs`: at least [`MIN_TABLE_VEHICLES`] vehicles, at most [`MAX_TABLE_CLASSES`]).
+    fn tabulate(&mut self) {
+        if self.len() < MIN_TABLE_VEHICLES {
+            return;
+        }
+        let mut classes: Vec<((u64, u64), usize)> = Vec::new();
+        for i in 0..self.len() {
+            if self.gap[i].is_finite() {
+                continue;
+            }
+            let key = (
+                self.inlier_weight[i].to_bits(),
+                self.outlier_weight[i].to_bits(),
+            );
+            if let Some(c) = classes.iter_mut().find(|c| c.0 == key) {
+                c.1 += 1;
+            } else if classes.len() < 64 {
+                // Many distinct classes (per-vehicle ε overrides) are not worth counting.
+                classes.push((key, 1));
+            }
+        }
+        classes.sort_by_key(|c| std::cmp::Reverse(c.1));
+        for ((a, b), count) in classes.into_iter().take(MAX_TABLE_CLASSES) {
+            if count < MIN_TABLE_VEHICLES {
+                break;
+            }
+            let Some(table) = table_for(f64::from_bits(a), f64::from_bits(b)) else {
+                continue;
+            };
+            let index = self.tables.len() as u8;
+            self.tables.push(table);
+            for i in 0..self.len() {
+                if self.gap[i].is_infinite()
+                    && self.inlier_weight[i].to_bits() == a
+                    && self.outlier_weight[i].to_bits() == b
+                {
+                    self.table_of[i] = index;
+                }
+            }
+        }
+    }
+
+    /// `(ln M_i, ε_i c_i / M_i)` from vehicle `i`'s table, `None` without one or outside it.
+    #[inline]
+    fn tabulated(&self, i: usize, upper: f64) -> Option<(f64, f64)> {
+        match self.table_of[i] {
+            NO_TABLE => None,
+            t => self.tables[usize::from(t)].interpolate(upper),
+        }
+    }
+
+    /// `(ln M_i, g′, g″)` from vehicle `i`'s table, `None` without one or outside it.
+    #[inline]
+    pub(super) fn tabulated_derivatives(&self, i: usize, upper: f64) -> Option<(f64, f64, f64)> {
+        match self.table_of[i] {
+            NO_TABLE => None,
+            t => self.tables[usize::from(t)].interpolate_derivatives(upper),
+        }
     }
 
     pub(super) fn len(&self) -> usize {
@@ -115,6 +209,9 @@ impl Posterior {
 
     /// `ln M_i(τ)` and the outlier responsibility `ε_i c_i / M_i` at standardized `u`.
     pub(super) fn log_mixture(&self, i: usize, upper: f64) -> (f64, f64) {
+        if let Some(tabulated) = self.tabulated(i, upper) {
+            return tabulated;
+        }
         let broad = self.log_outlier[i];
         if broad == f64::NEG_INFINITY {
             return (self.log_likelihood(i, upper), 0.0);
@@ -132,17 +229,47 @@ impl Posterior {
     /// `ln p(τ)` up to an additive constant.
     pub(super) fn log_density(&self, tau: &Vector2<f64>) -> f64 {
         let mut total = self.log_prior(tau);
-        for i in 0..self.len() {
-            let upper = self.standardized(i, tau);
-            total += if self.flat(i, upper) {
-                self.log_flat[i]
-            } else if self.any_outlier {
-                self.log_mixture(i, upper).0
-            } else {
-                self.log_likelihood(i, upper)
-            };
+        let n = self.len();
+        // Equal-length slices let the compiler drop the bounds checks in the hot loop.
+        let (intercept, east, north) = (
+            &self.intercept[..n],
+            &self.slope_east[..n],
+            &self.slope_north[..n],
+        );
+        let table_of = &self.table_of[..n];
+        for i in 0..n {
+            let upper = intercept[i] + east[i] * tau.x + north[i] * tau.y;
+            if table_of[i] != NO_TABLE {
+                if let Some(log_m) = self.tables[usize::from(table_of[i])].interpolate_log(upper) {
+                    total += log_m;
+                    continue;
+                }
+            }
+            total += self.log_factor_exact(i, upper);
         }
         total
+    }
+
+    /// `ln M_i` at standardized `u`, equal to `log_mixture(i, u).0` bit for bit (the table's
+    /// `ln M` where there is one) without the responsibility.
+    #[inline]
+    pub(super) fn log_factor(&self, i: usize, upper: f64) -> f64 {
+        match self.table_of[i] {
+            NO_TABLE => None,
+            t => self.tables[usize::from(t)].interpolate_log(upper),
+        }
+        .unwrap_or_else(|| self.log_mixture(i, upper).0)
+    }
+
+    /// `ln M_i` at standardized `u` without the table (flat factors as their constant).
+    fn log_factor_exact(&self, i: usize, upper: f64) -> f64 {
+        if self.flat(i, upper) {
+            self.log_flat[i]
+        } else if self.any_outlier {
+            self.log_mixture(i, upper).0
+        } else {
+            self.log_likelihood(i, upper)
+        }
     }
 
     /// `ln p(τ)` and, into `responsibilities`, each vehicle's `ε_i c_i / M_i(τ)`.
@@ -179,40 +306,59 @@ impl Posterior {
                 value -= self.log_flat[i];
                 continue;
             }
-            let lower = upper - self.gap[i];
-            let outlier = self.outlier_weight[i];
-            let (log_m, d1, d2) = if outlier > 1e-200 {
-                // Linear space (M ≥ εc keeps it away from underflow): M = (1 − ε)L + εc,
-                // M′ = (1 − ε)(φ(u) − φ(l)), M″ = (1 − ε)(−uφ(u) + lφ(l)).
-                let inlier = self.inlier_weight[i];
-                let m = inlier * self.likelihood(i, upper) + outlier;
-                let pu = (-0.5 * upper * upper).exp() * FRAC_1_SQRT_2PI;
-                let pl = if lower == f64::NEG_INFINITY {
-                    0.0
-                } else {
-                    (-0.5 * lower * lower).exp() * FRAC_1_SQRT_2PI
-                };
-                let r1 = inlier * (pu - pl) / m;
-                let r2 = inlier * (-upper * pu + if pl > 0.0 { lower * pl } else { 0.0 }) / m;
-                (m.ln(), r1, r2 - r1 * r1)
-            } else {
-                let (g, mut d1, mut d2) = log_interval_derivatives(lower, upper);
-                let mut log_m = g;
-                if self.log_outlier[i] > f64::NEG_INFINITY {
-                    let inlier = self.log_inlier[i] + g;
-                    log_m = log_add_exp(inlier, self.log_outlier[i]);
-                    let r = (inlier - log_m).exp();
-                    d2 = r * d2 + r * (1.0 - r) * d1 * d1;
-                    d1 *= r;
-                }
-                (log_m, d1, d2)
-            };
+            let (log_m, d1, d2) = self.tabulated_derivatives(i, upper).unwrap_or_else(|| {
+                mixture_derivatives(
+                    upper,
+                    upper - self.gap[i],
+                    self.inlier_weight[i],
+                    self.outlier_weight[i],
+                    self.log_inlier[i],
+                    self.log_outlier[i],
+                )
+            });
             let a = Vector2::new(self.slope_east[i], self.slope_north[i]);
             value -= log_m;
             gradient -= a * d1;
             hessian -= a * a.transpose() * d2;
         }
         (value, gradient, hessian)
+    }
+}
+
+/// `(ln M, d ln M/du, d² ln M/du²)` of the mixture `M = a L + b` at standardized `upper`
+/// (`lower = upper − gap`, `−∞` for a one-sided lane), with `log_a = ln a`, `log_b = ln b`
+/// (`−∞` when b = 0). Linear space while `b > 1e-200` keeps M away from underflow:
+/// `M′ = a (φ(u) − φ(l))`, `M″ = a (−u φ(u) + l φ(l))`; log space otherwise.
+pub(super) fn mixture_derivatives(
+    upper: f64,
+    lower: f64,
+    a: f64,
+    b: f64,
+    log_a: f64,
+    log_b: f64,
+) -> (f64, f64, f64) {
+    if b > 1e-200 {
+        let m = a * ndtr_interval(lower, upper) + b;
+        let pu = (-0.5 * upper * upper).exp() * FRAC_1_SQRT_2PI;
+        let pl = if lower == f64::NEG_INFINITY {
+            0.0
+        } else {
+            (-0.5 * lower * lower).exp() * FRAC_1_SQRT_2PI
+        };
+        let r1 = a * (pu - pl) / m;
+        let r2 = a * (-upper * pu + if pl > 0.0 { lower * pl } else { 0.0 }) / m;
+        (m.ln(), r1, r2 - r1 * r1)
+    } else {
+        let (g, mut d1, mut d2) = log_interval_derivatives(lower, upper);
+        let mut log_m = g;
+        if log_b > f64::NEG_INFINITY {
+            let inlier = log_a + g;
+            log_m = log_add_exp(inlier, log_b);
+            let r = (inlier - log_m).exp();
+            d2 = r * d2 + r * (1.0 - r) * d1 * d1;
+            d1 *= r;
+        }
+        (log_m, d1, d2)
     }
 }
 

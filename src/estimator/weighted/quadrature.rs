@@ -142,7 +142,7 @@ pub(super) fn gauss_hermite(
 ) -> Result<Option<(Summary, Vec<f64>)>, Cancelled> {
     let (nodes, log_weights) = hermite_rule(order);
     let mut moments = Moments::zero();
-    let with_outliers = posterior.any_outlier;
+    let with_outliers = posterior.report_outliers;
     let mut scratch = vec![0.0; if with_outliers { posterior.len() } else { 0 }];
     let mut outliers = vec![0.0; posterior.len()];
     for (&x, &lwx) in nodes.iter().zip(log_weights) {

@@ -72,6 +72,21 @@ pub(super) fn log_factor_taylor(
         let pl = if one_sided { 0.0 } else { log_phi(lower).exp() };
         (m.ln(), inlier * log_phi(upper).exp() / m, inlier * pl / m)
     };
+    taylor_from_ratios(upper, lower, value, ratio_upper, ratio_lower)
+}
+
+/// [`log_factor_taylor`] from `g(u)` and the ratios `(1 − ε)φ(u)/M`, `(1 − ε)φ(l)/M`
+/// (`l = u − gap`; `lower = −∞` and `ratio_lower = 0` for a one-sided lane, where
+/// `ratio_upper = g′(u)`): every derivative of `M` is a Hermite polynomial times φ, so the
+/// ratios `M⁽ᵏ⁾/M` and, by the moment-to-cumulant recursion, the derivatives of `g` follow.
+pub(super) fn taylor_from_ratios(
+    upper: f64,
+    lower: f64,
+    value: f64,
+    ratio_upper: f64,
+    ratio_lower: f64,
+) -> [f64; TAYLOR_DEGREE + 1] {
+    let one_sided = lower == f64::NEG_INFINITY;
     let hu = hermite(upper);
     let hl = if one_sided {
         [0.0; TAYLOR_DEGREE]
