@@ -393,6 +393,10 @@ fn tabulated_factors_match_brute_force_at_small_and_moderate_n() {
         (26, 50, 0.0),
         (27, 100, 0.01),
         (28, 150, 0.01),
+        (29, 160, 0.01),
+        (30, 200, 0.01),
+        (31, 200, 0.0),
+        (32, 250, 0.01),
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (vehicles, truth) = realised_vehicles(&mut rng, count, 0.5f64.sqrt());

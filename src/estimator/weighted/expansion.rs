@@ -3,9 +3,9 @@
 //!
 //! # Idea
 //! In the Laplace frame `τ = τ̂ + L z` every vehicle's factor depends on `z` only through
-//! `u_i(z) = u_i(0) + c_i·z`, `c_i = Lᵀ a_i`. Over the tensor grid of a Gauss–Hermite rule
-//! with largest node `x_max`, `u_i` moves by at most `s_i = x_max (|c_i,1| + |c_i,2|)`.
-//! Each vehicle is one of
+//! `u_i(z) = u_i(0) + c_i·z`, `c_i = Lᵀ a_i`. Over the tensor grid of the order-10
+//! Gauss–Hermite rule ([`CLASSIFYING_ORDER`], largest node `x_max` = 4.86), `u_i` moves by at
+//! most `s_i = x_max (|c_i,1| + |c_i,2|)`. Each vehicle is one of
 //! - **flat**: the factor is within `e^{−8.5²/2}` of its constant everywhere in the whitened
 //!   disc of radius 6 (`HERMITE_SAFE_RADIUS`) (`u_i(0) − r|c_i| > 8.5`, and for a two-sided lane also
 //!   `u_i(0) + r|c_i| − gap_i < −8.5`); it is dropped (`ln Φ(8.5) = −9.5e-18`), except that
@@ -19,7 +19,11 @@
 //!
 //! The log-density at a node then costs 45 multiply-adds plus the sharp vehicles, instead of
 //! N factor evaluations, so a rule of order 10 (100 nodes) costs about as much as two exact
-//! log-density evaluations at N = 2 000.
+//! log-density evaluations at N = 2 000. Orders 14 and 20 (largest nodes 5.19 and 5.39)
+//! reach a little beyond the classifying grid, where a smooth factor's `u` moves by up to
+//! 2.8; their moments carry the truncation test below like the others. When more than
+//! [`MAX_SHARP_SHARE`] of the vehicles are sharp the path is not tried: a node would cost
+//! about an exact evaluation, and a refusal would repeat the exact ladder's orders.
 //!
 //! # When it applies (else the exact ladder and the adaptive fallback run, unchanged)
 //! - No outlier conflict at the mode (as for the exact Gauss–Hermite ladder).
@@ -32,7 +36,8 @@
 //!   returned, with the larger of the two differences as its error estimate.
 //!
 //! Validated against brute-force grid integration in `tests/weighted_accuracy.rs` (realised
-//! draws with N = 300 and 2 000, σ = 0.3 and 0.71 m, ε = 0 and 0.01).
+//! draws with N = 150 to 2 000, σ = 0.3 and 0.71 m, ε = 0 and 0.01; orders 10 and 14 taken
+//! at N = 150 to 250, where the mean is within 5e-6 m of brute force).
 
 use nalgebra::{Matrix2, Vector2};
 
@@ -45,8 +50,10 @@ use super::taylor::{log_factor_taylor, taylor_from_ratios, TAYLOR_DEGREE};
 use super::{MEAN_TOLERANCE_M, RELATIVE_TOLERANCE};
 use crate::cancel::{CancelToken, Cancelled};
 
-/// Gauss–Hermite orders of the fast path (largest node 4.86).
-pub(super) const EXPANSION_ORDERS: [usize; 3] = [4, 6, 10];
+/// Gauss–Hermite orders of the fast path (those of the exact ladder).
+pub(super) const EXPANSION_ORDERS: [usize; 5] = [4, 6, 10, 14, 20];
+/// The order whose largest node classifies the vehicles (its grid is where `SMOOTH_SPAN` holds).
+const CLASSIFYING_ORDER: usize = 10;
 /// Largest share of sharp vehicles for which the fast path is tried.
 pub const MAX_SHARP_SHARE: f64 = 0.8;
 /// Largest change of `u_i` over the grid for which a vehicle's factor is expanded.
@@ -304,8 +311,12 @@ pub(super) fn estimate_by_expansion(
     frame: &Frame,
     cancel: &CancelToken,
 ) -> Result<Option<ExpansionResult>, Cancelled> {
-    let top = EXPANSION_ORDERS[EXPANSION_ORDERS.len() - 1];
-    let x_max = hermite_rule(top).0.last().copied().unwrap_or(0.0).abs();
+    let x_max = hermite_rule(CLASSIFYING_ORDER)
+        .0
+        .last()
+        .copied()
+        .unwrap_or(0.0)
+        .abs();
     let collapsed = collapse(posterior, frame, x_max);
     // Mostly sharp: each node costs about an exact evaluation, and the exact ladder would redo
     // these orders if the fast path were refused.
