@@ -45,8 +45,8 @@ fn configurations(n: usize) -> Vec<(u64, Vec<Vehicle>)> {
 fn half_plane_rows(vehicles: &[Vehicle]) -> Vec<u8> {
     let mut bytes = Vec::with_capacity(vehicles.len() * 24);
     for v in vehicles {
-        assert!(!v.two_sided, "the generator makes one-sided lanes");
-        for x in [-v.normal.x, -v.normal.y, v.half_width - v.offset()] {
+        assert!(!v.two_sided(), "the generator makes one-sided lanes");
+        for x in [-v.normal().x, -v.normal().y, v.half_width() - v.offset()] {
             bytes.extend_from_slice(&x.to_le_bytes());
         }
     }

@@ -23,7 +23,7 @@ fn draws() -> Vec<Vec<cmm_accuracy::estimator::Vehicle>> {
         .map(|k| {
             let mut rng = ChaCha8Rng::seed_from_u64(sample_seed(1, k, 0));
             let normals = RoadModel::Uniform.draw_normals(N, &mut rng);
-            draw_vehicles(&normals, 0.3, 2.0, &mut rng)
+            draw_vehicles(&normals, 0.3, 2.0, &mut rng).unwrap()
         })
         .collect()
 }

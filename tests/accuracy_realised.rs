@@ -3,7 +3,7 @@
 //! For hand-made distributions (uniform road headings, orthogonal road headings) and N = 12,
 //! 50, 300 and 2 000, the service's prediction is compared with a realised simulation that
 //! shares no code with the prediction: its own generator and drawing order, its own vehicles
-//! built through `Vehicle::new`, and the estimator functions that `POST /cmm/estimate` calls
+//! built through `Vehicle::from_report`, and the estimator functions that `POST /cmm/estimate` calls
 //! (`estimate_centroid`, `estimate_weighted` with the endpoint's defaults).
 //!
 //! - `p50_m`: the share of simulated errors below the predicted median is 1/2 within
@@ -17,7 +17,7 @@ use std::sync::Arc;
 
 use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::estimator::weighted::{estimate_weighted, WeightedParams};
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use cmm_accuracy::traffic::predict::PredictParams;
 use cmm_accuracy::traffic::realised::Estimator;
 use cmm_accuracy::traffic::{synthetic, AccuracyQuery, AccuracyResult, AccuracyService};
@@ -118,14 +118,16 @@ fn realise(roads: Roads, estimator: Estimator, n: usize, seed: u64) -> Realised 
                 let normal = Vector2::new(bearing.sin(), bearing.cos());
                 let lane = Vector2::new(15.0 * i as f64, -7.0 * i as f64);
                 let fix = lane + tau + normal * (sigma * rng.sample::<f64, _>(StandardNormal));
-                Vehicle::new(
+                Vehicle::from_report(
                     i,
-                    [fix.x, fix.y],
-                    [lane.x, lane.y],
-                    [normal.x, normal.y],
-                    W,
-                    sigma,
-                    false,
+                    &VehicleReport {
+                        fix: [fix.x, fix.y],
+                        lane_point: [lane.x, lane.y],
+                        normal: [normal.x, normal.y],
+                        half_width: W,
+                        sigma,
+                        two_sided: false,
+                    },
                     &limits,
                 )
                 .unwrap()

@@ -4,7 +4,7 @@
 use std::f64::consts::PI;
 
 use cmm_accuracy::estimator::{
-    estimate_centroid, linearized_error, Status, Vehicle, VehicleLimits,
+    estimate_centroid, linearized_error, Status, Vehicle, VehicleLimits, VehicleReport,
 };
 use nalgebra::{Matrix2, Rotation2, Vector2};
 use proptest::prelude::*;
@@ -23,14 +23,16 @@ fn vehicle(
     sigma: f64,
     two_sided: bool,
 ) -> Vehicle {
-    Vehicle::new(
+    Vehicle::from_report(
         0,
-        fix,
-        lane_point,
-        normal,
-        w,
-        sigma,
-        two_sided,
+        &VehicleReport {
+            fix,
+            lane_point,
+            normal,
+            half_width: w,
+            sigma,
+            two_sided,
+        },
         &VehicleLimits::default(),
     )
     .unwrap()
@@ -86,7 +88,7 @@ fn two_perpendicular_two_sided_lanes_give_a_rectangle() {
     let expected = Matrix2::new(0.25, 0.0, 0.0, 0.09);
     assert!((e.covariance.unwrap() - expected).norm() < 1e-12);
     // Corrected fixes land exactly on the lane centres' lines.
-    assert!((a.fix.y - c.y - 5.0).abs() < 1e-12 && (b.fix.x - c.x).abs() < 1e-12);
+    assert!((a.fix().y - c.y - 5.0).abs() < 1e-12 && (b.fix().x - c.x).abs() < 1e-12);
 }
 
 #[test]
@@ -155,10 +157,14 @@ fn covariance_matches_simulation_of_the_real_estimator() {
     for _ in 0..draws {
         let noisy: Vec<Vehicle> = base
             .iter()
-            .map(|v| Vehicle {
-                fix: v.fix + v.normal * noise.sample(&mut rng),
-                sigma,
-                ..*v
+            .map(|v| {
+                let fix = v.fix() + v.normal() * noise.sample(&mut rng);
+                let report = VehicleReport {
+                    fix: [fix.x, fix.y],
+                    sigma,
+                    ..v.to_report()
+                };
+                Vehicle::from_report(0, &report, &VehicleLimits::default()).unwrap()
             })
             .collect();
         samples.push(estimate_centroid(&noisy).common_error.unwrap() - c0);
@@ -233,9 +239,13 @@ fn check_translation(angles: &[f64], seed: u64, vx: f64, vy: f64) -> Result<(), 
     let shift = Vector2::new(vx, vy);
     let moved: Vec<Vehicle> = vehicles
         .iter()
-        .map(|v| Vehicle {
-            fix: v.fix + shift,
-            ..*v
+        .map(|v| {
+            let fix = v.fix() + shift;
+            let report = VehicleReport {
+                fix: [fix.x, fix.y],
+                ..v.to_report()
+            };
+            Vehicle::from_report(0, &report, &VehicleLimits::default()).unwrap()
         })
         .collect();
     let e = estimate_centroid(&moved);
@@ -257,11 +267,18 @@ fn check_rotation(angles: &[f64], seed: u64, phi: f64) -> Result<(), TestCaseErr
     let r = Rotation2::new(phi);
     let rotated: Vec<Vehicle> = vehicles
         .iter()
-        .map(|v| Vehicle {
-            fix: r * v.fix,
-            lane_point: r * v.lane_point,
-            normal: r * v.normal,
-            ..*v
+        .map(|v| {
+            let [fix, lane_point, normal] = [v.fix(), v.lane_point(), v.normal()].map(|p| {
+                let q = r * p;
+                [q.x, q.y]
+            });
+            let report = VehicleReport {
+                fix,
+                lane_point,
+                normal,
+                ..v.to_report()
+            };
+            Vehicle::from_report(0, &report, &VehicleLimits::default()).unwrap()
         })
         .collect();
     let e = estimate_centroid(&rotated);
@@ -283,10 +300,7 @@ fn check_redundant(angles: &[f64], seed: u64, pick: usize) -> Result<(), TestCas
     prop_assume!(base.status == Status::Ok);
     // A copy of a vehicle with a wider lane is implied by the original.
     let mut more = vehicles.clone();
-    more.push(Vehicle {
-        half_width: vehicles[pick].half_width + 1.0,
-        ..vehicles[pick]
-    });
+    more.push(vehicles[pick].widened(1.0).unwrap());
     let e = estimate_centroid(&more);
     prop_assert_eq!(e.status, Status::Ok);
     prop_assert!((e.common_error.unwrap() - base.common_error.unwrap()).norm() < 1e-12);
@@ -345,7 +359,19 @@ proptest! {
 fn invalid_vehicles_are_rejected_with_stable_codes() {
     let limits = VehicleLimits::default();
     let make = |fix: [f64; 2], normal: [f64; 2], w: f64, sigma: f64| {
-        Vehicle::new(3, fix, [0.0, 0.0], normal, w, sigma, false, &limits).map_err(|e| e.code())
+        Vehicle::from_report(
+            3,
+            &VehicleReport {
+                fix,
+                lane_point: [0.0, 0.0],
+                normal,
+                half_width: w,
+                sigma,
+                two_sided: false,
+            },
+            &limits,
+        )
+        .map_err(|e| e.code())
     };
     assert_eq!(make([0.0, 0.0], [0.0, 0.0], 2.0, 0.3), Err("zero_normal"));
     assert_eq!(
@@ -366,30 +392,34 @@ fn invalid_vehicles_are_rejected_with_stable_codes() {
     );
     assert_eq!(make([1e8, 0.0], [0.0, 1.0], 2.0, 0.3), Err("out_of_range"));
     // Tiny and huge (finite) normals are normalised without underflow or overflow.
-    let tiny = Vehicle::new(
+    let tiny = Vehicle::from_report(
         0,
-        [0.0, 0.0],
-        [0.0, 0.0],
-        [1e-300, 1e-300],
-        2.0,
-        0.3,
-        false,
+        &VehicleReport {
+            fix: [0.0, 0.0],
+            lane_point: [0.0, 0.0],
+            normal: [1e-300, 1e-300],
+            half_width: 2.0,
+            sigma: 0.3,
+            two_sided: false,
+        },
         &limits,
     )
     .unwrap();
-    assert!((tiny.normal.norm() - 1.0).abs() < 1e-15);
-    let huge = Vehicle::new(
+    assert!((tiny.normal().norm() - 1.0).abs() < 1e-15);
+    let huge = Vehicle::from_report(
         0,
-        [0.0, 0.0],
-        [0.0, 0.0],
-        [1e300, -1e300],
-        2.0,
-        0.3,
-        false,
+        &VehicleReport {
+            fix: [0.0, 0.0],
+            lane_point: [0.0, 0.0],
+            normal: [1e300, -1e300],
+            half_width: 2.0,
+            sigma: 0.3,
+            two_sided: false,
+        },
         &limits,
     )
     .unwrap();
-    assert!((huge.normal.norm() - 1.0).abs() < 1e-15);
+    assert!((huge.normal().norm() - 1.0).abs() < 1e-15);
 }
 
 /// Issue 10 item 7: four lanes of half-width 5e-324 m bound a square of side 1e-323 m, whose
@@ -405,7 +435,19 @@ fn a_meaningless_polygon_is_infeasible() {
             .iter()
             .enumerate()
             .map(|(i, n)| {
-                Vehicle::new(i, [0.0, 0.0], [0.0, 0.0], *n, w, 0.0, false, &limits).unwrap()
+                Vehicle::from_report(
+                    i,
+                    &VehicleReport {
+                        fix: [0.0, 0.0],
+                        lane_point: [0.0, 0.0],
+                        normal: *n,
+                        half_width: w,
+                        sigma: 0.0,
+                        two_sided: false,
+                    },
+                    &limits,
+                )
+                .unwrap()
             })
             .collect()
     };

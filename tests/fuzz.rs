@@ -27,7 +27,7 @@ use axum::http::Method;
 use cmm_accuracy::api::estimate::estimate_json;
 use cmm_accuracy::api::state::Limits;
 use cmm_accuracy::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
-use cmm_accuracy::estimator::{Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{Vehicle, VehicleLimits, VehicleReport};
 use cmm_accuracy::geometry::{intersect_half_planes, HalfPlane, Intersection};
 use cmm_accuracy::traffic::bsmp1::row::parse_row;
 use http_support::*;
@@ -309,14 +309,16 @@ fn random_weighted(rng: &mut ChaCha8Rng) -> (Vec<Vehicle>, WeightedParams) {
         let half_width = value(rng, half_width);
         let sigma = rng.random_range(0.0..2.0);
         let sigma = value(rng, sigma);
-        if let Ok(v) = Vehicle::new(
+        if let Ok(v) = Vehicle::from_report(
             i,
-            fix,
-            [0.0, 0.0],
-            [angle.cos(), angle.sin()],
-            half_width,
-            sigma,
-            rng.random_bool(0.5),
+            &VehicleReport {
+                fix,
+                lane_point: [0.0, 0.0],
+                normal: [angle.cos(), angle.sin()],
+                half_width,
+                sigma,
+                two_sided: rng.random_bool(0.5),
+            },
             &VehicleLimits::default(),
         ) {
             vehicles.push(v);

@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use std::f64::consts::PI;
 
 use cmm_accuracy::estimator::centroid::MIN_AREA_M2;
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use cmm_accuracy::geometry::{
     intersect_half_planes, intersect_half_planes_reference, ConvexPolygon, HalfPlane, Intersection,
 };
@@ -240,14 +240,16 @@ fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool) -> Vec<Vehicle> {
             } else {
                 rng.random_range(0.1..1.0)
             };
-            Vehicle::new(
+            Vehicle::from_report(
                 0,
-                fix,
-                lane,
-                [normal.x, normal.y],
-                w,
-                sigma,
-                two_sided && rng.random_bool(0.3),
+                &VehicleReport {
+                    fix,
+                    lane_point: lane,
+                    normal: [normal.x, normal.y],
+                    half_width: w,
+                    sigma,
+                    two_sided: two_sided && rng.random_bool(0.3),
+                },
                 &VehicleLimits::default(),
             )
             .expect("valid vehicle")
@@ -264,12 +266,12 @@ fn vehicle_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
         let d = if noise_free {
             0.0
         } else {
-            (v.fix - v.lane_point).dot(&v.normal)
+            (v.fix() - v.lane_point()).dot(&v.normal())
         };
-        let sides: &[f64] = if v.two_sided { &[-1.0, 1.0] } else { &[-1.0] };
+        let sides: &[f64] = if v.two_sided() { &[-1.0, 1.0] } else { &[-1.0] };
         out.extend(sides.iter().map(|&s| HalfPlane {
-            normal: v.normal * s,
-            offset: v.half_width + s * d,
+            normal: v.normal() * s,
+            offset: v.half_width() + s * d,
             tag: 2 * i + usize::from(s > 0.0),
         }));
     }
@@ -312,7 +314,7 @@ fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
             let noise: f64 = vehicles
                 .iter()
                 .zip(&j)
-                .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
+                .map(|(v, j)| v.sigma() * v.sigma() * j.norm_squared())
                 .sum();
             Some((p.centroid().norm_squared() + noise).sqrt())
         }
@@ -345,7 +347,7 @@ fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
                 let covariance: Matrix2<f64> = vehicles
                     .iter()
                     .zip(&j)
-                    .map(|(v, j)| j * j.transpose() * (v.sigma * v.sigma))
+                    .map(|(v, j)| j * j.transpose() * (v.sigma() * v.sigma()))
                     .sum();
                 let got = estimate.covariance.expect("Ok has a covariance");
                 prop_assert!(

@@ -3,7 +3,7 @@
 
 use std::f64::consts::PI;
 
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle};
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use cmm_accuracy::theory::exact::{
     orthogonal_counts, orthogonal_expected_square_error, uniform_unbounded_probability,
 };
@@ -31,7 +31,7 @@ fn clipped_centroid(vehicles: &[Vehicle]) -> Option<Vector2<f64>> {
         Vector2::new(-big, big),
     ];
     for v in vehicles {
-        let (a, c) = (-v.normal, v.half_width - v.offset());
+        let (a, c) = (-v.normal(), v.half_width() - v.offset());
         let inside = |p: &Vector2<f64>| a.dot(p) - c;
         let mut next = Vec::new();
         for k in 0..poly.len() {
@@ -75,15 +75,15 @@ fn vehicles_from(normal_angles: &[f64], noise: &[f64], w: f64) -> Vec<Vehicle> {
         .iter()
         .zip(noise)
         .map(|(&a, &x)| {
-            let n = Vector2::new(a.sin(), a.cos());
-            Vehicle {
-                fix: n * x,
-                lane_point: Vector2::zeros(),
-                normal: n,
+            let report = VehicleReport {
+                fix: [a.sin() * x, a.cos() * x],
+                lane_point: [0.0, 0.0],
+                normal: [a.sin(), a.cos()],
                 half_width: w,
                 sigma: 0.3,
                 two_sided: false,
-            }
+            };
+            Vehicle::from_report(0, &report, &VehicleLimits::default()).unwrap()
         })
         .collect()
 }

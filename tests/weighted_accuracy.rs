@@ -8,7 +8,7 @@ use cmm_accuracy::estimator::weighted::{
     estimate_weighted, Prior, QuadratureRule, WeightedEstimate, WeightedParams, BROAD_CORRIDOR_M,
     SIGMA_FLOOR_M,
 };
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use nalgebra::{Matrix2, Vector2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,13 +19,13 @@ fn cdf(x: f64) -> f64 {
 
 /// Per-vehicle mixture likelihood `(1 − ε) L + ε c` and its outlier responsibility.
 fn mixture(v: &Vehicle, eps: f64, tau: &Vector2<f64>) -> (f64, f64) {
-    let sigma = v.sigma.max(SIGMA_FLOOR_M);
-    let d = (v.fix - tau - v.lane_point).dot(&v.normal);
-    let mut l = cdf((v.half_width - d) / sigma);
-    if v.two_sided {
-        l -= cdf((-v.half_width - d) / sigma);
+    let sigma = v.sigma().max(SIGMA_FLOOR_M);
+    let d = (v.fix() - tau - v.lane_point()).dot(&v.normal());
+    let mut l = cdf((v.half_width() - d) / sigma);
+    if v.two_sided() {
+        l -= cdf((-v.half_width() - d) / sigma);
     }
-    let c = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
+    let c = (2.0 * v.half_width() / BROAD_CORRIDOR_M).min(1.0);
     let m = (1.0 - eps) * l + eps * c;
     (m, if m > 0.0 { eps * c / m } else { 1.0 })
 }
@@ -146,14 +146,16 @@ fn random_vehicles(
             let inside: f64 = rng.random_range(-w..w);
             let noise: f64 = sigma * rng.sample::<f64, _>(rand_distr::StandardNormal);
             let fix = lane_point + normal * (inside + noise) + truth;
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                [fix.x, fix.y],
-                [lane_point.x, lane_point.y],
-                [normal.x, normal.y],
-                w,
-                sigma,
-                two_sided,
+                &VehicleReport {
+                    fix: [fix.x, fix.y],
+                    lane_point: [lane_point.x, lane_point.y],
+                    normal: [normal.x, normal.y],
+                    half_width: w,
+                    sigma,
+                    two_sided,
+                },
                 &VehicleLimits::default(),
             )
             .unwrap()
@@ -281,7 +283,19 @@ fn infeasible_constraints() {
     // Two opposite lanes whose constraints contradict by 1 m, plus two cross roads.
     let limits = VehicleLimits::default();
     let make = |i, fix: [f64; 2], normal: [f64; 2]| {
-        Vehicle::new(i, fix, [0.0, 0.0], normal, 2.0, 0.3, false, &limits).unwrap()
+        Vehicle::from_report(
+            i,
+            &VehicleReport {
+                fix,
+                lane_point: [0.0, 0.0],
+                normal,
+                half_width: 2.0,
+                sigma: 0.3,
+                two_sided: false,
+            },
+            &limits,
+        )
+        .unwrap()
     };
     let vehicles = vec![
         make(0, [2.5, 0.0], [1.0, 0.0]),
@@ -299,7 +313,12 @@ fn wrong_lane_outliers() {
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let mut vehicles = random_vehicles(&mut rng, 12, 0.3, true, Vector2::new(0.5, 0.0));
     for v in vehicles.iter_mut().take(2) {
-        v.lane_point -= v.normal * 4.0; // matched to the neighbouring lane
+        let lane = v.lane_point() - v.normal() * 4.0; // matched to the neighbouring lane
+        let report = VehicleReport {
+            lane_point: [lane.x, lane.y],
+            ..v.to_report()
+        };
+        *v = Vehicle::from_report(0, &report, &VehicleLimits::default()).unwrap();
     }
     check("outliers eps=0.05", &vehicles, 0.05, prior(10.0), 15.0);
     check("outliers eps=0", &vehicles, 0.0, prior(10.0), 15.0);
@@ -337,14 +356,16 @@ fn realised_vehicles(
             let angle: f64 = rng.random_range(0.0..2.0 * PI);
             let normal = Vector2::new(angle.cos(), angle.sin());
             let fix = truth + normal * (sigma * normal_draw(rng));
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                [fix.x, fix.y],
-                [0.0, 0.0],
-                [normal.x, normal.y],
-                2.0,
-                sigma,
-                false,
+                &VehicleReport {
+                    fix: [fix.x, fix.y],
+                    lane_point: [0.0, 0.0],
+                    normal: [normal.x, normal.y],
+                    half_width: 2.0,
+                    sigma,
+                    two_sided: false,
+                },
                 &VehicleLimits::default(),
             )
             .unwrap()
@@ -391,14 +412,16 @@ fn expansion_keeps_a_sharp_vehicle_exact() {
     let edge = soft.mean.x + 0.01;
     let fix = Vector2::new(edge + 2.0, soft.mean.y);
     vehicles.push(
-        Vehicle::new(
+        Vehicle::from_report(
             vehicles.len(),
-            [fix.x, fix.y],
-            [0.0, 0.0],
-            [normal.x, normal.y],
-            2.0,
-            0.02,
-            false,
+            &VehicleReport {
+                fix: [fix.x, fix.y],
+                lane_point: [0.0, 0.0],
+                normal: [normal.x, normal.y],
+                half_width: 2.0,
+                sigma: 0.02,
+                two_sided: false,
+            },
             &VehicleLimits::default(),
         )
         .unwrap(),

@@ -13,7 +13,7 @@ use cmm_accuracy::estimator::weighted::{
     estimate_weighted, estimate_weighted_with, Prior, WeightedParams, MAX_PRIOR_STD_M,
     MIN_HALF_WIDTH_M, MIN_PRIOR_STD_M,
 };
-use cmm_accuracy::estimator::{EstimatorError, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{EstimatorError, Vehicle, VehicleLimits, VehicleReport};
 use http_support::*;
 use nalgebra::Vector2;
 use rand::{Rng, SeedableRng};
@@ -24,14 +24,16 @@ const HALF_WIDTH_5E_324: &str = r#"{"method":"weighted","vehicles":[{"fix":[1,0]
 const PRIOR_1E_200: &str = r#"{"method":"weighted","prior":{"std_m":1e-200},"vehicles":[{"fix":[0,0],"lane_point":[0,0],"normal":[1,0],"half_width":1.75}]}"#;
 
 fn vehicle(fix: [f64; 2], normal: [f64; 2], half_width: f64, sigma: f64, two: bool) -> Vehicle {
-    Vehicle::new(
+    Vehicle::from_report(
         0,
-        fix,
-        [0.0, 0.0],
-        normal,
-        half_width,
-        sigma,
-        two,
+        &VehicleReport {
+            fix,
+            lane_point: [0.0, 0.0],
+            normal,
+            half_width,
+            sigma,
+            two_sided: two,
+        },
         &VehicleLimits::default(),
     )
     .unwrap()
@@ -130,17 +132,19 @@ fn extreme_inputs_inside_the_ranges_end_quickly() {
             .map(|i| {
                 let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
                 let coordinate = pick(&mut rng, &[0.0, 1.0, 1e3, 1e6, 1e7]);
-                Vehicle::new(
+                Vehicle::from_report(
                     i,
-                    [
-                        coordinate * rng.random_range(-1.0..1.0),
-                        rng.random_range(-5.0..5.0),
-                    ],
-                    [0.0, 0.0],
-                    [angle.cos(), angle.sin()],
-                    pick(&mut rng, &[MIN_HALF_WIDTH_M, 1e-3, 1.75, 1e4]),
-                    pick(&mut rng, &[0.0, 1e-3, 0.7, 1e4]),
-                    rng.random_bool(0.5),
+                    &VehicleReport {
+                        fix: [
+                            coordinate * rng.random_range(-1.0..1.0),
+                            rng.random_range(-5.0..5.0),
+                        ],
+                        lane_point: [0.0, 0.0],
+                        normal: [angle.cos(), angle.sin()],
+                        half_width: pick(&mut rng, &[MIN_HALF_WIDTH_M, 1e-3, 1.75, 1e4]),
+                        sigma: pick(&mut rng, &[0.0, 1e-3, 0.7, 1e4]),
+                        two_sided: rng.random_bool(0.5),
+                    },
                     &VehicleLimits::default(),
                 )
                 .unwrap()
@@ -184,14 +188,16 @@ fn heavy_scene() -> (Vec<Vehicle>, WeightedParams) {
         .map(|i| {
             let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
             let offset = if i % 10 == 0 { 8.0 } else { 0.0 };
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                [offset * angle.cos(), offset * angle.sin()],
-                [0.0, 0.0],
-                [angle.cos(), angle.sin()],
-                1.75,
-                0.0,
-                false,
+                &VehicleReport {
+                    fix: [offset * angle.cos(), offset * angle.sin()],
+                    lane_point: [0.0, 0.0],
+                    normal: [angle.cos(), angle.sin()],
+                    half_width: 1.75,
+                    sigma: 0.0,
+                    two_sided: false,
+                },
                 &VehicleLimits::default(),
             )
             .unwrap()

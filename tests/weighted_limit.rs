@@ -3,7 +3,7 @@
 //! covariance to that of the uniform distribution on Ω.
 
 use cmm_accuracy::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use nalgebra::Vector2;
 
 /// A pentagon-like Ω from five one-sided roads with uneven offsets.
@@ -24,7 +24,19 @@ fn vehicles(sigma: f64) -> Vec<Vehicle> {
         .map(|(i, (n, d))| {
             let length = f64::hypot(n[0], n[1]);
             let fix = [n[0] / length * d, n[1] / length * d];
-            Vehicle::new(i, fix, [0.0, 0.0], *n, 2.0, sigma, false, &limits).unwrap()
+            Vehicle::from_report(
+                i,
+                &VehicleReport {
+                    fix,
+                    lane_point: [0.0, 0.0],
+                    normal: *n,
+                    half_width: 2.0,
+                    sigma,
+                    two_sided: false,
+                },
+                &limits,
+            )
+            .unwrap()
         })
         .collect()
 }
@@ -77,7 +89,7 @@ fn hard_limit_covariance_is_the_uniform_polygon_covariance() {
             let tau = Vector2::new(-6.0 + (i as f64 + 0.5) * h, -6.0 + (j as f64 + 0.5) * h);
             if vs
                 .iter()
-                .all(|v| (v.fix - tau - v.lane_point).dot(&v.normal) < v.half_width)
+                .all(|v| (v.fix() - tau - v.lane_point()).dot(&v.normal()) < v.half_width())
             {
                 mass += 1.0;
                 first += tau;

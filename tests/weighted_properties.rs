@@ -3,7 +3,7 @@
 //! whole scene (a metamorphic check independent of the quadrature).
 
 use cmm_accuracy::estimator::weighted::{estimate_weighted, Prior, WeightedParams};
-use cmm_accuracy::estimator::{Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{Vehicle, VehicleLimits, VehicleReport};
 use nalgebra::{Rotation2, Vector2};
 use proptest::prelude::*;
 
@@ -48,14 +48,16 @@ fn build(reports: &[Report], shift: Vector2<f64>, rotation: f64) -> Vec<Vehicle>
             let fix = r * Vector2::from(p.fix) + shift;
             let lane = r * Vector2::from(p.lane);
             let normal = r * Vector2::new(p.angle.cos(), p.angle.sin());
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                [fix.x, fix.y],
-                [lane.x, lane.y],
-                [normal.x, normal.y],
-                p.half_width,
-                p.sigma,
-                p.two_sided,
+                &VehicleReport {
+                    fix: [fix.x, fix.y],
+                    lane_point: [lane.x, lane.y],
+                    normal: [normal.x, normal.y],
+                    half_width: p.half_width,
+                    sigma: p.sigma,
+                    two_sided: p.two_sided,
+                },
                 &VehicleLimits::default(),
             )
             .unwrap()

@@ -7,7 +7,7 @@
 
 use std::f64::consts::PI;
 
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -31,14 +31,16 @@ pub fn vehicles(n: usize, seed: u64) -> Vec<Vehicle> {
                 lane[0] + TRUE_COMMON_ERROR[0] + offset * a.cos(),
                 lane[1] + TRUE_COMMON_ERROR[1] + offset * a.sin(),
             ];
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                fix,
-                lane,
-                [a.cos(), a.sin()],
-                HALF_WIDTH_M,
-                0.3,
-                false,
+                &VehicleReport {
+                    fix,
+                    lane_point: lane,
+                    normal: [a.cos(), a.sin()],
+                    half_width: HALF_WIDTH_M,
+                    sigma: 0.3,
+                    two_sided: false,
+                },
                 &VehicleLimits::default(),
             )
             .expect("valid vehicle")

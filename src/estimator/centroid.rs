@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix2, Vector2};
 
-use super::{Status, Vehicle};
+use super::{Status, Vehicle, VehicleLimits, VehicleReport};
 use std::cell::Cell;
 
 use crate::geometry::{
@@ -59,14 +59,14 @@ fn half_planes(vehicles: &[Vehicle], noise_free: bool) -> Vec<HalfPlane> {
     for (i, v) in vehicles.iter().enumerate() {
         let d = if noise_free { 0.0 } else { v.offset() };
         planes.push(HalfPlane {
-            normal: -v.normal,
-            offset: v.half_width - d,
+            normal: -v.normal(),
+            offset: v.half_width() - d,
             tag: 2 * i,
         });
-        if v.two_sided {
+        if v.two_sided() {
             planes.push(HalfPlane {
-                normal: v.normal,
-                offset: v.half_width + d,
+                normal: v.normal(),
+                offset: v.half_width() + d,
                 tag: 2 * i + 1,
             });
         }
@@ -84,8 +84,8 @@ fn one_sided_half_plane(vehicles: &[Vehicle], i: usize, noise_free: bool) -> Hal
     let v = &vehicles[i];
     let d = if noise_free { 0.0 } else { v.offset() };
     HalfPlane {
-        normal: -v.normal,
-        offset: v.half_width - d,
+        normal: -v.normal(),
+        offset: v.half_width() - d,
         tag: 2 * i,
     }
 }
@@ -93,7 +93,7 @@ fn one_sided_half_plane(vehicles: &[Vehicle], i: usize, noise_free: bool) -> Hal
 /// Ω (or Ω₀) of the vehicles. One-sided lanes are generated on the fly; two-sided lanes go
 /// through a vector of half-planes.
 fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersection {
-    if vehicles.iter().any(|v| v.two_sided) {
+    if vehicles.iter().any(|v| v.two_sided()) {
         let planes = if noise_free {
             half_planes(vehicles, true)
         } else {
@@ -109,9 +109,9 @@ fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersectio
 /// Ω and Ω₀ of the vehicles, and their common σ if they share one. For one-sided lanes both
 /// come from one pass over the vehicles (same normals, so one pseudo-angle each).
 fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, Intersection, Option<f64>) {
-    let first_sigma = vehicles.first().map_or(0.0, |v| v.sigma);
-    if vehicles.iter().any(|v| v.two_sided) {
-        let common = vehicles.iter().all(|v| v.sigma == first_sigma);
+    let first_sigma = vehicles.first().map_or(0.0, |v| v.sigma());
+    if vehicles.iter().any(|v| v.two_sided()) {
+        let common = vehicles.iter().all(|v| v.sigma() == first_sigma);
         return (
             intersect_feasible_set(vehicles, false),
             intersect_feasible_set(vehicles, true),
@@ -120,11 +120,11 @@ fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, Intersection, Option
     }
     let common = Cell::new(true);
     let (omega, omega0) = intersect_indexed_pair(vehicles.len(), |i| {
-        if vehicles[i].sigma != first_sigma {
+        if vehicles[i].sigma() != first_sigma {
             common.set(false);
         }
         let h = one_sided_half_plane(vehicles, i, false);
-        let offset = vehicles[i].half_width;
+        let offset = vehicles[i].half_width();
         (h, HalfPlane { offset, ..h })
     });
     (omega, omega0, common.get().then_some(first_sigma))
@@ -150,7 +150,7 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>], touched: &[usize
         .iter()
         .map(|&i| {
             let (v, j) = (&vehicles[i], jacobians[i]);
-            j * j.transpose() * (v.sigma * v.sigma)
+            j * j.transpose() * (v.sigma() * v.sigma())
         })
         .sum()
 }
@@ -162,13 +162,21 @@ fn covariance(vehicles: &[Vehicle], jacobians: &[Vector2<f64>], touched: &[usize
 /// A bounded Ω with area below [`MIN_AREA_M2`] is `Infeasible`.
 ///
 /// ```
-/// use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+/// use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 ///
 /// // Two perpendicular two-sided lanes: Ω is a 4 m × 4 m square centred on each fix's
 /// // offset from its lane centre, so the common error is (0.5, −0.25).
 /// let limits = VehicleLimits::default();
-/// let east = Vehicle::new(0, [10.5, 3.0], [10.0, 0.0], [1.0, 0.0], 2.0, 0.3, true, &limits)?;
-/// let north = Vehicle::new(1, [-7.0, 4.75], [0.0, 5.0], [0.0, 1.0], 2.0, 0.3, true, &limits)?;
+/// let lane = |fix, lane_point, normal| VehicleReport {
+///     fix,
+///     lane_point,
+///     normal,
+///     half_width: 2.0,
+///     sigma: 0.3,
+///     two_sided: true,
+/// };
+/// let east = Vehicle::from_report(0, &lane([10.5, 3.0], [10.0, 0.0], [1.0, 0.0]), &limits)?;
+/// let north = Vehicle::from_report(1, &lane([-7.0, 4.75], [0.0, 5.0], [0.0, 1.0]), &limits)?;
 /// let estimate = estimate_centroid(&[east, north]);
 /// assert_eq!(estimate.status, Status::Ok);
 /// let c = estimate.common_error.unwrap();
@@ -236,7 +244,7 @@ fn linearized_error_of(
         return None;
     };
     let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
-    let noise_variance_m2 = if vehicles.iter().any(|v| v.two_sided) {
+    let noise_variance_m2 = if vehicles.iter().any(|v| v.two_sided()) {
         // Both sides of a strip may be edges: sum per vehicle first.
         let mut jacobians = vec![Vector2::zeros(); vehicles.len()];
         for (tag, g) in edges {
@@ -245,7 +253,7 @@ fn linearized_error_of(
         vehicles
             .iter()
             .zip(&jacobians)
-            .map(|(v, j)| v.sigma * v.sigma * j.norm_squared())
+            .map(|(v, j)| v.sigma() * v.sigma() * j.norm_squared())
             .sum()
     } else if let Some(sigma) = common_sigma {
         // One edge per vehicle at most (J_i = −∂c/∂b_{2i}), all with the same σ.
@@ -254,7 +262,7 @@ fn linearized_error_of(
         // One edge per vehicle at most: J_i = −∂c/∂b_{2i}.
         edges
             .map(|(tag, g)| {
-                vehicles.get(tag / 2).map_or(0.0, |v| v.sigma * v.sigma) * g.norm_squared()
+                vehicles.get(tag / 2).map_or(0.0, |v| v.sigma() * v.sigma()) * g.norm_squared()
             })
             .sum()
     };
@@ -267,25 +275,31 @@ fn linearized_error_of(
     })
 }
 
-/// Eq. 24 for a road configuration given by unit outward normals, one half-width and one σ
-/// for all vehicles. Used by the theory and accuracy modules.
+/// Eq. 24 for a road configuration given by outward normals, one half-width and one σ for all
+/// vehicles. Used by the theory and accuracy modules. `None` also when a vehicle is not valid
+/// ([`Vehicle::from_report`] with the default [`VehicleLimits`]).
 pub fn linearized_error(
     normals: &[Vector2<f64>],
     half_width: f64,
     sigma: f64,
     two_sided: bool,
 ) -> Option<LinearizedError> {
-    let vehicles: Vec<Vehicle> = normals
+    let limits = VehicleLimits::default();
+    let vehicles = normals
         .iter()
-        .map(|n| Vehicle {
-            fix: Vector2::zeros(),
-            lane_point: Vector2::zeros(),
-            normal: *n,
-            half_width,
-            sigma,
-            two_sided,
+        .enumerate()
+        .map(|(index, n)| {
+            let report = VehicleReport {
+                fix: [0.0, 0.0],
+                lane_point: [0.0, 0.0],
+                normal: [n.x, n.y],
+                half_width,
+                sigma,
+                two_sided,
+            };
+            Vehicle::from_report(index, &report, &limits).ok()
         })
-        .collect();
+        .collect::<Option<Vec<_>>>()?;
     linearized_error_for(&vehicles)
 }
 

@@ -53,11 +53,11 @@ pub fn violation_penalty(vehicles: &[Vehicle], tau: &Vector2<f64>) -> f64 {
     vehicles
         .iter()
         .map(|v| {
-            let sigma = v.sigma.max(SIGMA_FLOOR_M);
-            let d = v.offset() - v.normal.dot(tau);
-            let mut violation = (d - v.half_width).max(0.0);
-            if v.two_sided {
-                violation += (-v.half_width - d).max(0.0);
+            let sigma = v.sigma().max(SIGMA_FLOOR_M);
+            let d = v.offset() - v.normal().dot(tau);
+            let mut violation = (d - v.half_width()).max(0.0);
+            if v.two_sided() {
+                violation += (-v.half_width() - d).max(0.0);
             }
             0.5 * (violation / sigma).powi(2)
         })
@@ -129,17 +129,19 @@ pub fn estimate_particle(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimator::VehicleLimits;
+    use crate::estimator::{VehicleLimits, VehicleReport};
 
     fn vehicle(normal: [f64; 2], sigma: f64) -> Vehicle {
-        Vehicle::new(
+        Vehicle::from_report(
             0,
-            [0.0, 0.0],
-            [0.0, 0.0],
-            normal,
-            2.0,
-            sigma,
-            false,
+            &VehicleReport {
+                fix: [0.0, 0.0],
+                lane_point: [0.0, 0.0],
+                normal,
+                half_width: 2.0,
+                sigma,
+                two_sided: false,
+            },
             &VehicleLimits::default(),
         )
         .unwrap()

@@ -23,7 +23,7 @@ use rand_distr::StandardNormal;
 
 use super::particle::{estimate_particle, ParticleParams};
 use super::weighted::{estimate_weighted, WeightedParams};
-use super::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use super::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 
 /// Standard deviation of the simulated common error per axis, metres.
 pub const TRUE_COMMON_ERROR_STD_M: f64 = 3.0;
@@ -84,14 +84,16 @@ pub fn simulate(
                 lane_point
             };
             wrong.push(is_wrong);
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                [fix.x, fix.y],
-                [reported_lane.x, reported_lane.y],
-                [normal.x, normal.y],
-                w,
-                scenario.sigma_m,
-                scenario.two_sided,
+                &VehicleReport {
+                    fix: [fix.x, fix.y],
+                    lane_point: [reported_lane.x, reported_lane.y],
+                    normal: [normal.x, normal.y],
+                    half_width: w,
+                    sigma: scenario.sigma_m,
+                    two_sided: scenario.two_sided,
+                },
                 &VehicleLimits::default(),
             )
             .expect("simulated values are finite and in range")
@@ -464,10 +466,10 @@ mod tests {
         let (vehicles, truth, wrong) = simulate(&scenario, &mut rng);
         for (i, (v, is_wrong)) in vehicles.iter().zip(&wrong).enumerate() {
             let angle = 0.5 * PI * (i % 4) as f64;
-            assert!((v.normal - Vector2::new(angle.cos(), angle.sin())).norm() < 1e-12);
+            assert!((v.normal() - Vector2::new(angle.cos(), angle.sin())).norm() < 1e-12);
             // With σ = 0 the truth satisfies |d_i(τ*)| < w exactly for correct vehicles and
             // lies 2w off for wrong-lane ones.
-            let d = v.offset() - v.normal.dot(&truth);
+            let d = v.offset() - v.normal().dot(&truth);
             if *is_wrong {
                 assert!(d.abs() > 2.0 - 1e-9 && d.abs() < 6.0 + 1e-9, "{d}");
             } else {

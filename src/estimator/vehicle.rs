@@ -24,21 +24,24 @@ impl Default for VehicleLimits {
     }
 }
 
-/// One vehicle's report, validated: finite values, unit normal, `half_width > 0`, `sigma >= 0`.
+/// One vehicle's report, validated: the only way to build one is [`Vehicle::from_report`]
+/// (or a method of an existing `Vehicle` that keeps its invariants), so every `Vehicle` has
+/// finite `fix`, `lane_point`, `half_width` and `sigma`, a unit `normal`, `half_width > 0` and
+/// `sigma >= 0`. The range bounds of [`VehicleLimits`] hold for the limits it was built with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Vehicle {
     /// GNSS fix `x_i`, metres, local east/north.
-    pub fix: Vector2<f64>,
+    fix: Vector2<f64>,
     /// A point `p_i` on the lane centre line, metres, local east/north.
-    pub lane_point: Vector2<f64>,
+    lane_point: Vector2<f64>,
     /// The lane's outward unit normal `n_i` (normalised from the input).
-    pub normal: Vector2<f64>,
+    normal: Vector2<f64>,
     /// Lane half-width `w_i`, metres.
-    pub half_width: f64,
+    half_width: f64,
     /// Standard deviation of the composite non-common error projected on `n_i`, metres.
-    pub sigma: f64,
+    sigma: f64,
     /// When true the lane is a strip: both `±(x_i − τ − p_i)·n_i < w_i` hold.
-    pub two_sided: bool,
+    two_sided: bool,
 }
 
 /// One vehicle's report before validation, in the local east/north frame (metres): the
@@ -60,36 +63,24 @@ pub struct VehicleReport {
 }
 
 impl Vehicle {
-    /// [`Vehicle::new`] with the report's fields named. `index` is used in error messages only.
+    /// Validates and normalises one report: every value finite, `|fix|` and `|lane_point|`
+    /// components within [`VehicleLimits::max_abs_coordinate_m`], `0 < half_width` and
+    /// `0 <= sigma`, both within [`VehicleLimits::max_length_m`], and a normal of non-zero
+    /// finite length (divided by it). The checks run in that order and the first failure is
+    /// returned; `index` is used in error messages only.
     pub fn from_report(
         index: usize,
         report: &VehicleReport,
         limits: &VehicleLimits,
     ) -> Result<Self, EstimatorError> {
-        Self::new(
-            index,
-            report.fix,
-            report.lane_point,
-            report.normal,
-            report.half_width,
-            report.sigma,
-            report.two_sided,
-            limits,
-        )
-    }
-
-    /// Validates and normalises one report. `index` is used in error messages only.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        index: usize,
-        fix: [f64; 2],
-        lane_point: [f64; 2],
-        normal: [f64; 2],
-        half_width: f64,
-        sigma: f64,
-        two_sided: bool,
-        limits: &VehicleLimits,
-    ) -> Result<Self, EstimatorError> {
+        let VehicleReport {
+            fix,
+            lane_point,
+            normal,
+            half_width,
+            sigma,
+            two_sided,
+        } = *report;
         let finite = |field: &'static str, values: &[f64]| {
             if values.iter().all(|v| v.is_finite()) {
                 Ok(())
@@ -152,7 +143,70 @@ impl Vehicle {
         })
     }
 
+    /// The report this vehicle was built from, with the normal as normalised: change a field
+    /// and pass it to [`Vehicle::from_report`] again for a moved or rotated copy.
+    pub fn to_report(&self) -> VehicleReport {
+        VehicleReport {
+            fix: [self.fix.x, self.fix.y],
+            lane_point: [self.lane_point.x, self.lane_point.y],
+            normal: [self.normal.x, self.normal.y],
+            half_width: self.half_width,
+            sigma: self.sigma,
+            two_sided: self.two_sided,
+        }
+    }
+
+    /// This vehicle with its lane widened by `extra_half_width_m` on each side:
+    /// `w_i + extra`. `None` unless `extra` is finite and `>= 0` and the sum is finite, so the
+    /// result keeps every invariant of a `Vehicle` (not the [`VehicleLimits`] bounds: a widened
+    /// lane may be wider than `max_length_m`).
+    pub fn widened(&self, extra_half_width_m: f64) -> Option<Self> {
+        let half_width = self.half_width + extra_half_width_m;
+        (extra_half_width_m >= 0.0 && half_width.is_finite()).then_some(Self {
+            half_width,
+            ..*self
+        })
+    }
+
+    /// GNSS fix `x_i`, metres, local east/north.
+    #[inline]
+    pub fn fix(&self) -> Vector2<f64> {
+        self.fix
+    }
+
+    /// A point `p_i` on the lane centre line, metres, local east/north.
+    #[inline]
+    pub fn lane_point(&self) -> Vector2<f64> {
+        self.lane_point
+    }
+
+    /// The lane's outward unit normal `n_i`.
+    #[inline]
+    pub fn normal(&self) -> Vector2<f64> {
+        self.normal
+    }
+
+    /// Lane half-width `w_i`, metres, > 0.
+    #[inline]
+    pub fn half_width(&self) -> f64 {
+        self.half_width
+    }
+
+    /// Standard deviation `σ_i` of the composite non-common error projected on `n_i`, metres,
+    /// >= 0.
+    #[inline]
+    pub fn sigma(&self) -> f64 {
+        self.sigma
+    }
+
+    /// True when the lane is a strip: both `±(x_i − τ − p_i)·n_i < w_i` hold.
+    #[inline]
+    pub fn two_sided(&self) -> bool {
+        self.two_sided
+    }
+
     /// Signed offset of the fix from the lane centre along the normal, `d_i = (x_i − p_i)·n_i`.
+    #[inline]
     pub fn offset(&self) -> f64 {
         (self.fix - self.lane_point).dot(&self.normal)
     }

@@ -31,7 +31,7 @@ pub fn mc_centroid(
     // Constraint k: a_k·τ < c_k with a_k = −n_k, c_k = w_k − d_k.
     let constraints: Vec<(f64, f64, f64)> = vehicles
         .iter()
-        .map(|v| (-v.normal.x, -v.normal.y, v.half_width - v.offset()))
+        .map(|v| (-v.normal().x, -v.normal().y, v.half_width() - v.offset()))
         .collect();
     let (mut sum_x, mut sum_y, mut accepted) = (0.0, 0.0, 0usize);
     for _ in 0..points {
@@ -49,7 +49,7 @@ pub fn mc_centroid(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimator::VehicleLimits;
+    use crate::estimator::{VehicleLimits, VehicleReport};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -64,14 +64,16 @@ mod tests {
             .zip(offsets)
             .enumerate()
             .map(|(i, (n, d))| {
-                Vehicle::new(
+                Vehicle::from_report(
                     i,
-                    [n[0] * d, n[1] * d],
-                    [0.0, 0.0],
-                    *n,
-                    1.0,
-                    0.0,
-                    false,
+                    &VehicleReport {
+                        fix: [n[0] * d, n[1] * d],
+                        lane_point: [0.0, 0.0],
+                        normal: *n,
+                        half_width: 1.0,
+                        sigma: 0.0,
+                        two_sided: false,
+                    },
                     &limits,
                 )
                 .unwrap()

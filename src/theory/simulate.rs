@@ -32,7 +32,10 @@ use super::mc_integration::mc_centroid;
 use super::{paper, sample_seed, RoadModel, TheoryError};
 use crate::cancel::{CancelToken, Cancelled};
 use crate::estimator::weighted::{estimate_weighted_with, WeightedParams};
-use crate::estimator::{estimate_centroid, linearized_error, Status, Vehicle};
+use crate::estimator::{
+    estimate_centroid, linearized_error, EstimatorError, Status, Vehicle, VehicleLimits,
+    VehicleReport,
+};
 
 /// Default largest number of samples per request.
 pub const DEFAULT_MAX_SAMPLES: usize = 100_000;
@@ -221,24 +224,29 @@ pub struct McOptions {
 }
 
 /// Builds the vehicles of one draw: `fix = X̃_i n_i`, `lane_point = 0` (common error 0).
+/// An error only for values [`ExpectedErrorRequest::validate`] refuses.
 pub fn draw_vehicles(
     normals: &[Vector2<f64>],
     sigma: f64,
     half_width: f64,
     rng: &mut ChaCha8Rng,
-) -> Vec<Vehicle> {
+) -> Result<Vec<Vehicle>, EstimatorError> {
+    let limits = VehicleLimits::default();
     normals
         .iter()
-        .map(|n| {
+        .enumerate()
+        .map(|(index, n)| {
             let noise: f64 = StandardNormal.sample(rng);
-            Vehicle {
-                fix: n * (sigma * noise),
-                lane_point: Vector2::zeros(),
-                normal: *n,
+            let fix = n * (sigma * noise);
+            let report = VehicleReport {
+                fix: [fix.x, fix.y],
+                lane_point: [0.0, 0.0],
+                normal: [n.x, n.y],
                 half_width,
                 sigma,
                 two_sided: false,
-            }
+            };
+            Vehicle::from_report(index, &report, &limits)
         })
         .collect()
 }
@@ -261,7 +269,10 @@ pub fn simulate_draw_with(
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed(request.seed, index, 0));
     let normals = request.roads.draw_normals(request.n, &mut rng);
     let linear = linearized_error(&normals, request.half_width, request.sigma, false);
-    let vehicles = draw_vehicles(&normals, request.sigma, request.half_width, &mut rng);
+    // MAX_LENGTH_M bounds σ and w as VehicleLimits does, and |fix| <= σ·|noise| is far
+    // below its coordinate bound.
+    let vehicles = draw_vehicles(&normals, request.sigma, request.half_width, &mut rng)
+        .expect("a validated request gives valid vehicles");
     let estimate = estimate_centroid(&vehicles);
     let exact_error = match estimate.status {
         Status::Ok => estimate.common_error.map(|c| -c),

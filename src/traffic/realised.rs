@@ -31,7 +31,9 @@ use super::distribution::HEADING_BINS;
 use super::predict::{PredictParams, WithinBin};
 use crate::cancel::CancelToken;
 use crate::estimator::weighted::{estimate_weighted_with, WeightedParams};
-use crate::estimator::{centroid_of_omega, EstimatorError, Status, Vehicle, VehicleLimits};
+use crate::estimator::{
+    centroid_of_omega, EstimatorError, Status, Vehicle, VehicleLimits, VehicleReport,
+};
 
 /// Most rejection tries for one truncated lateral offset before falling back to uniform.
 pub const MAX_LATERAL_TRIES: usize = 64;
@@ -168,14 +170,16 @@ pub fn draw_vehicles(
             let offset = lateral_offset(rng, params.lateral_std_m, w);
             let noise = sigma * rng.sample::<f64, _>(StandardNormal);
             let fix = normal * (offset + noise) + tau;
-            Vehicle::new(
+            Vehicle::from_report(
                 i,
-                [fix.x, fix.y],
-                [0.0, 0.0],
-                [normal.x, normal.y],
-                w,
-                sigma,
-                false,
+                &VehicleReport {
+                    fix: [fix.x, fix.y],
+                    lane_point: [0.0, 0.0],
+                    normal: [normal.x, normal.y],
+                    half_width: w,
+                    sigma,
+                    two_sided: false,
+                },
                 &limits,
             )
         })
@@ -277,7 +281,7 @@ mod tests {
             .collect();
         let (vehicles, tau) = draw_vehicles(&mut rng, &normals, &params, 10.0).unwrap();
         for v in &vehicles {
-            assert!(((v.fix - tau - v.lane_point).dot(&v.normal)).abs() < 1e-12);
+            assert!(((v.fix() - tau - v.lane_point()).dot(&v.normal())).abs() < 1e-12);
         }
     }
 }

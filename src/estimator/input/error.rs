@@ -85,7 +85,7 @@ pub enum InputError {
     ParticleCenter { limit: f64 },
     #[error("particle.half_width_m must be finite, > 0 and <= {limit:e} m, got {value}")]
     ParticleHalfWidth { value: f64, limit: f64 },
-    /// A check of the estimator layer ([`crate::estimator::Vehicle::new`], the vehicle
+    /// A check of the estimator layer ([`crate::estimator::Vehicle::from_report`], the vehicle
     /// count, the weighted posterior's smallest half-width), placed at `path`.
     #[error("{source}")]
     Estimator {
@@ -137,8 +137,8 @@ impl InputError {
         }
     }
 
-    /// An error of [`crate::estimator::Vehicle::new`] for vehicle `index`, at the field it
-    /// names.
+    /// An error of [`crate::estimator::Vehicle::from_report`] (or the weighted posterior's
+    /// smallest half-width) for vehicle `index`, at the field it names.
     pub(super) fn vehicle(index: usize, source: EstimatorError) -> Self {
         let field = match &source {
             EstimatorError::NonFinite { field, .. } | EstimatorError::OutOfRange { field, .. } => {
@@ -148,7 +148,16 @@ impl InputError {
             EstimatorError::NonPositiveHalfWidth { .. }
             | EstimatorError::HalfWidthTooSmall { .. } => Some("half_width"),
             EstimatorError::NegativeSigma { .. } => Some("sigma"),
-            _ => None,
+            // Not about one field of a vehicle: the vehicle as a whole.
+            EstimatorError::NoVehicles
+            | EstimatorError::TooManyVehicles { .. }
+            | EstimatorError::InvalidPrior { .. }
+            | EstimatorError::InvalidOutlierProbability { .. }
+            | EstimatorError::OutlierOverrideCount { .. }
+            | EstimatorError::InvalidParticleSettings { .. }
+            | EstimatorError::PriorOutOfRange { .. }
+            | EstimatorError::NotConverged { .. }
+            | EstimatorError::Cancelled => None,
         };
         let path = match field {
             Some(field) => FieldPath::vehicle(index, field),

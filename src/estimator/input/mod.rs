@@ -3,12 +3,13 @@
 //! [`EstimateInput::parse`] takes a [`RawEstimate`] (what a caller sent, field by field, with
 //! nothing checked) and returns either an [`EstimateInput`], which every estimator accepts as
 //! it is, or the first problem found as an [`InputError`] naming the field
-//! (`vehicles[3].half_width`). This module owns the input limits; the estimators keep their
-//! own checks only for library callers that build a [`Vehicle`] by hand.
+//! (`vehicles[3].half_width`). This module owns the input limits; a [`Vehicle`] validates
+//! itself in [`Vehicle::from_report`], and the estimators check only their own bounds (the
+//! weighted posterior's prior, ε and smallest half-width).
 //!
 //! Checks run in a fixed order, so equal inputs fail with equal errors: method, frame,
 //! vehicle count, the method's settings (and fields given for another method), the origin,
-//! then each vehicle in order (its positions, then [`Vehicle::new`]), and last, for
+//! then each vehicle in order (its positions, then [`Vehicle::from_report`]), and last, for
 //! `weighted`, the posterior's smallest half-width
 //! ([`crate::estimator::weighted::MIN_HALF_WIDTH_M`]).
 
@@ -210,9 +211,9 @@ impl EstimateInput {
         if matches!(method, Method::Weighted(_)) {
             if let Some(index) = vehicles
                 .iter()
-                .position(|v| v.half_width < MIN_HALF_WIDTH_M)
+                .position(|v| v.half_width() < MIN_HALF_WIDTH_M)
             {
-                let value = vehicles[index].half_width;
+                let value = vehicles[index].half_width();
                 let source = EstimatorError::HalfWidthTooSmall {
                     index,
                     value,
@@ -288,7 +289,7 @@ impl EstimateInput {
 
     /// `x_i − τ` for every vehicle, in the input's frame (see [`Frame::corrected`]).
     pub fn corrected(&self, tau: nalgebra::Vector2<f64>) -> Vec<nalgebra::Vector2<f64>> {
-        let fixes: Vec<_> = self.vehicles.iter().map(|v| v.fix).collect();
+        let fixes: Vec<_> = self.vehicles.iter().map(|v| v.fix()).collect();
         self.frame.corrected(&fixes, tau)
     }
 }

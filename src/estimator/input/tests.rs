@@ -42,9 +42,9 @@ fn a_valid_input_keeps_the_vehicles_and_the_defaults() {
     let input = EstimateInput::parse(raw, 10).expect("valid");
     assert_eq!(input.method(), &Method::Centroid);
     assert_eq!(input.vehicles().len(), 4);
-    assert_eq!(input.vehicles()[2].sigma, 0.5f64.sqrt());
+    assert_eq!(input.vehicles()[2].sigma(), 0.5f64.sqrt());
     assert_eq!(
-        input.vehicles()[1].normal,
+        input.vehicles()[1].normal(),
         nalgebra::Vector2::new(-1.0, 0.0)
     );
     assert!(input.warnings().is_empty());
@@ -195,7 +195,7 @@ fn wgs84_positions_are_mapped_and_bounded() {
         v.lane_point = [48.0, 11.0];
     }
     let input = EstimateInput::parse(raw.clone(), 10).expect("valid");
-    let north = input.vehicles()[0].fix.y;
+    let north = input.vehicles()[0].fix().y;
     assert!((north - 111.2).abs() < 1.0, "{north}");
     let back = input.corrected(nalgebra::Vector2::zeros());
     assert!((back[0].x - 48.001).abs() < 1e-9 && (back[0].y - 11.0).abs() < 1e-9);

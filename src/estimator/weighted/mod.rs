@@ -211,9 +211,11 @@ pub fn estimate_weighted(
 /// - `no_vehicles`;
 /// - `invalid_prior`: `std_m` not finite or outside [[`MIN_PRIOR_STD_M`], [`MAX_PRIOR_STD_M`]],
 ///   or a mean component not finite or beyond [`MAX_COORDINATE_M`];
-/// - `invalid_half_width`: a half-width below [`MIN_HALF_WIDTH_M`] (or ≤ 0);
-/// - `non_finite`, `zero_normal`, `invalid_sigma`, `out_of_range`: a hand-built [`Vehicle`]
-///   that [`Vehicle::new`] would have refused;
+/// - `invalid_half_width`: a half-width below [`MIN_HALF_WIDTH_M`];
+/// - `out_of_range`: a coordinate beyond [`MAX_COORDINATE_M`] or a half-width or σ beyond
+///   [`MAX_LENGTH_M`] (only for a [`Vehicle`] built with looser limits than the default
+///   [`crate::estimator::VehicleLimits`]; every other property of a vehicle is guaranteed by
+///   [`Vehicle::from_report`]);
 /// - `invalid_outlier_probability`: ε outside [0, 1), or more overrides than vehicles;
 /// - `not_converged`: the quadrature produced no usable result (no positive finite mass, or a
 ///   non-finite or non-positive mean or covariance). A finite result whose adaptive budget ran
@@ -282,8 +284,8 @@ pub fn estimate_weighted_with(
             for &(_, i) in suspects.iter().take(32) {
                 let v = &vehicles[i];
                 let mu = params.prior.mean;
-                starts.push(mu + v.normal * (v.offset() - v.normal.dot(&mu)));
-                caps.push(0.25 * v.half_width);
+                starts.push(mu + v.normal() * (v.offset() - v.normal().dot(&mu)));
+                caps.push(0.25 * v.half_width());
             }
             for (start, cap) in starts.into_iter().zip(caps) {
                 let candidate = newton_mode(&posterior, start, cap, cancel)?;
@@ -482,13 +484,10 @@ const START_WIDENING_SIGMAS: f64 = 3.0;
 /// region every lane finds plausible, a Newton start near the mode that saves about half of
 /// Newton's evaluations against a start at the prior mean. `None` if that set is empty too.
 fn widened_centroid(vehicles: &[Vehicle]) -> Option<Vector2<f64>> {
-    let widened: Vec<Vehicle> = vehicles
+    let widened = vehicles
         .iter()
-        .map(|v| Vehicle {
-            half_width: v.half_width + START_WIDENING_SIGMAS * v.sigma.max(SIGMA_FLOOR_M),
-            ..*v
-        })
-        .collect();
+        .map(|v| v.widened(START_WIDENING_SIGMAS * v.sigma().max(SIGMA_FLOOR_M)))
+        .collect::<Option<Vec<_>>>()?;
     centroid_of_omega(&widened).1
 }
 
@@ -504,12 +503,12 @@ fn finish(
     let constraint_margin_sigma = vehicles
         .iter()
         .map(|v| {
-            let sigma = v.sigma.max(SIGMA_FLOOR_M);
-            let d = v.offset() - v.normal.dot(&mean);
-            let margin = if v.two_sided {
-                v.half_width - d.abs()
+            let sigma = v.sigma().max(SIGMA_FLOOR_M);
+            let d = v.offset() - v.normal().dot(&mean);
+            let margin = if v.two_sided() {
+                v.half_width() - d.abs()
             } else {
-                v.half_width - d
+                v.half_width() - d
             };
             margin / sigma
         })

@@ -55,17 +55,17 @@ impl Posterior {
             prior_precision: 1.0 / (prior.std_m * prior.std_m),
         };
         for (v, &eps) in vehicles.iter().zip(epsilon) {
-            let sigma = v.sigma.max(SIGMA_FLOOR_M);
-            model.slope_east.push(v.normal.x / sigma);
-            model.slope_north.push(v.normal.y / sigma);
-            model.intercept.push((v.half_width - v.offset()) / sigma);
-            model.gap.push(if v.two_sided {
-                2.0 * v.half_width / sigma
+            let sigma = v.sigma().max(SIGMA_FLOOR_M);
+            model.slope_east.push(v.normal().x / sigma);
+            model.slope_north.push(v.normal().y / sigma);
+            model.intercept.push((v.half_width() - v.offset()) / sigma);
+            model.gap.push(if v.two_sided() {
+                2.0 * v.half_width() / sigma
             } else {
                 f64::INFINITY
             });
             model.log_inlier.push((-eps).ln_1p());
-            let broad = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
+            let broad = (2.0 * v.half_width() / BROAD_CORRIDOR_M).min(1.0);
             model.log_outlier.push((eps * broad).ln());
             model.inlier_weight.push(1.0 - eps);
             model.outlier_weight.push(eps * broad);

@@ -22,7 +22,8 @@ pub const MAX_COORDINATE_M: f64 = 1e7;
 /// Largest accepted half-width and σ, metres.
 pub const MAX_LENGTH_M: f64 = 1e4;
 
-/// Checks the parameters and the (possibly hand-built) vehicles; returns each vehicle's ε.
+/// Checks the parameters and the vehicles against the posterior's bounds; returns each
+/// vehicle's ε.
 pub(super) fn validate(
     vehicles: &[Vehicle],
     params: &WeightedParams,
@@ -94,22 +95,13 @@ pub(super) fn validate(
     Ok(epsilon)
 }
 
-/// [`Vehicle::new`]'s checks again (its fields are public, so a library caller may build one
-/// by hand), plus the weighted posterior's own lower bound on the half-width.
+/// The weighted posterior's own bounds on a vehicle. [`Vehicle::from_report`] already
+/// guarantees finite values, a unit normal, `w_i > 0` and `σ_i >= 0`; what is left is the
+/// lower bound [`MIN_HALF_WIDTH_M`] and the ranges [`MAX_COORDINATE_M`] and [`MAX_LENGTH_M`],
+/// which a vehicle built with looser [`crate::estimator::VehicleLimits`] than the default
+/// may exceed.
 fn validate_vehicle(index: usize, v: &Vehicle) -> Result<(), EstimatorError> {
-    let finite = |field: &'static str, values: &[f64]| {
-        if values.iter().all(|x| x.is_finite()) {
-            Ok(())
-        } else {
-            Err(EstimatorError::NonFinite { index, field })
-        }
-    };
-    finite("fix", v.fix.as_slice())?;
-    finite("lane_point", v.lane_point.as_slice())?;
-    finite("normal", v.normal.as_slice())?;
-    finite("half_width", &[v.half_width])?;
-    finite("sigma", &[v.sigma])?;
-    for (field, point) in [("fix", v.fix), ("lane_point", v.lane_point)] {
+    for (field, point) in [("fix", v.fix()), ("lane_point", v.lane_point())] {
         for value in point.iter() {
             if value.abs() > MAX_COORDINATE_M {
                 return Err(EstimatorError::OutOfRange {
@@ -121,29 +113,14 @@ fn validate_vehicle(index: usize, v: &Vehicle) -> Result<(), EstimatorError> {
             }
         }
     }
-    if (v.normal.norm() - 1.0).abs() > 1e-6 {
-        return Err(EstimatorError::ZeroNormal { index });
-    }
-    if v.sigma < 0.0 {
-        return Err(EstimatorError::NegativeSigma {
-            index,
-            value: v.sigma,
-        });
-    }
-    if v.half_width <= 0.0 {
-        return Err(EstimatorError::NonPositiveHalfWidth {
-            index,
-            value: v.half_width,
-        });
-    }
-    if v.half_width < MIN_HALF_WIDTH_M {
+    if v.half_width() < MIN_HALF_WIDTH_M {
         return Err(EstimatorError::HalfWidthTooSmall {
             index,
-            value: v.half_width,
+            value: v.half_width(),
             min: MIN_HALF_WIDTH_M,
         });
     }
-    for (field, value) in [("half_width", v.half_width), ("sigma", v.sigma)] {
+    for (field, value) in [("half_width", v.half_width()), ("sigma", v.sigma())] {
         if value > MAX_LENGTH_M {
             return Err(EstimatorError::OutOfRange {
                 index,
