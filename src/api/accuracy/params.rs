@@ -2,6 +2,24 @@
 //! queries, translated into the domain's [`AccuracyQuery`] and [`MapQuery`]. Values arrive as
 //! text and are parsed here with stable error codes; ranges are the domain's to check
 //! (`AccuracyService::validate`, `PredictParams::validate`).
+//!
+//! The three parameter sets share their prediction parameters in two ways. The two query
+//! strings share one struct, [`PredictionParams`], documented once and extracted beside the
+//! endpoint's own struct (`ApiQuery<(AccuracyParams, PredictionParams)>`). All three meet in
+//! one typed `PredictionInput` and one conversion into the domain's [`PredictParams`] (its
+//! `resolve`). They are not one `#[serde(flatten)]` struct, because with utoipa 5.5 that
+//! would change what clients see:
+//! - `IntoParams` does not expand a flattened field. It documents one parameter named after
+//!   the field (utoipa issue 841), and that would also become the only name `ApiQuery`
+//!   accepts.
+//! - On the batch body, `ToSchema` turns a flattened field into an `allOf` and drops
+//!   `additionalProperties: false`.
+//! - serde with `flatten` and `deny_unknown_fields` reports an unknown field without the
+//!   list of valid fields, and at the end of the object instead of at the field, so the
+//!   `unknown_field` message would change.
+//! - The batch body is typed JSON (`invalid_type` from serde), while the query strings are
+//!   text parsed with this module's `invalid_parameter` messages, so one struct cannot be
+//!   both.
 
 use serde::Deserialize;
 use utoipa::IntoParams;
@@ -191,7 +209,7 @@ struct PredictionInput {
 }
 
 impl PredictionInput {
-    /// From the shared query parameters.
+    /// From the shared query-string parameters (text, parsed here).
     fn from_query(p: &PredictionParams) -> Result<Self, QueryError> {
         Ok(Self {
             radius_m: parse_num("radius_m", &p.radius_m)?,
@@ -205,6 +223,22 @@ impl PredictionInput {
             lateral_std_m: parse_num("lateral_std_m", &p.lateral_std_m)?,
             target_rel_stderr: parse_num("target_rel_stderr", &p.target_rel_stderr)?,
         })
+    }
+
+    /// From a batch query (typed by its JSON schema).
+    fn from_batch(q: &BatchQuery) -> Self {
+        Self {
+            radius_m: q.radius_m,
+            sigma2_m2: q.sigma2_m2,
+            half_width_m: q.half_width_m,
+            penetration: q.penetration,
+            k: q.k,
+            cap_m: q.cap_m,
+            seed: q.seed,
+            estimator: q.estimator.map(Estimator::from),
+            lateral_std_m: q.lateral_std_m,
+            target_rel_stderr: q.target_rel_stderr,
+        }
     }
 
     /// [`PredictParams`] with `defaults` where a value is not given.
@@ -252,24 +286,12 @@ pub fn query_from_params(
 
 /// The query of one batch item (its ranges are checked when it is answered).
 pub fn batch_query(q: &BatchQuery) -> Result<AccuracyQuery, QueryError> {
-    let input = PredictionInput {
-        radius_m: q.radius_m,
-        sigma2_m2: q.sigma2_m2,
-        half_width_m: q.half_width_m,
-        penetration: q.penetration,
-        k: q.k,
-        cap_m: q.cap_m,
-        seed: q.seed,
-        estimator: q.estimator.map(Estimator::from),
-        lateral_std_m: q.lateral_std_m,
-        target_rel_stderr: q.target_rel_stderr,
-    };
     Ok(AccuracyQuery {
         lat: q.lat,
         lon: q.lon,
         time: q.time.clone(),
         n: q.n,
-        params: input.resolve(PredictParams::default())?,
+        params: PredictionInput::from_batch(q).resolve(PredictParams::default())?,
     })
 }
 
