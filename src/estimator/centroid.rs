@@ -275,31 +275,33 @@ fn linearized_error_of(
     })
 }
 
-/// Eq. 24 for a road configuration given by outward normals, one half-width and one σ for all
-/// vehicles. Used by the theory and accuracy modules. `None` also when a vehicle is not valid
-/// ([`Vehicle::from_report`] with the default [`VehicleLimits`]).
+/// Eq. 24 for a road configuration given by unit outward normals, one half-width and one σ
+/// for all vehicles. Used by the theory and accuracy modules. `None` also when the lane is
+/// not valid ([`Vehicle::from_report`] with the default [`VehicleLimits`]) or a normal is not
+/// unit ([`Vehicle::with_normal`]).
 pub fn linearized_error(
     normals: &[Vector2<f64>],
     half_width: f64,
     sigma: f64,
     two_sided: bool,
 ) -> Option<LinearizedError> {
-    let limits = VehicleLimits::default();
-    let vehicles = normals
-        .iter()
-        .enumerate()
-        .map(|(index, n)| {
-            let report = VehicleReport {
-                fix: [0.0, 0.0],
-                lane_point: [0.0, 0.0],
-                normal: [n.x, n.y],
-                half_width,
-                sigma,
-                two_sided,
-            };
-            Vehicle::from_report(index, &report, &limits).ok()
-        })
-        .collect::<Option<Vec<_>>>()?;
+    let lane = Vehicle::from_report(
+        0,
+        &VehicleReport {
+            fix: [0.0, 0.0],
+            lane_point: [0.0, 0.0],
+            normal: [1.0, 0.0],
+            half_width,
+            sigma,
+            two_sided,
+        },
+        &VehicleLimits::default(),
+    )
+    .ok()?;
+    let mut vehicles = Vec::with_capacity(normals.len());
+    for n in normals {
+        vehicles.push(lane.with_normal(*n)?);
+    }
     linearized_error_for(&vehicles)
 }
 

@@ -18,7 +18,7 @@ pub use centroid::{
     centroid_of_omega, estimate_centroid, linearized_error, linearized_error_for, CentroidEstimate,
     LinearizedError,
 };
-pub use vehicle::{Vehicle, VehicleLimits, VehicleReport};
+pub use vehicle::{Vehicle, VehicleLimits, VehicleReport, UNIT_NORMAL_TOLERANCE};
 
 use serde::Serialize;
 

@@ -26,8 +26,8 @@ impl Default for VehicleLimits {
 
 /// One vehicle's report, validated: the only way to build one is [`Vehicle::from_report`]
 /// (or a method of an existing `Vehicle` that keeps its invariants), so every `Vehicle` has
-/// finite `fix`, `lane_point`, `half_width` and `sigma`, a unit `normal`, `half_width > 0` and
-/// `sigma >= 0`. The range bounds of [`VehicleLimits`] hold for the limits it was built with.
+/// finite `fix`, `lane_point`, `half_width` and `sigma`, a unit `normal` (`||n|² − 1| <=`
+/// [`UNIT_NORMAL_TOLERANCE`]), `half_width > 0` and `sigma >= 0`. The range bounds of [`VehicleLimits`] hold for the limits it was built with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Vehicle {
     /// GNSS fix `x_i`, metres, local east/north.
@@ -43,6 +43,10 @@ pub struct Vehicle {
     /// When true the lane is a strip: both `±(x_i − τ − p_i)·n_i < w_i` hold.
     two_sided: bool,
 }
+
+/// How far `|n|²` may be from 1 for [`Vehicle::with_normal`]: 1e-12, far above the rounding
+/// of a computed unit vector (a few 1e-16) and far below any real lack of normalisation.
+pub const UNIT_NORMAL_TOLERANCE: f64 = 1e-12;
 
 /// One vehicle's report before validation, in the local east/north frame (metres): the
 /// argument of [`Vehicle::from_report`].
@@ -166,6 +170,23 @@ impl Vehicle {
             half_width,
             ..*self
         })
+    }
+
+    /// This vehicle on a lane with the unit normal `normal` instead. `None` unless `normal`
+    /// is finite with `||n|² − 1| <=` [`UNIT_NORMAL_TOLERANCE`]. It is used as given, not
+    /// normalised again, so a normal computed as `(sin a, cos a)` costs no square root. A loop
+    /// over many normals builds each vehicle this way from one validated vehicle.
+    #[inline]
+    pub fn with_normal(&self, normal: Vector2<f64>) -> Option<Self> {
+        ((normal.norm_squared() - 1.0).abs() <= UNIT_NORMAL_TOLERANCE)
+            .then_some(Self { normal, ..*self })
+    }
+
+    /// This vehicle with its fix at `fix` (metres, local east/north). `None` unless both
+    /// components are finite. The [`VehicleLimits`] range is not checked again.
+    #[inline]
+    pub fn with_fix(&self, fix: Vector2<f64>) -> Option<Self> {
+        (fix.x.is_finite() && fix.y.is_finite()).then_some(Self { fix, ..*self })
     }
 
     /// GNSS fix `x_i`, metres, local east/north.

@@ -33,8 +33,7 @@ use super::{paper, sample_seed, RoadModel, TheoryError};
 use crate::cancel::{CancelToken, Cancelled};
 use crate::estimator::weighted::{estimate_weighted_with, WeightedParams};
 use crate::estimator::{
-    estimate_centroid, linearized_error, EstimatorError, Status, Vehicle, VehicleLimits,
-    VehicleReport,
+    estimate_centroid, linearized_error, Status, Vehicle, VehicleLimits, VehicleReport,
 };
 
 /// Default largest number of samples per request.
@@ -223,32 +222,30 @@ pub struct McOptions {
     pub box_half_width_in_w: f64,
 }
 
-/// Builds the vehicles of one draw: `fix = X̃_i n_i`, `lane_point = 0` (common error 0).
-/// An error only for values [`ExpectedErrorRequest::validate`] refuses.
+/// Builds the vehicles of one draw: `fix = X̃_i n_i`, `lane_point = 0` (common error 0), on
+/// unit normals. `None` only for values [`ExpectedErrorRequest::validate`] refuses (or a
+/// normal that is not unit).
 pub fn draw_vehicles(
     normals: &[Vector2<f64>],
     sigma: f64,
     half_width: f64,
     rng: &mut ChaCha8Rng,
-) -> Result<Vec<Vehicle>, EstimatorError> {
-    let limits = VehicleLimits::default();
-    normals
-        .iter()
-        .enumerate()
-        .map(|(index, n)| {
-            let noise: f64 = StandardNormal.sample(rng);
-            let fix = n * (sigma * noise);
-            let report = VehicleReport {
-                fix: [fix.x, fix.y],
-                lane_point: [0.0, 0.0],
-                normal: [n.x, n.y],
-                half_width,
-                sigma,
-                two_sided: false,
-            };
-            Vehicle::from_report(index, &report, &limits)
-        })
-        .collect()
+) -> Option<Vec<Vehicle>> {
+    let report = VehicleReport {
+        fix: [0.0, 0.0],
+        lane_point: [0.0, 0.0],
+        normal: [1.0, 0.0],
+        half_width,
+        sigma,
+        two_sided: false,
+    };
+    let lane = Vehicle::from_report(0, &report, &VehicleLimits::default()).ok()?;
+    let mut vehicles = Vec::with_capacity(normals.len());
+    for n in normals {
+        let noise: f64 = StandardNormal.sample(rng);
+        vehicles.push(lane.with_normal(*n)?.with_fix(n * (sigma * noise))?);
+    }
+    Some(vehicles)
 }
 
 /// Simulates draw `index` of a (validated) request.
@@ -269,8 +266,8 @@ pub fn simulate_draw_with(
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed(request.seed, index, 0));
     let normals = request.roads.draw_normals(request.n, &mut rng);
     let linear = linearized_error(&normals, request.half_width, request.sigma, false);
-    // MAX_LENGTH_M bounds σ and w as VehicleLimits does, and |fix| <= σ·|noise| is far
-    // below its coordinate bound.
+    // MAX_LENGTH_M bounds σ and w as VehicleLimits does, and the road models' normals are
+    // (sin a, cos a) or axis vectors.
     let vehicles = draw_vehicles(&normals, request.sigma, request.half_width, &mut rng)
         .expect("a validated request gives valid vehicles");
     let estimate = estimate_centroid(&vehicles);

@@ -484,10 +484,10 @@ const START_WIDENING_SIGMAS: f64 = 3.0;
 /// region every lane finds plausible, a Newton start near the mode that saves about half of
 /// Newton's evaluations against a start at the prior mean. `None` if that set is empty too.
 fn widened_centroid(vehicles: &[Vehicle]) -> Option<Vector2<f64>> {
-    let widened = vehicles
-        .iter()
-        .map(|v| v.widened(START_WIDENING_SIGMAS * v.sigma().max(SIGMA_FLOOR_M)))
-        .collect::<Option<Vec<_>>>()?;
+    let mut widened = Vec::with_capacity(vehicles.len());
+    for v in vehicles {
+        widened.push(v.widened(START_WIDENING_SIGMAS * v.sigma().max(SIGMA_FLOOR_M))?);
+    }
     centroid_of_omega(&widened).1
 }
 
