@@ -27,7 +27,8 @@ impl Default for VehicleLimits {
 /// One vehicle's report, validated: the only way to build one is [`Vehicle::from_report`]
 /// (or a method of an existing `Vehicle` that keeps its invariants), so every `Vehicle` has
 /// finite `fix`, `lane_point`, `half_width` and `sigma`, a unit `normal` (`||n|² − 1| <=`
-/// [`UNIT_NORMAL_TOLERANCE`]), `half_width > 0` and `sigma >= 0`. The range bounds of [`VehicleLimits`] hold for the limits it was built with.
+/// [`UNIT_NORMAL_TOLERANCE`]), `half_width > 0` and `sigma >= 0`. The range bounds of
+/// [`VehicleLimits`] hold for the limits it was built with (not for a widened or moved copy).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Vehicle {
     /// GNSS fix `x_i`, metres, local east/north.
