@@ -71,19 +71,19 @@ impl Posterior {
         };
         let mut last: (Option<(u64, u64)>, [f64; 5]) = (None, [0.0; 5]);
         for (v, &eps) in vehicles.iter().zip(epsilon) {
-            let sigma = v.sigma.max(SIGMA_FLOOR_M);
-            model.slope_east.push(v.normal.x / sigma);
-            model.slope_north.push(v.normal.y / sigma);
-            model.intercept.push((v.half_width - v.offset()) / sigma);
-            model.gap.push(if v.two_sided {
-                2.0 * v.half_width / sigma
+            let sigma = v.sigma().max(SIGMA_FLOOR_M);
+            model.slope_east.push(v.normal().x / sigma);
+            model.slope_north.push(v.normal().y / sigma);
+            model.intercept.push((v.half_width() - v.offset()) / sigma);
+            model.gap.push(if v.two_sided() {
+                2.0 * v.half_width() / sigma
             } else {
                 f64::INFINITY
             });
             // The logarithms depend on (ε_i, w_i) only: reuse them while these repeat.
-            let key = (eps.to_bits(), v.half_width.to_bits());
+            let key = (eps.to_bits(), v.half_width().to_bits());
             if last.0 != Some(key) {
-                let broad = (2.0 * v.half_width / BROAD_CORRIDOR_M).min(1.0);
+                let broad = (2.0 * v.half_width() / BROAD_CORRIDOR_M).min(1.0);
                 let log_flat = if eps > 0.0 {
                     (1.0 - eps + eps * broad).ln()
                 } else {
