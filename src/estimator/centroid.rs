@@ -7,7 +7,8 @@ use super::{Status, Vehicle};
 use std::cell::Cell;
 
 use crate::geometry::{
-    intersect_half_planes, intersect_indexed, intersect_indexed_pair, HalfPlane, Intersection,
+    intersect_half_planes, intersect_indexed, intersect_noise_free, intersect_with_noise_free,
+    HalfPlane, Intersection, NoiseFree,
 };
 
 /// Smallest area of Ω that counts as feasible, m² (a 1 µm × 1 µm square). Below it Ω is
@@ -107,25 +108,26 @@ fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersectio
 }
 
 /// Ω and Ω₀ of the vehicles, and their common σ if they share one. For one-sided lanes both
-/// come from one pass over the vehicles (same normals, so one pseudo-angle each).
-fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, Intersection, Option<f64>) {
+/// come from one pass over the vehicles (same normals, so one pseudo-angle each), and Ω₀ with
+/// equal half-widths as its moments only.
+fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, NoiseFree, Option<f64>) {
     let first_sigma = vehicles.first().map_or(0.0, |v| v.sigma);
     if vehicles.iter().any(|v| v.two_sided) {
         let common = vehicles.iter().all(|v| v.sigma == first_sigma);
         return (
             intersect_feasible_set(vehicles, false),
-            intersect_feasible_set(vehicles, true),
+            NoiseFree::Polygon(intersect_feasible_set(vehicles, true)),
             common.then_some(first_sigma),
         );
     }
     let common = Cell::new(true);
-    let (omega, omega0) = intersect_indexed_pair(vehicles.len(), |i| {
-        if vehicles[i].sigma != first_sigma {
+    let (omega, omega0) = intersect_with_noise_free(vehicles.len(), |i| {
+        let v = &vehicles[i];
+        if v.sigma != first_sigma {
             common.set(false);
         }
         let h = one_sided_half_plane(vehicles, i, false);
-        let offset = vehicles[i].half_width;
-        (h, HalfPlane { offset, ..h })
+        (h, v.half_width, v.sigma * v.sigma)
     });
     (omega, omega0, common.get().then_some(first_sigma))
 }
@@ -222,18 +224,35 @@ pub fn estimate_centroid(vehicles: &[Vehicle]) -> CentroidEstimate {
 /// Eq. 24 on the noise-free geometry Ω₀ = ∩ᵢ {t : n_i·t < w_i} of the given vehicles (their
 /// fixes and lane points are ignored). `None` when Ω₀ is unbounded.
 pub fn linearized_error_for(vehicles: &[Vehicle]) -> Option<LinearizedError> {
-    linearized_error_of(vehicles, intersect_feasible_set(vehicles, true), None)
+    let omega0 = if vehicles.iter().any(|v| v.two_sided) {
+        NoiseFree::Polygon(intersect_feasible_set(vehicles, true))
+    } else {
+        intersect_noise_free(vehicles.len(), |i| {
+            let sigma = vehicles[i].sigma;
+            (one_sided_half_plane(vehicles, i, true), sigma * sigma)
+        })
+    };
+    linearized_error_of(vehicles, omega0, None)
 }
 
 /// Eq. 24 from Ω₀ of the vehicles; `common_sigma`, when all vehicles share it, saves looking
 /// each edge's σ up.
 fn linearized_error_of(
     vehicles: &[Vehicle],
-    omega0: Intersection,
+    omega0: NoiseFree,
     common_sigma: Option<f64>,
 ) -> Option<LinearizedError> {
-    let Intersection::Bounded(polygon) = omega0 else {
-        return None;
+    let polygon = match omega0 {
+        // One edge per vehicle at most, each weighted by its σ²: Σ σ_i² |J_i|² directly.
+        NoiseFree::Tangent(moments) => {
+            return Some(LinearizedError {
+                bias: -moments.centroid,
+                noise_variance_m2: moments.weighted_sensitivity,
+                area_m2: moments.area,
+            })
+        }
+        NoiseFree::Polygon(Intersection::Bounded(polygon)) => polygon,
+        NoiseFree::Polygon(_) => return None,
     };
     let (area, centroid, edges) = polygon.moments_and_offset_jacobian();
     let noise_variance_m2 = if vehicles.iter().any(|v| v.two_sided) {

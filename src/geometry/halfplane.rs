@@ -22,6 +22,7 @@ use nalgebra::Vector2;
 
 use super::prune::{prune, record_tightest, tightest, Seed, Tightest, NO_TIGHTEST};
 use super::reference::intersect_half_planes_reference;
+use super::tangent::{with_tangents, TangentMoments};
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
 };
@@ -208,34 +209,70 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
     built.finish(|| intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>()))
 }
 
-/// Two intersections of half-planes with the same normals and different offsets, in one pass
-/// over the input: `plane(i) = (h, g)` with `h.normal == g.normal` gives the first set's
-/// `h`s and the second's `g`s (the estimator's Ω and Ω₀). Each result is that of
-/// [`intersect_half_planes`].
-pub(crate) fn intersect_indexed_pair(
+/// Ω and the moments of Ω₀ of the one-sided centroid estimator, from one pass over the input:
+/// `plane(i) = (h, w, weight)` gives Ω's half-plane `h` and Ω₀'s half-plane
+/// `{t : h.normal·t < w}` (same tag) with the weight of its sensitivity (`σ²`). Ω is that of
+/// [`intersect_half_planes`]. When every `w` is the same Ω₀ is a polygon circumscribing a
+/// circle and its moments come straight from the sorted normals ([`super::tangent`]);
+/// otherwise (or when that path declines: unbounded, degenerate) Ω₀ is intersected in a
+/// second pass over `plane` and returned as a polygon.
+pub(crate) fn intersect_with_noise_free(
     count: usize,
-    plane: impl Fn(usize) -> (HalfPlane, HalfPlane),
-) -> (Intersection, Intersection) {
-    // The second set is Ω₀ for the estimator: usually equal offsets, which need no seed.
-    let mut first = Built::with_capacity(count, true);
-    let mut second = Built::with_capacity(count, false);
-    for i in 0..count {
-        let (h, g) = plane(i);
-        let key = pseudo_angle(h.normal.x, h.normal.y);
-        first.push(&h, key);
-        if g.normal == h.normal {
-            second.push(&g, key);
-        } else {
-            second.push(&g, pseudo_angle(g.normal.x, g.normal.y));
+    plane: impl Fn(usize) -> (HalfPlane, f64, f64),
+) -> (Intersection, NoiseFree) {
+    with_tangents(count, |tangents| {
+        let mut omega = Built::with_capacity(count, true);
+        for i in 0..count {
+            let (h, w, weight) = plane(i);
+            let key = pseudo_angle(h.normal.x, h.normal.y);
+            omega.push(&h, key);
+            tangents.record(key, w, weight);
         }
-    }
-    let reference = |pick: fn((HalfPlane, HalfPlane)) -> HalfPlane| {
-        intersect_half_planes_reference(&(0..count).map(|i| pick(plane(i))).collect::<Vec<_>>())
-    };
-    (
-        first.finish(|| reference(|(h, _)| h)),
-        second.finish(|| reference(|(_, g)| g)),
-    )
+        let omega0 = match tangents.moments(&omega.lines, omega.finite && omega.finite_keys) {
+            Some(moments) => NoiseFree::Tangent(moments),
+            None => NoiseFree::Polygon(intersect_indexed(count, |i| {
+                let (h, offset, _) = plane(i);
+                HalfPlane { offset, ..h }
+            })),
+        };
+        let omega = omega.finish(|| {
+            intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())
+        });
+        (omega, omega0)
+    })
+}
+
+/// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, weight)`.
+pub(crate) fn intersect_noise_free(
+    count: usize,
+    plane: impl Fn(usize) -> (HalfPlane, f64),
+) -> NoiseFree {
+    with_tangents(count, |tangents| {
+        let mut built = Built::with_capacity(count, false);
+        for i in 0..count {
+            let (h, weight) = plane(i);
+            let key = pseudo_angle(h.normal.x, h.normal.y);
+            built.push(&h, key);
+            tangents.record(key, h.offset, weight);
+        }
+        match tangents.moments(&built.lines, built.finite && built.finite_keys) {
+            Some(moments) => NoiseFree::Tangent(moments),
+            None => NoiseFree::Polygon(built.finish(|| {
+                intersect_half_planes_reference(
+                    &(0..count).map(|i| plane(i).0).collect::<Vec<_>>(),
+                )
+            })),
+        }
+    })
+}
+
+/// Ω₀ as [`intersect_with_noise_free`] returns it.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum NoiseFree {
+    /// Equal offsets: the circumscribed polygon's moments.
+    Tangent(TangentMoments),
+    /// The intersection itself.
+    Polygon(Intersection),
 }
 
 /// Prune, sort and sweep for the general case (`best`: the tightest line per bucket seen from

@@ -11,8 +11,11 @@ mod polygon;
 mod prune;
 mod reference;
 mod sweep;
+mod tangent;
 
 pub use halfplane::{intersect_half_planes, HalfPlane, Intersection};
-pub(crate) use halfplane::{intersect_indexed, intersect_indexed_pair};
+pub(crate) use halfplane::{
+    intersect_indexed, intersect_noise_free, intersect_with_noise_free, NoiseFree,
+};
 pub use polygon::ConvexPolygon;
 pub use reference::intersect_half_planes_reference;
