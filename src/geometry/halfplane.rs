@@ -228,7 +228,8 @@ pub(crate) fn intersect_with_noise_free(
             omega.push(&h, key);
             tangents.record(key, w, weight);
         }
-        let omega0 = match tangents.moments(&omega.lines, omega.finite && omega.finite_keys) {
+        let finite = omega.finite && omega.finite_keys;
+        let omega0 = match tangents.moments(&omega.lines, finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
                 let (h, offset, _) = plane(i);
@@ -255,7 +256,8 @@ pub(crate) fn intersect_noise_free(
             built.push(&h, key);
             tangents.record(key, h.offset, weight);
         }
-        match tangents.moments(&built.lines, built.finite && built.finite_keys) {
+        let finite = built.finite && built.finite_keys;
+        match tangents.moments(&built.lines, finite, |i| plane(i).1) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
                 intersect_half_planes_reference(

@@ -61,103 +61,145 @@ pub(crate) struct TangentMoments {
     pub weighted_sensitivity: f64,
 }
 
-/// What [`Tangents::moments`] needs beside the lines: per line, its offset (all must be
-/// equal) and weight, and the bucket counts of the sort; plus the buffers of the sort.
+/// What [`Tangents::moments`] needs beside the lines: the bucket counts of the sort and the
+/// range of the offsets (all must be equal) and weights; plus the buffers of the sort.
 #[derive(Debug, Default)]
 pub(super) struct Tangents {
-    weights: Vec<f64>,
     /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
     counts: Vec<u32>,
     sorted: Vec<Tangent>,
-    /// `gaps[k]`: `t_k` of the gap before kept line `k`; `gaps[kept] = gaps[0]`.
-    gaps: Vec<f64>,
     /// Lines expected (fixes the bucket of a key).
     expected: usize,
     per_key: f64,
+    last_bucket: i32,
     lowest: f64,
     highest: f64,
-    /// NaN once a weight is not finite.
-    check: f64,
+    lightest: f64,
+    heaviest: f64,
 }
+
+/// Running sums over the edges, in units of the offset `w` (module docs).
+#[derive(Debug, Default)]
+struct EdgeSums {
+    /// `Σ t_k`: the area.
+    area: f64,
+    /// `Σ L_k m_k`.
+    moment: Vector2<f64>,
+    /// `Σ ω_k L_k²`, `Σ ω_k L_k² m_k` and `Σ ω_k L_k² |m_k|²` (weights `ω_k`), for
+    /// `Σ ω_k L_k² |m_k − c|²` without a second pass.
+    s0: f64,
+    s1: Vector2<f64>,
+    s2: f64,
+}
+
+impl EdgeSums {
+    /// Adds edge `n` with the gap `back` before it and `on` after it.
+    #[inline(always)]
+    fn add(&mut self, n: &Tangent, back: f64, on: f64) {
+        let length = back + on;
+        let half_step = 0.5 * (on - back);
+        let midpoint = Vector2::new(n.nx - half_step * n.ny, n.ny + half_step * n.nx);
+        let weighted = n.weight * length * length;
+        self.moment += midpoint * length;
+        self.s0 += weighted;
+        self.s1 += midpoint * weighted;
+        self.s2 += weighted * midpoint.norm_squared();
+    }
+}
+
+/// `t = tan(α/2)` of the gap `α` from `a` to `b`, or `None` when its sine is not above
+/// [`PARALLEL_TOL`] (a gap of π − [`PARALLEL_TOL`] or more: unbounded; false for NaN).
+#[inline(always)]
+fn gap(a: &Tangent, b: &Tangent) -> Option<f64> {
+    let cross = a.nx * b.ny - a.ny * b.nx;
+    (cross > PARALLEL_TOL).then(|| cross / (1.0 + a.nx * b.nx + a.ny * b.ny))
+}
+
+/// `Σ ω_k L_k² |m_k − c|²` is taken from the expanded sums only when it is at least this
+/// fraction of the terms it is computed from (so rounding stays below 1e-12 relative); else
+/// the general path decides.
+const EXPANSION_MIN: f64 = 1e-4;
 
 impl Tangents {
     /// Empties the set for `count` lines (the bucket of a key depends on it).
     fn begin(&mut self, count: usize) {
-        self.weights.clear();
-        self.weights.reserve(count);
         self.counts.clear();
         self.counts.resize(count + 1, 0);
         self.expected = count;
         self.per_key = count as f64 / 4.0;
+        self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as i32;
         self.lowest = f64::INFINITY;
         self.highest = f64::NEG_INFINITY;
-        self.check = 0.0;
+        self.lightest = f64::INFINITY;
+        self.heaviest = f64::NEG_INFINITY;
     }
 
     #[inline(always)]
     fn bucket(&self, key: f64) -> usize {
-        // The cast saturates (NaN gives 0); keys are in [0, 4].
-        ((key * self.per_key) as usize).min(self.expected.saturating_sub(1))
+        // Via i32: one conversion instruction (the cast saturates; NaN gives 0). Keys are in
+        // [0, 4].
+        ((key * self.per_key) as i32).clamp(0, self.last_bucket) as usize
     }
 
     /// Records the next line's key, offset and weight (the line itself is passed to
-    /// [`Tangents::moments`]). Written with min/max and a NaN accumulator: no branches.
+    /// [`Tangents::moments`]). Min/max only: no branches, nothing stored per line.
     #[inline(always)]
     pub(super) fn record(&mut self, key: f64, offset: f64, weight: f64) {
         let bucket = self.bucket(key);
         if let Some(count) = self.counts.get_mut(bucket + 1) {
             *count += 1;
         }
-        self.weights.push(weight);
-        self.check += weight * 0.0;
-        if offset < self.lowest {
+        // NaN fails `lowest == highest` or `lightest == heaviest` and the finiteness checks
+        // of `moments` only if it is first; `!(x >= lowest)` also catches later ones.
+        if !(offset >= self.lowest) {
             self.lowest = offset;
         }
         if offset > self.highest {
             self.highest = offset;
         }
+        if !(weight >= self.lightest) {
+            self.lightest = weight;
+        }
+        if weight > self.heaviest {
+            self.heaviest = weight;
+        }
     }
 
     /// The moments of the polygon circumscribing `|t| = w` tangent to `lines` (in the order
     /// recorded; `finite`: their keys and normals are finite), or `None` (module docs).
-    pub(super) fn moments(&mut self, lines: &[Line], finite: bool) -> Option<TangentMoments> {
+    /// `weight(i)` is the weight of line `i` (called only when the weights differ).
+    pub(super) fn moments(
+        &mut self,
+        lines: &[Line],
+        finite: bool,
+        weight: impl Fn(usize) -> f64,
+    ) -> Option<TangentMoments> {
         let w = self.lowest;
         let n = lines.len();
         let usable = finite
-            && self.check == 0.0
             && n == self.expected
-            && n == self.weights.len()
-            && (3..u32::MAX as usize).contains(&n)
+            && (3..i32::MAX as usize).contains(&n)
             && self.highest == w
             && w > 0.0
-            && w.is_finite();
+            && w.is_finite()
+            && self.lightest.is_finite()
+            && self.heaviest.is_finite();
         if !usable {
             return None;
         }
-        self.sort(lines);
-        let kept = self.merge_and_gaps()?;
-        let sorted = &self.sorted[..kept];
-        let gaps = &self.gaps[..=kept];
-        // Edge k: from gaps[k] back to gaps[k + 1] on, in units of w.
-        let edges = || {
-            sorted.iter().zip(gaps.windows(2)).map(|(n, t)| {
-                let half_step = 0.5 * (t[1] - t[0]);
-                let midpoint = Vector2::new(n.nx - half_step * n.ny, n.ny + half_step * n.nx);
-                (t[0] + t[1], midpoint, n.weight)
-            })
-        };
-        let area: f64 = gaps[..kept].iter().sum();
-        let moment: Vector2<f64> = edges().map(|(length, midpoint, _)| midpoint * length).sum();
-        let centroid = moment / (3.0 * area);
-        let sensitivity: f64 = edges()
-            .map(|(length, midpoint, weight)| {
-                weight * (length * length) * (midpoint - centroid).norm_squared()
-            })
-            .sum();
+        self.sort(lines, weight);
+        let sums = self.edge_sums()?;
+        let centroid = sums.moment / (3.0 * sums.area);
+        // Σ ω L² |m − c|², expanded.
+        let terms = sums.s2 + 2.0 * centroid.dot(&sums.s1).abs() + centroid.norm_squared() * sums.s0;
+        let sensitivity = sums.s2 - 2.0 * centroid.dot(&sums.s1) + centroid.norm_squared() * sums.s0;
+        if !(sensitivity >= EXPANSION_MIN * terms) {
+            return None;
+        }
         let moments = TangentMoments {
-            area: area * w * w,
+            area: sums.area * w * w,
             centroid: centroid * w,
-            weighted_sensitivity: sensitivity / (area * area),
+            weighted_sensitivity: sensitivity / (sums.area * sums.area),
         };
         let finite = moments.area.is_finite()
             && moments.centroid.x.is_finite()
@@ -169,7 +211,7 @@ impl Tangents {
     /// Sorts the lines with their weights by key into `sorted`: a counting sort on the
     /// buckets counted by [`Tangents::record`], then each bucket in order (ties keep input
     /// order).
-    fn sort(&mut self, lines: &[Line]) {
+    fn sort(&mut self, lines: &[Line], weight: impl Fn(usize) -> f64) {
         let n = lines.len();
         let mut largest = 0;
         let mut start = 0;
@@ -182,14 +224,15 @@ impl Tangents {
         // `resize` writes only new ones.
         self.sorted.truncate(n);
         self.sorted.resize(n, Tangent::default());
-        for (line, &weight) in lines.iter().zip(&self.weights) {
+        let common = (self.lightest == self.heaviest).then_some(self.lightest);
+        for (i, line) in lines.iter().enumerate() {
             let bucket = self.bucket(line.key);
             let slot = &mut self.counts[bucket];
             self.sorted[*slot as usize] = Tangent {
                 key: line.key,
                 nx: line.nx,
                 ny: line.ny,
-                weight,
+                weight: common.unwrap_or_else(|| weight(i)),
             };
             *slot += 1;
         }
@@ -212,40 +255,45 @@ impl Tangents {
         }
     }
 
-    /// Keeps the first of each run of keys within [`PARALLEL_TOL`] (also across the wrap from
-    /// 4 to 0) at the front of `sorted`, with the `t_k` of the gaps between them in `gaps`;
-    /// returns how many are kept. `None` for fewer than three, or a gap whose sine is not above
-    /// [`PARALLEL_TOL`] (π or more: unbounded; false for NaN).
-    fn merge_and_gaps(&mut self) -> Option<usize> {
-        let gap = |a: &Tangent, b: &Tangent| {
-            let cross = a.nx * b.ny - a.ny * b.nx;
-            (cross > PARALLEL_TOL).then(|| cross / (1.0 + a.nx * b.nx + a.ny * b.ny))
-        };
-        let sorted = &mut self.sorted;
-        self.gaps.clear();
-        // gaps[0], the wrap, is set at the end.
-        self.gaps.push(0.0);
-        let mut kept = 1;
-        for read in 1..sorted.len() {
-            let (last, line) = (sorted[kept - 1], sorted[read]);
+    /// One pass over the sorted lines: the first of each run of keys within [`PARALLEL_TOL`]
+    /// (also across the wrap from 4 to 0) is an edge, and the gaps between edges give the
+    /// sums. `None` for fewer than three edges or a gap of π or more (see [`gap`]).
+    fn edge_sums(&self) -> Option<EdgeSums> {
+        let sorted = &self.sorted[..];
+        let first = *sorted.first()?;
+        // Lines that wrap onto the first are dropped.
+        let mut end = sorted.len();
+        while end > 1 && first.key + 4.0 - sorted[end - 1].key < PARALLEL_TOL {
+            end -= 1;
+        }
+        let mut sums = EdgeSums::default();
+        let mut last = first;
+        // The gaps before and after the first edge, and before `last`.
+        let (mut first_on, mut back) = (f64::NAN, f64::NAN);
+        let mut edges = 1usize;
+        for line in &sorted[1..end] {
             if line.key - last.key < PARALLEL_TOL {
                 continue;
             }
-            self.gaps.push(gap(&last, &line)?);
-            sorted[kept] = line;
-            kept += 1;
+            let on = gap(&last, line)?;
+            sums.area += on;
+            if edges == 1 {
+                first_on = on;
+            } else {
+                sums.add(&last, back, on);
+            }
+            back = on;
+            last = *line;
+            edges += 1;
         }
-        while kept > 1 && sorted[0].key + 4.0 - sorted[kept - 1].key < PARALLEL_TOL {
-            kept -= 1;
-            self.gaps.pop();
-        }
-        if kept < 3 {
+        if edges < 3 {
             return None;
         }
-        let wrap = gap(&sorted[kept - 1], &sorted[0])?;
-        self.gaps[0] = wrap;
-        self.gaps.push(wrap);
-        Some(kept)
+        let wrap = gap(&last, &first)?;
+        sums.area += wrap;
+        sums.add(&last, back, wrap);
+        sums.add(&first, wrap, first_on);
+        Some(sums)
     }
 
     /// Drops buffers above [`KEEP_MAX`] lines.
