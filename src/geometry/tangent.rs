@@ -40,14 +40,12 @@ const KEEP_MAX: usize = 1 << 17;
 /// sorted one by one.
 const INSERTION_BUCKET_MAX: u32 = 8;
 
-/// One tangent line: its normal, the normal's pseudo-angle and a weight (`σ²` for the
-/// estimator).
+/// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
 struct Tangent {
     key: f64,
     nx: f64,
     ny: f64,
-    weight: f64,
 }
 
 /// Area, centroid and weighted centroid sensitivity of the circumscribed polygon.
@@ -68,6 +66,8 @@ pub(super) struct Tangents {
     /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
     counts: Vec<u32>,
     sorted: Vec<Tangent>,
+    /// The weights in the order of `sorted`, when they differ (else empty).
+    weights: Vec<f64>,
     /// Lines expected (fixes the bucket of a key).
     expected: usize,
     per_key: f64,
@@ -95,11 +95,11 @@ struct EdgeSums {
 impl EdgeSums {
     /// Adds edge `n` with the gap `back` before it and `on` after it.
     #[inline(always)]
-    fn add(&mut self, n: &Tangent, back: f64, on: f64) {
+    fn add(&mut self, n: &Tangent, weight: f64, back: f64, on: f64) {
         let length = back + on;
         let half_step = 0.5 * (on - back);
         let midpoint = Vector2::new(n.nx - half_step * n.ny, n.ny + half_step * n.nx);
-        let weighted = n.weight * length * length;
+        let weighted = weight * length * length;
         self.moment += midpoint * length;
         self.s0 += weighted;
         self.s1 += midpoint * weighted;
@@ -187,8 +187,12 @@ impl Tangents {
         if !usable {
             return None;
         }
-        self.sort(lines, weight);
-        let sums = self.edge_sums()?;
+        let common = (self.lightest == self.heaviest).then_some(self.lightest);
+        self.sort(lines, common.is_none().then_some(weight));
+        let sums = match common {
+            Some(common) => self.edge_sums(|_| common),
+            None => self.edge_sums(|k| self.weights[k]),
+        }?;
         let centroid = sums.moment / (3.0 * sums.area);
         // Σ ω L² |m − c|², expanded.
         let terms = sums.s2 + 2.0 * centroid.dot(&sums.s1).abs() + centroid.norm_squared() * sums.s0;
@@ -211,7 +215,7 @@ impl Tangents {
     /// Sorts the lines with their weights by key into `sorted`: a counting sort on the
     /// buckets counted by [`Tangents::record`], then each bucket in order (ties keep input
     /// order).
-    fn sort(&mut self, lines: &[Line], weight: impl Fn(usize) -> f64) {
+    fn sort(&mut self, lines: &[Line], weight: Option<impl Fn(usize) -> f64>) {
         let n = lines.len();
         let mut largest = 0;
         let mut start = 0;
@@ -224,21 +228,28 @@ impl Tangents {
         // `resize` writes only new ones.
         self.sorted.truncate(n);
         self.sorted.resize(n, Tangent::default());
-        let common = (self.lightest == self.heaviest).then_some(self.lightest);
+        self.weights.clear();
+        if weight.is_some() {
+            self.weights.resize(n, 0.0);
+        }
         for (i, line) in lines.iter().enumerate() {
             let bucket = self.bucket(line.key);
             let slot = &mut self.counts[bucket];
-            self.sorted[*slot as usize] = Tangent {
+            let at = *slot as usize;
+            *slot += 1;
+            self.sorted[at] = Tangent {
                 key: line.key,
                 nx: line.nx,
                 ny: line.ny,
-                weight: common.unwrap_or_else(|| weight(i)),
             };
-            *slot += 1;
+            if let Some(weight) = &weight {
+                self.weights[at] = weight(i);
+            }
         }
+        let weighted = weight.is_some();
         if largest <= INSERTION_BUCKET_MAX {
             // Every line is fewer than INSERTION_BUCKET_MAX places from its place.
-            insertion_sort(&mut self.sorted);
+            insertion_sort(&mut self.sorted, weighted.then_some(&mut self.weights[..]));
             return;
         }
         // Now counts[j] is the end of bucket j.
@@ -246,10 +257,20 @@ impl Tangents {
         for &end in &self.counts[..n] {
             let end = end as usize;
             let bucket = &mut self.sorted[start..end];
-            if bucket.len() > INSERTION_BUCKET_MAX as usize {
-                bucket.sort_by(|a, b| a.key.total_cmp(&b.key));
+            let weights = weighted.then(|| &mut self.weights[start..end]);
+            if bucket.len() <= INSERTION_BUCKET_MAX as usize {
+                insertion_sort(bucket, weights);
+            } else if let Some(weights) = weights {
+                let mut pairs: Vec<(Tangent, f64)> =
+                    bucket.iter().copied().zip(weights.iter().copied()).collect();
+                pairs.sort_by(|a, b| a.0.key.total_cmp(&b.0.key));
+                for ((line, weight), (to_line, to_weight)) in
+                    pairs.into_iter().zip(bucket.iter_mut().zip(weights.iter_mut()))
+                {
+                    (*to_line, *to_weight) = (line, weight);
+                }
             } else {
-                insertion_sort(bucket);
+                bucket.sort_by(|a, b| a.key.total_cmp(&b.key));
             }
             start = end;
         }
@@ -258,7 +279,7 @@ impl Tangents {
     /// One pass over the sorted lines: the first of each run of keys within [`PARALLEL_TOL`]
     /// (also across the wrap from 4 to 0) is an edge, and the gaps between edges give the
     /// sums. `None` for fewer than three edges or a gap of π or more (see [`gap`]).
-    fn edge_sums(&self) -> Option<EdgeSums> {
+    fn edge_sums(&self, weight: impl Fn(usize) -> f64) -> Option<EdgeSums> {
         let sorted = &self.sorted[..];
         let first = *sorted.first()?;
         // Lines that wrap onto the first are dropped.
@@ -267,11 +288,11 @@ impl Tangents {
             end -= 1;
         }
         let mut sums = EdgeSums::default();
-        let mut last = first;
+        let (mut last, mut last_at) = (first, 0);
         // The gaps before and after the first edge, and before `last`.
         let (mut first_on, mut back) = (f64::NAN, f64::NAN);
         let mut edges = 1usize;
-        for line in &sorted[1..end] {
+        for (at, line) in sorted.iter().enumerate().take(end).skip(1) {
             if line.key - last.key < PARALLEL_TOL {
                 continue;
             }
@@ -280,10 +301,10 @@ impl Tangents {
             if edges == 1 {
                 first_on = on;
             } else {
-                sums.add(&last, back, on);
+                sums.add(&last, weight(last_at), back, on);
             }
             back = on;
-            last = *line;
+            (last, last_at) = (*line, at);
             edges += 1;
         }
         if edges < 3 {
@@ -291,8 +312,8 @@ impl Tangents {
         }
         let wrap = gap(&last, &first)?;
         sums.area += wrap;
-        sums.add(&last, back, wrap);
-        sums.add(&first, wrap, first_on);
+        sums.add(&last, weight(last_at), back, wrap);
+        sums.add(&first, weight(0), wrap, first_on);
         Some(sums)
     }
 
@@ -304,16 +325,27 @@ impl Tangents {
     }
 }
 
-/// Stable insertion sort by key.
-fn insertion_sort(lines: &mut [Tangent]) {
+/// Stable insertion sort by key, moving `weights` (same length) alongside if given. Lines
+/// already in place are not written.
+fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
     for i in 1..lines.len() {
         let line = lines[i];
+        if !(lines[i - 1].key > line.key) {
+            continue;
+        }
+        let weight = weights.as_deref().map(|w| w[i]);
         let mut j = i;
         while j > 0 && lines[j - 1].key > line.key {
             lines[j] = lines[j - 1];
+            if let Some(w) = weights.as_deref_mut() {
+                w[j] = w[j - 1];
+            }
             j -= 1;
         }
         lines[j] = line;
+        if let (Some(w), Some(weight)) = (weights.as_deref_mut(), weight) {
+            w[j] = weight;
+        }
     }
 }
 
