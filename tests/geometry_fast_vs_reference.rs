@@ -9,7 +9,9 @@ use std::collections::HashMap;
 use std::f64::consts::PI;
 
 use cmm_accuracy::estimator::centroid::MIN_AREA_M2;
-use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits};
+use cmm_accuracy::estimator::{
+    estimate_centroid, linearized_error_for, Status, Vehicle, VehicleLimits,
+};
 use cmm_accuracy::geometry::{
     intersect_half_planes, intersect_half_planes_reference, ConvexPolygon, HalfPlane, Intersection,
 };
@@ -219,9 +221,23 @@ fn compare(planes: &[HalfPlane], jacobian_tol: Option<f64>) -> Result<(), TestCa
     Ok(())
 }
 
+/// How [`vehicles`] picks half-widths and σ.
+#[derive(Debug, Clone, Copy)]
+struct Widths {
+    /// All half-widths 2 m (Ω₀ circumscribes a circle) instead of 0.5 to 3 m.
+    equal: bool,
+    /// All σ 0.3 m instead of 0.3 m or 0.1 to 1 m.
+    common_sigma: bool,
+}
+
+const MIXED: Widths = Widths {
+    equal: false,
+    common_sigma: false,
+};
+
 /// One-sided and two-sided vehicles whose half-planes are those of `planes(kind, ..)` (tags
 /// follow the vehicle order), σ from 0.1 to 1 m.
-fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool) -> Vec<Vehicle> {
+fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool, widths: Widths) -> Vec<Vehicle> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
     planes(kind, n, seed)
         .into_iter()
@@ -229,13 +245,14 @@ fn vehicles(kind: u8, n: usize, seed: u64, two_sided: bool) -> Vec<Vehicle> {
             // −n·τ < w − d with n = −h.normal: w − d = h.offset.
             let normal = -h.normal;
             let w = rng.random_range(0.5..3.0);
+            let w = if widths.equal { 2.0 } else { w };
             let d = w - h.offset;
             let lane = [
                 rng.random_range(-100.0..100.0),
                 rng.random_range(-100.0..100.0),
             ];
             let fix = [lane[0] + d * normal.x, lane[1] + d * normal.y];
-            let sigma = if rng.random_bool(0.5) {
+            let sigma = if rng.random_bool(0.5) || widths.common_sigma {
                 0.3
             } else {
                 rng.random_range(0.1..1.0)
@@ -301,7 +318,15 @@ fn has_duplicates(planes: &[HalfPlane]) -> bool {
     })
 }
 
-fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
+/// `estimate_centroid` and `linearized_error_for` against the reference polygons;
+/// `predicted_rms_m` to `rms_tol` relative. With `duplicates_agree` (one-sided lanes with one
+/// σ), eq. 24 does not depend on which of identical half-planes carries an edge, so it is
+/// compared even with duplicates.
+fn compare_estimates(
+    vehicles: &[Vehicle],
+    duplicates_agree: bool,
+    rms_tol: f64,
+) -> Result<(), TestCaseError> {
     let estimate = estimate_centroid(vehicles);
     let omega = vehicle_planes(vehicles, false);
     let omega0 = vehicle_planes(vehicles, true);
@@ -318,9 +343,11 @@ fn compare_estimates(vehicles: &[Vehicle]) -> Result<(), TestCaseError> {
         }
         _ => None,
     };
+    let alone = linearized_error_for(vehicles).map(|e| e.mean_square_m2().sqrt());
+    prop_assert_eq!(alone, estimate.predicted_rms_m);
     match (estimate.predicted_rms_m, predicted) {
-        (Some(a), Some(b)) if !has_duplicates(&omega0) => {
-            prop_assert!((a - b).abs() <= 1e-8 * b, "predicted {a} against {b}")
+        (Some(a), Some(b)) if duplicates_agree || !has_duplicates(&omega0) => {
+            prop_assert!((a - b).abs() <= rms_tol * b, "predicted {a} against {b}")
         }
         (Some(_), Some(_)) => {}
         (a, b) => prop_assert_eq!(a, b),
@@ -384,7 +411,30 @@ proptest! {
         seed in any::<u64>(),
         two_sided in any::<bool>(),
     ) {
-        compare_estimates(&vehicles(kind, n, seed, two_sided))?;
+        compare_estimates(&vehicles(kind, n, seed, two_sided, MIXED), false, 1e-8)?;
+    }
+
+    /// Equal half-widths on one-sided lanes: Ω₀ through its moments from the sorted normals,
+    /// with duplicate and parallel normals (kinds 2 and 3), crowded sort buckets (kind 3),
+    /// gaps of π or more (kind 5: unbounded), common and differing σ. (Two-sided lanes keep
+    /// the polygon path, tested above; with equal widths their near-duplicate sides make the
+    /// per-vehicle Jacobians ambiguous.)
+    #[test]
+    fn estimate_with_equal_half_widths_matches_the_reference(
+        // Not kind 6: its Ω of area ~1e-12 m² is the other test's subject, and Ω₀'s
+        // directions there are those of kind 0.
+        kind in prop_oneof![0u8..6, Just(7u8)],
+        n in prop_oneof![3usize..20, 20usize..300, 300usize..3000],
+        seed in any::<u64>(),
+        common_sigma in any::<bool>(),
+    ) {
+        let widths = Widths { equal: true, common_sigma };
+        let vehicles = vehicles(kind, n, seed, false, widths);
+        // Every line is an edge of Ω₀: from 2 000 on, the closest neighbours are ~1e-7 rad
+        // apart and the reference's Cramer-rule vertices move by ε / gap along them (see the
+        // closed-form test below for large N).
+        let rms_tol = if vehicles.len() > 2000 { 1e-6 } else { 1e-8 };
+        compare_estimates(&vehicles, common_sigma, rms_tol)?;
     }
 }
 
@@ -395,10 +445,48 @@ fn large_noisy_configurations_match_the_reference() {
     }
 }
 
+/// The polygon circumscribing the circle of radius `w` with edge normals at these angles
+/// (radians, with weights), in closed form from the sorted distinct angles: edge k touches
+/// the circle at `w u(θ_k)` and runs `w tan(Δ_{k−1}/2)` back and `w tan(Δ_k/2)` on along the
+/// tangent, so `S = Σ w L_k / 2` and `c = Σ (w L_k / 2)(2 m_k / 3) / S`. Returns the area, the
+/// centroid, the edge count and `Σ weight_k |∂c/∂b_k|²` with `∂c/∂b_k = L_k (m_k − c) / S`
+/// (of equal angles, the first one's weight counts).
+fn circumscribed_closed_form(
+    mut angles: Vec<(f64, f64)>,
+    w: f64,
+) -> (f64, Vector2<f64>, usize, f64) {
+    angles.sort_by(|a, b| a.0.total_cmp(&b.0));
+    angles.dedup_by(|b, a| a.0 == b.0);
+    let m = angles.len();
+    let gap = |k: usize| {
+        let next = if k + 1 == m {
+            angles[0].0 + 2.0 * PI
+        } else {
+            angles[k + 1].0
+        };
+        next - angles[k].0
+    };
+    let (mut area, mut moment) = (0.0, Vector2::zeros());
+    let mut edges = Vec::with_capacity(m);
+    for (k, &(angle, weight)) in angles.iter().enumerate() {
+        let (back, on) = ((gap((k + m - 1) % m) / 2.0).tan(), (gap(k) / 2.0).tan());
+        let (u, t) = (unit(angle), unit(angle + PI / 2.0));
+        let length = w * (back + on);
+        let midpoint = w * u + t * (w * (on - back) / 2.0);
+        area += w * length / 2.0;
+        moment += midpoint * (w * length / 2.0 * 2.0 / 3.0);
+        edges.push((length, midpoint, weight));
+    }
+    let centroid = moment / area;
+    let noise = edges
+        .iter()
+        .map(|(l, mid, weight)| weight * ((mid - centroid) * (l / area)).norm_squared())
+        .sum();
+    (area, centroid, m, noise)
+}
+
 /// 65 536 tangents to one circle (a fifth of them duplicates), against the closed form of the
-/// circumscribed polygon from the sorted distinct angles: edge k touches the circle at
-/// `w u(θ_k)` and runs `w tan(Δ_{k−1}/2)` back and `w tan(Δ_k/2)` on along the tangent, so
-/// `S = Σ w L_k / 2` and `c = Σ (w L_k / 2)(2 m_k / 3) / S`. Here the reference's Cramer-rule
+/// circumscribed polygon ([`circumscribed_closed_form`]). Here the reference's Cramer-rule
 /// vertices of nearly parallel neighbours (gaps of 1e-9 rad) are off by ε / gap and it drops
 /// some edges, so the closed form, not the reference, is the independent value.
 #[test]
@@ -408,41 +496,14 @@ fn large_tangent_configuration_matches_the_closed_form() {
     let Intersection::Bounded(polygon) = intersect_half_planes(&p) else {
         panic!("bounded")
     };
-    let mut angles: Vec<f64> = p.iter().map(|h| h.normal.y.atan2(h.normal.x)).collect();
-    angles.sort_by(f64::total_cmp);
-    angles.dedup();
-    assert_eq!(
-        polygon.len(),
-        angles.len(),
-        "every distinct direction is an edge"
-    );
-    let m = angles.len();
-    let gap = |k: usize| {
-        let next = if k + 1 == m {
-            angles[0] + 2.0 * PI
-        } else {
-            angles[k + 1]
-        };
-        next - angles[k]
-    };
-    let (mut area, mut moment) = (0.0, Vector2::zeros());
-    let mut edges = Vec::with_capacity(m);
-    for (k, &angle) in angles.iter().enumerate() {
-        let (back, on) = ((gap((k + m - 1) % m) / 2.0).tan(), (gap(k) / 2.0).tan());
-        let (u, t) = (unit(angle), unit(angle + PI / 2.0));
-        let length = w * (back + on);
-        let midpoint = w * u + t * (w * (on - back) / 2.0);
-        area += w * length / 2.0;
-        moment += midpoint * (w * length / 2.0 * 2.0 / 3.0);
-        edges.push((length, midpoint));
-    }
-    let centroid = moment / area;
+    let angles = p
+        .iter()
+        .map(|h| (h.normal.y.atan2(h.normal.x), 1.0))
+        .collect();
+    let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
+    assert_eq!(polygon.len(), edges, "every distinct direction is an edge");
     assert!((polygon.area() - area).abs() < 1e-12 * area);
     assert!((polygon.centroid() - centroid).norm() < 1e-12 * w);
-    let noise: f64 = edges
-        .iter()
-        .map(|(l, mid)| ((mid - centroid) * (l / area)).norm_squared())
-        .sum();
     let ours: f64 = polygon
         .centroid_offset_jacobian()
         .iter()
@@ -452,4 +513,36 @@ fn large_tangent_configuration_matches_the_closed_form() {
         (ours - noise).abs() < 1e-9 * noise,
         "{ours} against {noise}"
     );
+}
+
+/// Eq. 24 of 65 536 one-sided lanes of one half-width (Ω₀'s moments from the sorted normals),
+/// with σ per vehicle and with one σ, against the closed form. Ω₀'s half-planes are
+/// `−n_i·τ < w`, so their normals are `−n_i`, and `predicted_rms_m² = |c|² + Σ σ_i² |J_i|²`.
+#[test]
+fn large_equal_width_estimate_matches_the_closed_form() {
+    for common_sigma in [false, true] {
+        let widths = Widths {
+            equal: true,
+            common_sigma,
+        };
+        let vehicles = vehicles(0, 65_536, 78, false, widths);
+        let w = 2.0;
+        let angles = vehicles
+            .iter()
+            .map(|v| {
+                let n = -v.normal;
+                (n.y.atan2(n.x), v.sigma * v.sigma)
+            })
+            .collect();
+        let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
+        assert_eq!(edges, vehicles.len(), "distinct directions");
+        let lin = linearized_error_for(&vehicles).expect("bounded");
+        assert!((lin.area_m2 - area).abs() < 1e-12 * area);
+        assert!((lin.bias + centroid).norm() < 1e-12 * w, "e₀ = −c");
+        let sum = lin.noise_variance_m2;
+        assert!((sum - noise).abs() < 1e-9 * noise, "{sum} against {noise}");
+        let predicted = estimate_centroid(&vehicles).predicted_rms_m.expect("bounded");
+        let expected = (centroid.norm_squared() + noise).sqrt();
+        assert!((predicted - expected).abs() < 1e-9 * expected);
+    }
 }
