@@ -71,7 +71,7 @@ pub(super) struct Tangents {
     /// Lines expected (fixes the bucket of a key).
     expected: usize,
     per_key: f64,
-    last_bucket: i32,
+    last_bucket: u32,
     lowest: f64,
     highest: f64,
     lightest: f64,
@@ -127,18 +127,21 @@ impl Tangents {
         self.counts.resize(count + 1, 0);
         self.expected = count;
         self.per_key = count as f64 / 4.0;
-        self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as i32;
+        self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
         self.lowest = f64::INFINITY;
         self.highest = f64::NEG_INFINITY;
         self.lightest = f64::INFINITY;
         self.heaviest = f64::NEG_INFINITY;
     }
 
+    /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
+    /// monotone map works), at most `N − 1`. Rounding by adding 2⁵² and reading the low bits
+    /// costs three instructions where a saturating float-to-integer cast costs about eight;
+    /// exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
     #[inline(always)]
     fn bucket(&self, key: f64) -> usize {
-        // Via i32: one conversion instruction (the cast saturates; NaN gives 0). Keys are in
-        // [0, 4].
-        ((key * self.per_key) as i32).clamp(0, self.last_bucket) as usize
+        const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
+        ((key * self.per_key + ROUND).to_bits() as u32).min(self.last_bucket) as usize
     }
 
     /// Records the next line's key, offset and weight (the line itself is passed to
