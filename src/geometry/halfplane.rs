@@ -20,7 +20,9 @@
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, record_tightest, tightest, Seed, Tightest, NO_TIGHTEST};
+use super::prune::{
+    prune, record_tightest, scale_offsets, tightest, Seed, Tightest, NO_TIGHTEST,
+};
 use super::reference::intersect_half_planes_reference;
 use super::tangent::{with_tangents, TangentMoments};
 use super::sweep::{
@@ -169,12 +171,10 @@ impl Built {
             (polygon, 1.0)
         } else {
             let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
-            let inverse_scale = 1.0 / scale;
-            for line in &mut lines {
-                line.b *= inverse_scale;
-            }
+            // The offsets are normalised by `general` (in its pruning pass when it prunes);
+            // the tightest lines do not depend on a positive scale.
             let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
-            let Some(polygon) = general(lines, &best) else {
+            let Some(polygon) = general(lines, &best, 1.0 / scale) else {
                 return Intersection::Empty;
             };
             if polygon.touches_box() {
@@ -277,14 +277,17 @@ pub(crate) enum NoiseFree {
     Polygon(Intersection),
 }
 
-/// Prune, sort and sweep for the general case (`best`: the tightest line per bucket seen from
-/// the origin). `None` when the intersection is empty.
-fn general(mut lines: Vec<Line>, best: &Tightest) -> Option<SweptPolygon> {
+/// Normalise (offsets × `inverse_scale`), prune, sort and sweep for the general case
+/// (`best`: the tightest line per bucket seen from the origin). `None` when the intersection
+/// is empty.
+fn general(mut lines: Vec<Line>, best: &Tightest, inverse_scale: f64) -> Option<SweptPolygon> {
     if lines.len() >= PRUNE_MIN_LINES {
-        match prune(&mut lines, best) {
+        match prune(&mut lines, best, inverse_scale) {
             Seed::Empty => return None,
             Seed::Pruned | Seed::Unknown => {}
         }
+    } else {
+        scale_offsets(&mut lines, inverse_scale);
     }
     lines.extend(box_lines());
     sort_lines(&mut lines);

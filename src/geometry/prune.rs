@@ -87,12 +87,16 @@ pub(super) fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
     best
 }
 
-/// The seed lines plus the bounding box, sorted and merged for the sweep.
-fn seed_lines(lines: &[Line], best: &Tightest) -> Vec<Line> {
+/// The seed lines (offsets multiplied by `scale`) plus the bounding box, sorted and merged for
+/// the sweep.
+fn seed_lines(lines: &[Line], best: &Tightest, scale: f64) -> Vec<Line> {
     let mut seed: Vec<Line> = best
         .iter()
         .filter(|(slack, _)| *slack < f64::INFINITY)
-        .map(|&(_, i)| lines[i])
+        .map(|&(_, i)| Line {
+            b: lines[i].b * scale,
+            ..lines[i]
+        })
         .collect();
     // Bucket order is key order: only the four box lines need moving into place.
     seed.extend(box_lines());
@@ -111,19 +115,24 @@ pub(super) enum Seed {
     Unknown,
 }
 
-/// Removes from `lines` every line that provably contains the intersection (module docs).
-/// `best` is the tightest line per bucket seen from the origin (recorded while the lines were
-/// built). One linear pass over all lines; when the seed's centre is far from the point the
-/// seed was chosen from, the seed is chosen again from that centre among the lines kept (a
-/// small fraction) and they are pruned again, at most [`ROUNDS`] times in all.
-pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
+/// Removes from `lines` every line that provably contains the intersection (module docs),
+/// after multiplying every offset by `scale` (normalising them in the same pass; the lines
+/// left are normalised whatever the outcome, unless it is [`Seed::Empty`]). `best` is the
+/// tightest line per bucket seen from the origin (recorded while the lines were built; a
+/// positive scale keeps it). One linear pass over all lines; when the seed's centre is far
+/// from the point the seed was chosen from, the seed is chosen again from that centre among
+/// the lines kept (a small fraction) and they are pruned again, at most [`ROUNDS`] times in
+/// all.
+pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest, scale: f64) -> Seed {
     let mut origin = Vector2::zeros();
     let mut best = *best;
+    let mut scale = scale;
     for _round in 0..ROUNDS {
-        let Some(seed) = sweep(seed_lines(lines, &best)) else {
+        let Some(seed) = sweep(seed_lines(lines, &best, scale)) else {
             return Seed::Empty;
         };
         if seed.touches_box() {
+            scale_offsets(lines, scale);
             return Seed::Unknown;
         }
         let mean = seed.vertices.iter().sum::<Vector2<f64>>() / seed.vertices.len() as f64;
@@ -133,7 +142,8 @@ pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
             .map(|v| (v - mean).amax())
             .fold(0.0, f64::max);
         let far = (mean - origin).amax() > 0.05 * radius;
-        remove_redundant(lines, &seed.vertices, mean);
+        remove_redundant(lines, &seed.vertices, mean, scale);
+        scale = 1.0;
         if !far {
             break;
         }
@@ -143,16 +153,31 @@ pub(super) fn prune(lines: &mut Vec<Line>, best: &Tightest) -> Seed {
     Seed::Pruned
 }
 
+/// Multiplies every offset by `scale`.
+pub(super) fn scale_offsets(lines: &mut [Line], scale: f64) {
+    if scale != 1.0 {
+        for line in lines {
+            line.b *= scale;
+        }
+    }
+}
+
 /// Keeps the lines that the polygon with these vertices, containing `centre`, does not show
-/// to be redundant (module docs).
-fn remove_redundant(lines: &mut Vec<Line>, vertices: &[Vector2<f64>], centre: Vector2<f64>) {
+/// to be redundant (module docs), after multiplying their offsets by `scale`.
+fn remove_redundant(
+    lines: &mut Vec<Line>,
+    vertices: &[Vector2<f64>],
+    centre: Vector2<f64>,
+    scale: f64,
+) {
     let table = buckets();
     let support = support_at(vertices, centre, &table.boundaries);
     let margin = PRUNE_MARGIN * (1.0 + centre.x.abs() + centre.y.abs());
     let bound: Vec<f64> = (0..BUCKETS)
         .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
         .collect();
-    lines.retain(|line| {
+    lines.retain_mut(|line| {
+        line.b *= scale;
         line.b - (line.nx * centre.x + line.ny * centre.y) <= bound[bucket_of(line.key)]
     });
 }
