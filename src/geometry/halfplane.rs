@@ -118,7 +118,8 @@ impl Built {
     /// NaN offsets are caught by `finite`, so min/max need no NaN rules.)
     #[inline(always)]
     fn push(&mut self, h: &HalfPlane, key: f64) {
-        self.finite &= h.offset.is_finite() && h.normal.x.is_finite() && h.normal.y.is_finite();
+        // `&`, not `&&`: no branches.
+        self.finite &= h.offset.is_finite() & h.normal.x.is_finite() & h.normal.y.is_finite();
         self.finite_keys &= key.is_finite();
         let magnitude = h.offset.abs();
         if magnitude > self.scale {

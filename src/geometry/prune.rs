@@ -176,10 +176,17 @@ fn remove_redundant(
     let bound: Vec<f64> = (0..BUCKETS)
         .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
         .collect();
-    lines.retain_mut(|line| {
+    // A plain compaction loop: `retain_mut` costs about twice as many instructions here.
+    let mut kept = 0;
+    for read in 0..lines.len() {
+        let mut line = lines[read];
         line.b *= scale;
-        line.b - (line.nx * centre.x + line.ny * centre.y) <= bound[bucket_of(line.key)]
-    });
+        if line.b - (line.nx * centre.x + line.ny * centre.y) <= bound[bucket_of(line.key)] {
+            lines[kept] = line;
+            kept += 1;
+        }
+    }
+    lines.truncate(kept);
 }
 
 /// `h(u) = max_k (v_k − centre)·u` for each direction `u`, with the vertices counter-clockwise

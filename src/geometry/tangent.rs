@@ -78,17 +78,18 @@ pub(super) struct Tangents {
     heaviest: f64,
 }
 
-/// Running sums over the edges, in units of the offset `w` (module docs).
+/// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
+/// (the hot loop).
 #[derive(Debug, Default)]
 struct EdgeSums {
     /// `Σ t_k`: the area.
     area: f64,
     /// `Σ L_k m_k`.
-    moment: Vector2<f64>,
+    moment: [f64; 2],
     /// `Σ ω_k L_k²`, `Σ ω_k L_k² m_k` and `Σ ω_k L_k² |m_k|²` (weights `ω_k`), for
     /// `Σ ω_k L_k² |m_k − c|²` without a second pass.
     s0: f64,
-    s1: Vector2<f64>,
+    s1: [f64; 2],
     s2: f64,
 }
 
@@ -98,12 +99,14 @@ impl EdgeSums {
     fn add(&mut self, n: &Tangent, weight: f64, back: f64, on: f64) {
         let length = back + on;
         let half_step = 0.5 * (on - back);
-        let midpoint = Vector2::new(n.nx - half_step * n.ny, n.ny + half_step * n.nx);
+        let (mx, my) = (n.nx - half_step * n.ny, n.ny + half_step * n.nx);
         let weighted = weight * length * length;
-        self.moment += midpoint * length;
+        self.moment[0] += mx * length;
+        self.moment[1] += my * length;
         self.s0 += weighted;
-        self.s1 += midpoint * weighted;
-        self.s2 += weighted * midpoint.norm_squared();
+        self.s1[0] += mx * weighted;
+        self.s1[1] += my * weighted;
+        self.s2 += weighted * (mx * mx + my * my);
     }
 }
 
@@ -196,10 +199,11 @@ impl Tangents {
             Some(common) => self.edge_sums(|_| common),
             None => self.edge_sums(|k| self.weights[k]),
         }?;
-        let centroid = sums.moment / (3.0 * sums.area);
+        let centroid = Vector2::from(sums.moment) / (3.0 * sums.area);
+        let s1 = Vector2::from(sums.s1);
         // Σ ω L² |m − c|², expanded.
-        let terms = sums.s2 + 2.0 * centroid.dot(&sums.s1).abs() + centroid.norm_squared() * sums.s0;
-        let sensitivity = sums.s2 - 2.0 * centroid.dot(&sums.s1) + centroid.norm_squared() * sums.s0;
+        let terms = sums.s2 + 2.0 * centroid.dot(&s1).abs() + centroid.norm_squared() * sums.s0;
+        let sensitivity = sums.s2 - 2.0 * centroid.dot(&s1) + centroid.norm_squared() * sums.s0;
         if !(sensitivity >= EXPANSION_MIN * terms) {
             return None;
         }
@@ -295,7 +299,9 @@ impl Tangents {
         // The gaps before and after the first edge, and before `last`.
         let (mut first_on, mut back) = (f64::NAN, f64::NAN);
         let mut edges = 1usize;
-        for (at, line) in sorted.iter().enumerate().take(end).skip(1) {
+        let sorted = &sorted[..end];
+        for at in 1..sorted.len() {
+            let line = &sorted[at];
             if line.key - last.key < PARALLEL_TOL {
                 continue;
             }
