@@ -91,8 +91,11 @@ struct Built {
     scale: f64,
     lowest: f64,
     highest: f64,
-    finite: bool,
-    finite_keys: bool,
+    /// `Σ (b + a_x + a_y) · 0`: 0 while every offset and normal is finite, NaN after (a
+    /// branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN).
+    finite_check: f64,
+    /// `Σ key · 0`: NaN once a key is not finite (a zero normal).
+    key_check: f64,
     /// The tightest line per direction bucket seen from the origin, for the seed polygon;
     /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
     best: Option<Tightest>,
@@ -107,20 +110,19 @@ impl Built {
             scale: 0.0,
             lowest: f64::INFINITY,
             highest: f64::NEG_INFINITY,
-            finite: true,
-            finite_keys: true,
+            finite_check: 0.0,
+            key_check: 0.0,
             best: track_tightest.then_some(NO_TIGHTEST),
         }
     }
 
     /// Adds half-plane `h`, whose normal has pseudo-angle `key`. (Inlined into the build
     /// loops; the comparisons are written out so that they compile to min/max instructions.
-    /// NaN offsets are caught by `finite`, so min/max need no NaN rules.)
+    /// NaN offsets are caught by [`Built::finite`], so min/max need no NaN rules.)
     #[inline(always)]
     fn push(&mut self, h: &HalfPlane, key: f64) {
-        // `&`, not `&&`: no branches.
-        self.finite &= h.offset.is_finite() & h.normal.x.is_finite() & h.normal.y.is_finite();
-        self.finite_keys &= key.is_finite();
+        self.finite_check += (h.offset + h.normal.x + h.normal.y) * 0.0;
+        self.key_check += key * 0.0;
         let magnitude = h.offset.abs();
         if magnitude > self.scale {
             self.scale = magnitude;
@@ -144,15 +146,20 @@ impl Built {
         self.lines.push(line);
     }
 
+    /// True when every offset and normal pushed is finite.
+    fn finite(&self) -> bool {
+        self.finite_check == 0.0
+    }
+
     /// The intersection of the lines; `reference` computes it the reference way when needed.
     fn finish(self, reference: impl FnOnce() -> Intersection) -> Intersection {
         if self.lines.is_empty() {
             return Intersection::Unbounded;
         }
-        if !self.finite {
+        if !self.finite() {
             return Intersection::Empty;
         }
-        if !self.finite_keys {
+        if self.key_check != 0.0 {
             // A zero normal: the reference's rules apply.
             return reference();
         }
@@ -229,7 +236,7 @@ pub(crate) fn intersect_with_noise_free(
             omega.push(&h, key);
             tangents.record(key, w, weight);
         }
-        let finite = omega.finite && omega.finite_keys;
+        let finite = omega.finite() && omega.key_check == 0.0;
         let omega0 = match tangents.moments(&omega.lines, finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
@@ -257,7 +264,7 @@ pub(crate) fn intersect_noise_free(
             built.push(&h, key);
             tangents.record(key, h.offset, weight);
         }
-        let finite = built.finite && built.finite_keys;
+        let finite = built.finite() && built.key_check == 0.0;
         match tangents.moments(&built.lines, finite, |i| plane(i).1) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
