@@ -541,7 +541,9 @@ fn large_equal_width_estimate_matches_the_closed_form() {
         assert!((lin.bias + centroid).norm() < 1e-12 * w, "e₀ = −c");
         let sum = lin.noise_variance_m2;
         assert!((sum - noise).abs() < 1e-9 * noise, "{sum} against {noise}");
-        let predicted = estimate_centroid(&vehicles).predicted_rms_m.expect("bounded");
+        let predicted = estimate_centroid(&vehicles)
+            .predicted_rms_m
+            .expect("bounded");
         let expected = (centroid.norm_squared() + noise).sqrt();
         assert!((predicted - expected).abs() < 1e-9 * expected);
     }

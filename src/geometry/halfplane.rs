@@ -20,14 +20,12 @@
 
 use nalgebra::Vector2;
 
-use super::prune::{
-    prune, record_tightest, scale_offsets, tightest, Seed, Tightest, NO_TIGHTEST,
-};
+use super::prune::{prune, record_tightest, scale_offsets, tightest, Seed, Tightest, NO_TIGHTEST};
 use super::reference::intersect_half_planes_reference;
-use super::tangent::{with_tangents, TangentMoments};
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
 };
+use super::tangent::{with_tangents, TangentMoments};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -268,9 +266,7 @@ pub(crate) fn intersect_noise_free(
         match tangents.moments(&built.lines, finite, |i| plane(i).1) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
-                intersect_half_planes_reference(
-                    &(0..count).map(|i| plane(i).0).collect::<Vec<_>>(),
-                )
+                intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())
             })),
         }
     })

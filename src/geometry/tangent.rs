@@ -268,11 +268,15 @@ impl Tangents {
             if bucket.len() <= INSERTION_BUCKET_MAX as usize {
                 insertion_sort(bucket, weights);
             } else if let Some(weights) = weights {
-                let mut pairs: Vec<(Tangent, f64)> =
-                    bucket.iter().copied().zip(weights.iter().copied()).collect();
+                let mut pairs: Vec<(Tangent, f64)> = bucket
+                    .iter()
+                    .copied()
+                    .zip(weights.iter().copied())
+                    .collect();
                 pairs.sort_by(|a, b| a.0.key.total_cmp(&b.0.key));
-                for ((line, weight), (to_line, to_weight)) in
-                    pairs.into_iter().zip(bucket.iter_mut().zip(weights.iter_mut()))
+                for ((line, weight), (to_line, to_weight)) in pairs
+                    .into_iter()
+                    .zip(bucket.iter_mut().zip(weights.iter_mut()))
                 {
                     (*to_line, *to_weight) = (line, weight);
                 }
@@ -300,8 +304,7 @@ impl Tangents {
         let (mut first_on, mut back) = (f64::NAN, f64::NAN);
         let mut edges = 1usize;
         let sorted = &sorted[..end];
-        for at in 1..sorted.len() {
-            let line = &sorted[at];
+        for (line, at) in sorted.iter().zip(0..).skip(1) {
             if line.key - last.key < PARALLEL_TOL {
                 continue;
             }
