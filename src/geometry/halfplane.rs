@@ -17,6 +17,10 @@
 //!
 //! Both algorithms compute the same polygon; they differ only by rounding, and in which of
 //! two identical constraints carries the edge's tag.
+//!
+//! For the centroid estimator, [`intersect_with_noise_free`] builds Ω and, in the same pass,
+//! Ω₀; when every half-width is the same, Ω₀ is returned as its moments only, computed from
+//! the sorted normals without a polygon (`super::tangent`).
 
 use nalgebra::Vector2;
 

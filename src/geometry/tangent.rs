@@ -13,11 +13,19 @@
 //!   ([`super::ConvexPolygon::centroid_offset_jacobian`], the matrix `C/S₀` of paper eqs.
 //!   18–22), scale-free.
 //!
-//! Nothing is materialised but the sorted normals and the `t_k`: one sort and two linear
-//! passes. The sort is a counting sort on one bucket per line (linear for spread-out
-//! directions), with an insertion pass, or per-bucket sorts when a bucket is crowded, to order
-//! each bucket. Buffers are kept per thread between calls (up to [`KEEP_MAX`] lines), which
-//! spares the page faults of fresh allocations.
+//! The weighted sensitivity `Σ ω_k |∂c/∂b_k|² = Σ ω_k L_k² |m_k − c|² / S²` is expanded as
+//! `(Σ ω L² |m|² − 2 c·Σ ω L² m + |c|² Σ ω L²) / S²`, so that one pass gives everything;
+//! it is used only when it is at least [`EXPANSION_MIN`] of the terms it comes from (rounding
+//! then stays below 1e-12 relative; c lies inside the polygon, so this holds unless the
+//! polygon is extremely elongated), else `None`.
+//!
+//! Nothing is materialised but the sorted normals (no vertices, no tags): one sort and one
+//! linear pass. The sort is a counting sort on one bucket per line (linear for spread-out
+//! directions) of 24-byte records, with an insertion pass, or per-bucket sorts when a bucket
+//! is crowded, to order each bucket; the weights travel alongside only when they differ.
+//! Buffers are kept per thread between calls (up to [`KEEP_MAX`] lines), which spares the
+//! page faults of fresh allocations. The bucket counts are taken while the caller builds its
+//! lines ([`Tangents::record`]), so the lines themselves are read once, by the scatter.
 //!
 //! Conventions are those of [`super::sweep::circumscribed`], which builds the same polygon
 //! vertex by vertex: lines whose pseudo-angle keys differ by less than [`PARALLEL_TOL`] are
