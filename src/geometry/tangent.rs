@@ -84,6 +84,8 @@ pub(super) struct Tangents {
     highest: f64,
     lightest: f64,
     heaviest: f64,
+    /// `Σ (offset + weight) · 0`: 0 while both are finite, NaN after.
+    check: f64,
 }
 
 /// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
@@ -143,6 +145,7 @@ impl Tangents {
         self.highest = f64::NEG_INFINITY;
         self.lightest = f64::INFINITY;
         self.heaviest = f64::NEG_INFINITY;
+        self.check = 0.0;
     }
 
     /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
@@ -163,15 +166,15 @@ impl Tangents {
         if let Some(count) = self.counts.get_mut(bucket + 1) {
             *count += 1;
         }
-        // NaN fails `lowest == highest` or `lightest == heaviest` and the finiteness checks
-        // of `moments` only if it is first; `!(x >= lowest)` also catches later ones.
-        if !(offset >= self.lowest) {
+        // Non-finite values are caught by `check`, so min/max need no NaN rules.
+        self.check += (offset + weight) * 0.0;
+        if offset < self.lowest {
             self.lowest = offset;
         }
         if offset > self.highest {
             self.highest = offset;
         }
-        if !(weight >= self.lightest) {
+        if weight < self.lightest {
             self.lightest = weight;
         }
         if weight > self.heaviest {
@@ -196,8 +199,7 @@ impl Tangents {
             && self.highest == w
             && w > 0.0
             && w.is_finite()
-            && self.lightest.is_finite()
-            && self.heaviest.is_finite();
+            && self.check == 0.0;
         if !usable {
             return None;
         }
@@ -385,4 +387,65 @@ pub(super) fn with_tangents<R>(count: usize, f: impl FnOnce(&mut Tangents) -> R)
         Ok(mut tangents) => run(&mut tangents),
         Err(_) => run(&mut Tangents::default()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The moments of lines with these normal angles (radians), offsets and weights.
+    fn moments_of(lines: &[(f64, f64, f64)]) -> Option<TangentMoments> {
+        with_tangents(lines.len(), |tangents| {
+            let built: Vec<Line> = lines
+                .iter()
+                .enumerate()
+                .map(|(i, &(angle, offset, weight))| {
+                    let line = Line::new(angle.cos(), angle.sin(), offset, i);
+                    tangents.record(line.key, offset, weight);
+                    line
+                })
+                .collect();
+            tangents.moments(&built, true, |i| lines[i].2)
+        })
+    }
+
+    /// The square |x|, |y| < w: area 4w², centroid 0; each edge has L = 2w, m = w n, so
+    /// ∂c/∂b_k = 2w · w n_k / (4w²) = n_k / 2 and Σ ω_k |∂c/∂b_k|² = Σ ω_k / 4.
+    #[test]
+    fn a_square_has_its_closed_form() {
+        let quarter = std::f64::consts::FRAC_PI_2;
+        for (w, weights) in [(1.0, [1.0; 4]), (3.0, [1.0, 2.0, 3.0, 4.0])] {
+            let lines: Vec<(f64, f64, f64)> = (0..4)
+                .map(|k| (quarter * k as f64 + 0.3, w, weights[k]))
+                .collect();
+            let m = moments_of(&lines).expect("bounded");
+            assert!((m.area - 4.0 * w * w).abs() < 1e-12 * w * w);
+            assert!(m.centroid.norm() < 1e-12 * w);
+            let expected = weights.iter().sum::<f64>() / 4.0;
+            assert!((m.weighted_sensitivity - expected).abs() < 1e-12 * expected);
+        }
+    }
+
+    #[test]
+    fn degenerate_sets_are_declined() {
+        let third = 2.0 * std::f64::consts::PI / 3.0;
+        let triangle = |offset: [f64; 3], weight: [f64; 3]| -> Vec<(f64, f64, f64)> {
+            (0..3)
+                .map(|k| (third * k as f64, offset[k], weight[k]))
+                .collect()
+        };
+        assert!(moments_of(&triangle([1.0; 3], [1.0; 3])).is_some());
+        // Unequal offsets, non-positive or non-finite offsets, non-finite weights.
+        assert!(moments_of(&triangle([1.0, 1.0, 2.0], [1.0; 3])).is_none());
+        assert!(moments_of(&triangle([0.0; 3], [1.0; 3])).is_none());
+        assert!(moments_of(&triangle([f64::INFINITY; 3], [1.0; 3])).is_none());
+        assert!(moments_of(&triangle([1.0; 3], [1.0, f64::NAN, 2.0])).is_none());
+        assert!(moments_of(&triangle([1.0; 3], [f64::INFINITY, 1.0, 1.0])).is_none());
+        // Normals in a half-circle (a gap of π or more): unbounded.
+        let half: Vec<(f64, f64, f64)> = [0.0, 1.0, 3.0].iter().map(|&a| (a, 1.0, 1.0)).collect();
+        assert!(moments_of(&half).is_none());
+        // Fewer than three distinct directions.
+        let two: Vec<(f64, f64, f64)> = [0.0, 0.0, 3.0].iter().map(|&a| (a, 1.0, 1.0)).collect();
+        assert!(moments_of(&two).is_none());
+    }
 }
