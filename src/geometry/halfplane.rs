@@ -17,14 +17,19 @@
 //!
 //! Both algorithms compute the same polygon; they differ only by rounding, and in which of
 //! two identical constraints carries the edge's tag.
+//!
+//! For the centroid estimator, [`intersect_with_noise_free`] builds Ω and, in the same pass,
+//! Ω₀; when every half-width is the same, Ω₀ is returned as its moments only, computed from
+//! the sorted normals without a polygon (`super::tangent`).
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, record_tightest, tightest, Seed, Tightest, NO_TIGHTEST};
+use super::prune::{prune, record_tightest, scale_offsets, tightest, Seed, Tightest, NO_TIGHTEST};
 use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
 };
+use super::tangent::{with_tangents, TangentMoments};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -88,8 +93,11 @@ struct Built {
     scale: f64,
     lowest: f64,
     highest: f64,
-    finite: bool,
-    finite_keys: bool,
+    /// `Σ (b + a_x + a_y) · 0`: 0 while every offset and normal is finite, NaN after (a
+    /// branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN).
+    finite_check: f64,
+    /// `Σ key · 0`: NaN once a key is not finite (a zero normal).
+    key_check: f64,
     /// The tightest line per direction bucket seen from the origin, for the seed polygon;
     /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
     best: Option<Tightest>,
@@ -104,19 +112,19 @@ impl Built {
             scale: 0.0,
             lowest: f64::INFINITY,
             highest: f64::NEG_INFINITY,
-            finite: true,
-            finite_keys: true,
+            finite_check: 0.0,
+            key_check: 0.0,
             best: track_tightest.then_some(NO_TIGHTEST),
         }
     }
 
     /// Adds half-plane `h`, whose normal has pseudo-angle `key`. (Inlined into the build
     /// loops; the comparisons are written out so that they compile to min/max instructions.
-    /// NaN offsets are caught by `finite`, so min/max need no NaN rules.)
+    /// NaN offsets are caught by [`Built::finite`], so min/max need no NaN rules.)
     #[inline(always)]
     fn push(&mut self, h: &HalfPlane, key: f64) {
-        self.finite &= h.offset.is_finite() && h.normal.x.is_finite() && h.normal.y.is_finite();
-        self.finite_keys &= key.is_finite();
+        self.finite_check += (h.offset + h.normal.x + h.normal.y) * 0.0;
+        self.key_check += key * 0.0;
         let magnitude = h.offset.abs();
         if magnitude > self.scale {
             self.scale = magnitude;
@@ -140,15 +148,20 @@ impl Built {
         self.lines.push(line);
     }
 
+    /// True when every offset and normal pushed is finite.
+    fn finite(&self) -> bool {
+        self.finite_check == 0.0
+    }
+
     /// The intersection of the lines; `reference` computes it the reference way when needed.
     fn finish(self, reference: impl FnOnce() -> Intersection) -> Intersection {
         if self.lines.is_empty() {
             return Intersection::Unbounded;
         }
-        if !self.finite {
+        if !self.finite() {
             return Intersection::Empty;
         }
-        if !self.finite_keys {
+        if self.key_check != 0.0 {
             // A zero normal: the reference's rules apply.
             return reference();
         }
@@ -168,12 +181,10 @@ impl Built {
             (polygon, 1.0)
         } else {
             let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
-            let inverse_scale = 1.0 / scale;
-            for line in &mut lines {
-                line.b *= inverse_scale;
-            }
+            // The offsets are normalised by `general` (in its pruning pass when it prunes);
+            // the tightest lines do not depend on a positive scale.
             let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
-            let Some(polygon) = general(lines, &best) else {
+            let Some(polygon) = general(lines, &best, 1.0 / scale) else {
                 return Intersection::Empty;
             };
             if polygon.touches_box() {
@@ -208,44 +219,83 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
     built.finish(|| intersect_half_planes_reference(&(0..count).map(&plane).collect::<Vec<_>>()))
 }
 
-/// Two intersections of half-planes with the same normals and different offsets, in one pass
-/// over the input: `plane(i) = (h, g)` with `h.normal == g.normal` gives the first set's
-/// `h`s and the second's `g`s (the estimator's Ω and Ω₀). Each result is that of
-/// [`intersect_half_planes`].
-pub(crate) fn intersect_indexed_pair(
+/// Ω and the moments of Ω₀ of the one-sided centroid estimator, from one pass over the input:
+/// `plane(i) = (h, w, weight)` gives Ω's half-plane `h` and Ω₀'s half-plane
+/// `{t : h.normal·t < w}` (same tag) with the weight of its sensitivity (`σ²`). Ω is that of
+/// [`intersect_half_planes`]. When every `w` is the same Ω₀ is a polygon circumscribing a
+/// circle and its moments come straight from the sorted normals ([`super::tangent`]);
+/// otherwise (or when that path declines: unbounded, degenerate) Ω₀ is intersected in a
+/// second pass over `plane` and returned as a polygon.
+pub(crate) fn intersect_with_noise_free(
     count: usize,
-    plane: impl Fn(usize) -> (HalfPlane, HalfPlane),
-) -> (Intersection, Intersection) {
-    // The second set is Ω₀ for the estimator: usually equal offsets, which need no seed.
-    let mut first = Built::with_capacity(count, true);
-    let mut second = Built::with_capacity(count, false);
-    for i in 0..count {
-        let (h, g) = plane(i);
-        let key = pseudo_angle(h.normal.x, h.normal.y);
-        first.push(&h, key);
-        if g.normal == h.normal {
-            second.push(&g, key);
-        } else {
-            second.push(&g, pseudo_angle(g.normal.x, g.normal.y));
+    plane: impl Fn(usize) -> (HalfPlane, f64, f64),
+) -> (Intersection, NoiseFree) {
+    with_tangents(count, |tangents| {
+        let mut omega = Built::with_capacity(count, true);
+        for i in 0..count {
+            let (h, w, weight) = plane(i);
+            let key = pseudo_angle(h.normal.x, h.normal.y);
+            omega.push(&h, key);
+            tangents.record(key, w, weight);
         }
-    }
-    let reference = |pick: fn((HalfPlane, HalfPlane)) -> HalfPlane| {
-        intersect_half_planes_reference(&(0..count).map(|i| pick(plane(i))).collect::<Vec<_>>())
-    };
-    (
-        first.finish(|| reference(|(h, _)| h)),
-        second.finish(|| reference(|(_, g)| g)),
-    )
+        let finite = omega.finite() && omega.key_check == 0.0;
+        let omega0 = match tangents.moments(&omega.lines, finite, |i| plane(i).2) {
+            Some(moments) => NoiseFree::Tangent(moments),
+            None => NoiseFree::Polygon(intersect_indexed(count, |i| {
+                let (h, offset, _) = plane(i);
+                HalfPlane { offset, ..h }
+            })),
+        };
+        let omega = omega.finish(|| {
+            intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())
+        });
+        (omega, omega0)
+    })
 }
 
-/// Prune, sort and sweep for the general case (`best`: the tightest line per bucket seen from
-/// the origin). `None` when the intersection is empty.
-fn general(mut lines: Vec<Line>, best: &Tightest) -> Option<SweptPolygon> {
+/// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, weight)`.
+pub(crate) fn intersect_noise_free(
+    count: usize,
+    plane: impl Fn(usize) -> (HalfPlane, f64),
+) -> NoiseFree {
+    with_tangents(count, |tangents| {
+        let mut built = Built::with_capacity(count, false);
+        for i in 0..count {
+            let (h, weight) = plane(i);
+            let key = pseudo_angle(h.normal.x, h.normal.y);
+            built.push(&h, key);
+            tangents.record(key, h.offset, weight);
+        }
+        let finite = built.finite() && built.key_check == 0.0;
+        match tangents.moments(&built.lines, finite, |i| plane(i).1) {
+            Some(moments) => NoiseFree::Tangent(moments),
+            None => NoiseFree::Polygon(built.finish(|| {
+                intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())
+            })),
+        }
+    })
+}
+
+/// Ω₀ as [`intersect_with_noise_free`] returns it.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum NoiseFree {
+    /// Equal offsets: the circumscribed polygon's moments.
+    Tangent(TangentMoments),
+    /// The intersection itself.
+    Polygon(Intersection),
+}
+
+/// Normalise (offsets × `inverse_scale`), prune, sort and sweep for the general case
+/// (`best`: the tightest line per bucket seen from the origin). `None` when the intersection
+/// is empty.
+fn general(mut lines: Vec<Line>, best: &Tightest, inverse_scale: f64) -> Option<SweptPolygon> {
     if lines.len() >= PRUNE_MIN_LINES {
-        match prune(&mut lines, best) {
+        match prune(&mut lines, best, inverse_scale) {
             Seed::Empty => return None,
             Seed::Pruned | Seed::Unknown => {}
         }
+    } else {
+        scale_offsets(&mut lines, inverse_scale);
     }
     lines.extend(box_lines());
     sort_lines(&mut lines);

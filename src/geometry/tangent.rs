@@ -1,0 +1,451 @@
+//! Moments of a polygon circumscribing a circle, straight from its sorted normals: Ω₀ of the
+//! centroid estimator when every lane has the same half-width (every line `n_i·t < w` is
+//! tangent to the circle `|t| = w`, so every direction is an edge).
+//!
+//! With unit normals sorted by angle and `t_k = tan(α_k / 2) = (n_{k−1} × n_k) / (1 + n_{k−1}·n_k)`
+//! for the gap `α_k` between consecutive normals, edge `k` touches the circle at `w n_k` and
+//! runs from `w (n_k − t_k n_k^⊥)` to `w (n_k + t_{k+1} n_k^⊥)` (`n^⊥` is `n` turned by +90°).
+//! So, in units of `w`:
+//! - edge length `L_k = t_k + t_{k+1}` and midpoint `m_k = n_k + ½ (t_{k+1} − t_k) n_k^⊥`;
+//! - area `S = Σ_k t_k` (the triangles from the centre have height 1 and base `L_k`);
+//! - centroid `c = Σ_k L_k m_k / (3 S)` (triangle centroids `2 m_k / 3`, weights `L_k / 2`);
+//! - `∂c/∂b_k = L_k (m_k − c) / S` for the offset `b_k` of edge `k`
+//!   ([`super::ConvexPolygon::centroid_offset_jacobian`], the matrix `C/S₀` of paper eqs.
+//!   18–22), scale-free.
+//!
+//! The weighted sensitivity `Σ ω_k |∂c/∂b_k|² = Σ ω_k L_k² |m_k − c|² / S²` is expanded as
+//! `(Σ ω L² |m|² − 2 c·Σ ω L² m + |c|² Σ ω L²) / S²`, so that one pass gives everything;
+//! it is used only when it is at least [`EXPANSION_MIN`] of the terms it comes from (rounding
+//! then stays below 1e-12 relative; c lies inside the polygon, so this holds unless the
+//! polygon is extremely elongated), else `None`.
+//!
+//! Nothing is materialised but the sorted normals (no vertices, no tags): one sort and one
+//! linear pass. The sort is a counting sort on one bucket per line (linear for spread-out
+//! directions) of 24-byte records, with an insertion pass, or per-bucket sorts when a bucket
+//! is crowded, to order each bucket; the weights travel alongside only when they differ.
+//! Buffers are kept per thread between calls (up to [`KEEP_MAX`] lines), which spares the
+//! page faults of fresh allocations. The bucket counts are taken while the caller builds its
+//! lines ([`Tangents::record`]), so the lines themselves are read once, by the scatter.
+//!
+//! Conventions are those of [`super::sweep::circumscribed`], which builds the same polygon
+//! vertex by vertex: lines whose pseudo-angle keys differ by less than [`PARALLEL_TOL`] are
+//! one line (the first in key order, ties in input order, is kept), and a gap whose sine is not
+//! above [`PARALLEL_TOL`] (π or more: unbounded) gives `None`, as do fewer than three
+//! directions, unequal, non-positive or non-finite offsets, non-finite normals or weights, and
+//! a result that is not finite or has no positive area. The caller then takes the general
+//! path.
+
+use std::cell::RefCell;
+
+use nalgebra::Vector2;
+
+use super::reference::PARALLEL_TOL;
+use super::sweep::Line;
+
+/// Largest line count whose buffers are kept for the next call (about 5 MB).
+const KEEP_MAX: usize = 1 << 17;
+/// Largest bucket that the insertion pass over the whole array may meet; above, buckets are
+/// sorted one by one.
+const INSERTION_BUCKET_MAX: u32 = 8;
+
+/// One tangent line: its normal and the normal's pseudo-angle.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tangent {
+    key: f64,
+    nx: f64,
+    ny: f64,
+}
+
+/// Area, centroid and weighted centroid sensitivity of the circumscribed polygon.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct TangentMoments {
+    /// Area, in the square of the offsets' unit.
+    pub area: f64,
+    /// Centroid, in the offsets' unit.
+    pub centroid: Vector2<f64>,
+    /// `Σ_k weight_k |∂c/∂b_k|²` over the edges (one line per edge: the kept one's weight).
+    pub weighted_sensitivity: f64,
+}
+
+/// What [`Tangents::moments`] needs beside the lines: the bucket counts of the sort and the
+/// range of the offsets (all must be equal) and weights; plus the buffers of the sort.
+#[derive(Debug, Default)]
+pub(super) struct Tangents {
+    /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
+    counts: Vec<u32>,
+    sorted: Vec<Tangent>,
+    /// The weights in the order of `sorted`, when they differ (else empty).
+    weights: Vec<f64>,
+    /// Lines expected (fixes the bucket of a key).
+    expected: usize,
+    per_key: f64,
+    last_bucket: u32,
+    lowest: f64,
+    highest: f64,
+    lightest: f64,
+    heaviest: f64,
+    /// `Σ (offset + weight) · 0`: 0 while both are finite, NaN after.
+    check: f64,
+}
+
+/// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
+/// (the hot loop).
+#[derive(Debug, Default)]
+struct EdgeSums {
+    /// `Σ t_k`: the area.
+    area: f64,
+    /// `Σ L_k m_k`.
+    moment: [f64; 2],
+    /// `Σ ω_k L_k²`, `Σ ω_k L_k² m_k` and `Σ ω_k L_k² |m_k|²` (weights `ω_k`), for
+    /// `Σ ω_k L_k² |m_k − c|²` without a second pass.
+    s0: f64,
+    s1: [f64; 2],
+    s2: f64,
+}
+
+impl EdgeSums {
+    /// Adds edge `n` with the gap `back` before it and `on` after it.
+    #[inline(always)]
+    fn add(&mut self, n: &Tangent, weight: f64, back: f64, on: f64) {
+        let length = back + on;
+        let half_step = 0.5 * (on - back);
+        let (mx, my) = (n.nx - half_step * n.ny, n.ny + half_step * n.nx);
+        let weighted = weight * length * length;
+        self.moment[0] += mx * length;
+        self.moment[1] += my * length;
+        self.s0 += weighted;
+        self.s1[0] += mx * weighted;
+        self.s1[1] += my * weighted;
+        self.s2 += weighted * (mx * mx + my * my);
+    }
+}
+
+/// `t = tan(α/2)` of the gap `α` from `a` to `b`, or `None` when its sine is not above
+/// [`PARALLEL_TOL`] (a gap of π − [`PARALLEL_TOL`] or more: unbounded; false for NaN).
+#[inline(always)]
+fn gap(a: &Tangent, b: &Tangent) -> Option<f64> {
+    let cross = a.nx * b.ny - a.ny * b.nx;
+    (cross > PARALLEL_TOL).then(|| cross / (1.0 + a.nx * b.nx + a.ny * b.ny))
+}
+
+/// `Σ ω_k L_k² |m_k − c|²` is taken from the expanded sums only when it is at least this
+/// fraction of the terms it is computed from (so rounding stays below 1e-12 relative); else
+/// the general path decides.
+const EXPANSION_MIN: f64 = 1e-4;
+
+impl Tangents {
+    /// Empties the set for `count` lines (the bucket of a key depends on it).
+    fn begin(&mut self, count: usize) {
+        self.counts.clear();
+        self.counts.resize(count + 1, 0);
+        self.expected = count;
+        self.per_key = count as f64 / 4.0;
+        self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
+        self.lowest = f64::INFINITY;
+        self.highest = f64::NEG_INFINITY;
+        self.lightest = f64::INFINITY;
+        self.heaviest = f64::NEG_INFINITY;
+        self.check = 0.0;
+    }
+
+    /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
+    /// monotone map works), at most `N − 1`. Rounding by adding 2⁵² and reading the low bits
+    /// costs three instructions where a saturating float-to-integer cast costs about eight;
+    /// exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
+    #[inline(always)]
+    fn bucket(&self, key: f64) -> usize {
+        const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
+        ((key * self.per_key + ROUND).to_bits() as u32).min(self.last_bucket) as usize
+    }
+
+    /// Records the next line's key, offset and weight (the line itself is passed to
+    /// [`Tangents::moments`]). Min/max only: no branches, nothing stored per line.
+    #[inline(always)]
+    pub(super) fn record(&mut self, key: f64, offset: f64, weight: f64) {
+        let bucket = self.bucket(key);
+        if let Some(count) = self.counts.get_mut(bucket + 1) {
+            *count += 1;
+        }
+        // Non-finite values are caught by `check`, so min/max need no NaN rules.
+        self.check += (offset + weight) * 0.0;
+        if offset < self.lowest {
+            self.lowest = offset;
+        }
+        if offset > self.highest {
+            self.highest = offset;
+        }
+        if weight < self.lightest {
+            self.lightest = weight;
+        }
+        if weight > self.heaviest {
+            self.heaviest = weight;
+        }
+    }
+
+    /// The moments of the polygon circumscribing `|t| = w` tangent to `lines` (in the order
+    /// recorded; `finite`: their keys and normals are finite), or `None` (module docs).
+    /// `weight(i)` is the weight of line `i` (called only when the weights differ).
+    pub(super) fn moments(
+        &mut self,
+        lines: &[Line],
+        finite: bool,
+        weight: impl Fn(usize) -> f64,
+    ) -> Option<TangentMoments> {
+        let w = self.lowest;
+        let n = lines.len();
+        let usable = finite
+            && n == self.expected
+            && (3..i32::MAX as usize).contains(&n)
+            && self.highest == w
+            && w > 0.0
+            && w.is_finite()
+            && self.check == 0.0;
+        if !usable {
+            return None;
+        }
+        let common = (self.lightest == self.heaviest).then_some(self.lightest);
+        self.sort(lines, common.is_none().then_some(weight));
+        let sums = match common {
+            Some(common) => self.edge_sums(|_| common),
+            None => self.edge_sums(|k| self.weights[k]),
+        }?;
+        let centroid = Vector2::from(sums.moment) / (3.0 * sums.area);
+        let s1 = Vector2::from(sums.s1);
+        // Σ ω L² |m − c|², expanded.
+        let terms = sums.s2 + 2.0 * centroid.dot(&s1).abs() + centroid.norm_squared() * sums.s0;
+        let sensitivity = sums.s2 - 2.0 * centroid.dot(&s1) + centroid.norm_squared() * sums.s0;
+        if !(sensitivity >= EXPANSION_MIN * terms) {
+            return None;
+        }
+        let moments = TangentMoments {
+            area: sums.area * w * w,
+            centroid: centroid * w,
+            weighted_sensitivity: sensitivity / (sums.area * sums.area),
+        };
+        let finite = moments.area.is_finite()
+            && moments.centroid.x.is_finite()
+            && moments.centroid.y.is_finite()
+            && moments.weighted_sensitivity.is_finite();
+        (finite && moments.area > 0.0).then_some(moments)
+    }
+
+    /// Sorts the lines with their weights by key into `sorted`: a counting sort on the
+    /// buckets counted by [`Tangents::record`], then each bucket in order (ties keep input
+    /// order).
+    fn sort(&mut self, lines: &[Line], weight: Option<impl Fn(usize) -> f64>) {
+        let n = lines.len();
+        let mut largest = 0;
+        let mut start = 0;
+        for count in &mut self.counts[1..] {
+            largest = largest.max(*count);
+            start += *count;
+            *count = start;
+        }
+        // Now counts[j] is the start of bucket j. Every element is overwritten below, and
+        // `resize` writes only new ones.
+        self.sorted.truncate(n);
+        self.sorted.resize(n, Tangent::default());
+        self.weights.clear();
+        if weight.is_some() {
+            self.weights.resize(n, 0.0);
+        }
+        for (i, line) in lines.iter().enumerate() {
+            let bucket = self.bucket(line.key);
+            let slot = &mut self.counts[bucket];
+            let at = *slot as usize;
+            *slot += 1;
+            self.sorted[at] = Tangent {
+                key: line.key,
+                nx: line.nx,
+                ny: line.ny,
+            };
+            if let Some(weight) = &weight {
+                self.weights[at] = weight(i);
+            }
+        }
+        let weighted = weight.is_some();
+        if largest <= INSERTION_BUCKET_MAX {
+            // Every line is fewer than INSERTION_BUCKET_MAX places from its place.
+            insertion_sort(&mut self.sorted, weighted.then_some(&mut self.weights[..]));
+            return;
+        }
+        // Now counts[j] is the end of bucket j.
+        let mut start = 0usize;
+        for &end in &self.counts[..n] {
+            let end = end as usize;
+            let bucket = &mut self.sorted[start..end];
+            let weights = weighted.then(|| &mut self.weights[start..end]);
+            if bucket.len() <= INSERTION_BUCKET_MAX as usize {
+                insertion_sort(bucket, weights);
+            } else if let Some(weights) = weights {
+                let mut pairs: Vec<(Tangent, f64)> = bucket
+                    .iter()
+                    .copied()
+                    .zip(weights.iter().copied())
+                    .collect();
+                pairs.sort_by(|a, b| a.0.key.total_cmp(&b.0.key));
+                for ((line, weight), (to_line, to_weight)) in pairs
+                    .into_iter()
+                    .zip(bucket.iter_mut().zip(weights.iter_mut()))
+                {
+                    (*to_line, *to_weight) = (line, weight);
+                }
+            } else {
+                bucket.sort_by(|a, b| a.key.total_cmp(&b.key));
+            }
+            start = end;
+        }
+    }
+
+    /// One pass over the sorted lines: the first of each run of keys within [`PARALLEL_TOL`]
+    /// (also across the wrap from 4 to 0) is an edge, and the gaps between edges give the
+    /// sums. `None` for fewer than three edges or a gap of π or more (see [`gap`]).
+    fn edge_sums(&self, weight: impl Fn(usize) -> f64) -> Option<EdgeSums> {
+        let sorted = &self.sorted[..];
+        let first = *sorted.first()?;
+        // Lines that wrap onto the first are dropped.
+        let mut end = sorted.len();
+        while end > 1 && first.key + 4.0 - sorted[end - 1].key < PARALLEL_TOL {
+            end -= 1;
+        }
+        let mut sums = EdgeSums::default();
+        let (mut last, mut last_at) = (first, 0);
+        // The gaps before and after the first edge, and before `last`.
+        let (mut first_on, mut back) = (f64::NAN, f64::NAN);
+        let mut edges = 1usize;
+        let sorted = &sorted[..end];
+        for (line, at) in sorted.iter().zip(0..).skip(1) {
+            if line.key - last.key < PARALLEL_TOL {
+                continue;
+            }
+            let on = gap(&last, line)?;
+            sums.area += on;
+            if edges == 1 {
+                first_on = on;
+            } else {
+                sums.add(&last, weight(last_at), back, on);
+            }
+            back = on;
+            (last, last_at) = (*line, at);
+            edges += 1;
+        }
+        if edges < 3 {
+            return None;
+        }
+        let wrap = gap(&last, &first)?;
+        sums.area += wrap;
+        sums.add(&last, weight(last_at), back, wrap);
+        sums.add(&first, weight(0), wrap, first_on);
+        Some(sums)
+    }
+
+    /// Drops buffers above [`KEEP_MAX`] lines.
+    fn trim(&mut self) {
+        if self.sorted.capacity() > KEEP_MAX {
+            *self = Self::default();
+        }
+    }
+}
+
+/// Stable insertion sort by key, moving `weights` (same length) alongside if given. Lines
+/// already in place are not written.
+fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
+    for i in 1..lines.len() {
+        let line = lines[i];
+        if !(lines[i - 1].key > line.key) {
+            continue;
+        }
+        let weight = weights.as_deref().map(|w| w[i]);
+        let mut j = i;
+        while j > 0 && lines[j - 1].key > line.key {
+            lines[j] = lines[j - 1];
+            if let Some(w) = weights.as_deref_mut() {
+                w[j] = w[j - 1];
+            }
+            j -= 1;
+        }
+        lines[j] = line;
+        if let (Some(w), Some(weight)) = (weights.as_deref_mut(), weight) {
+            w[j] = weight;
+        }
+    }
+}
+
+/// Runs `f` with this thread's [`Tangents`] buffers emptied for `count` lines (fresh buffers
+/// if they are in use).
+pub(super) fn with_tangents<R>(count: usize, f: impl FnOnce(&mut Tangents) -> R) -> R {
+    thread_local! {
+        static TANGENTS: RefCell<Tangents> = RefCell::new(Tangents::default());
+    }
+    let run = |tangents: &mut Tangents| {
+        tangents.begin(count);
+        let result = f(tangents);
+        tangents.trim();
+        result
+    };
+    TANGENTS.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut tangents) => run(&mut tangents),
+        Err(_) => run(&mut Tangents::default()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The moments of lines with these normal angles (radians), offsets and weights.
+    fn moments_of(lines: &[(f64, f64, f64)]) -> Option<TangentMoments> {
+        with_tangents(lines.len(), |tangents| {
+            let built: Vec<Line> = lines
+                .iter()
+                .enumerate()
+                .map(|(i, &(angle, offset, weight))| {
+                    let line = Line::new(angle.cos(), angle.sin(), offset, i);
+                    tangents.record(line.key, offset, weight);
+                    line
+                })
+                .collect();
+            tangents.moments(&built, true, |i| lines[i].2)
+        })
+    }
+
+    /// The square |x|, |y| < w: area 4w², centroid 0; each edge has L = 2w, m = w n, so
+    /// ∂c/∂b_k = 2w · w n_k / (4w²) = n_k / 2 and Σ ω_k |∂c/∂b_k|² = Σ ω_k / 4.
+    #[test]
+    fn a_square_has_its_closed_form() {
+        let quarter = std::f64::consts::FRAC_PI_2;
+        for (w, weights) in [(1.0, [1.0; 4]), (3.0, [1.0, 2.0, 3.0, 4.0])] {
+            let lines: Vec<(f64, f64, f64)> = (0..4)
+                .map(|k| (quarter * k as f64 + 0.3, w, weights[k]))
+                .collect();
+            let m = moments_of(&lines).expect("bounded");
+            assert!((m.area - 4.0 * w * w).abs() < 1e-12 * w * w);
+            assert!(m.centroid.norm() < 1e-12 * w);
+            let expected = weights.iter().sum::<f64>() / 4.0;
+            assert!((m.weighted_sensitivity - expected).abs() < 1e-12 * expected);
+        }
+    }
+
+    #[test]
+    fn degenerate_sets_are_declined() {
+        let third = 2.0 * std::f64::consts::PI / 3.0;
+        let triangle = |offset: [f64; 3], weight: [f64; 3]| -> Vec<(f64, f64, f64)> {
+            (0..3)
+                .map(|k| (third * k as f64, offset[k], weight[k]))
+                .collect()
+        };
+        assert!(moments_of(&triangle([1.0; 3], [1.0; 3])).is_some());
+        // Unequal offsets, non-positive or non-finite offsets, non-finite weights.
+        assert!(moments_of(&triangle([1.0, 1.0, 2.0], [1.0; 3])).is_none());
+        assert!(moments_of(&triangle([0.0; 3], [1.0; 3])).is_none());
+        assert!(moments_of(&triangle([f64::INFINITY; 3], [1.0; 3])).is_none());
+        assert!(moments_of(&triangle([1.0; 3], [1.0, f64::NAN, 2.0])).is_none());
+        assert!(moments_of(&triangle([1.0; 3], [f64::INFINITY, 1.0, 1.0])).is_none());
+        // Normals in a half-circle (a gap of π or more): unbounded.
+        let half: Vec<(f64, f64, f64)> = [0.0, 1.0, 3.0].iter().map(|&a| (a, 1.0, 1.0)).collect();
+        assert!(moments_of(&half).is_none());
+        // Fewer than three distinct directions.
+        let two: Vec<(f64, f64, f64)> = [0.0, 0.0, 3.0].iter().map(|&a| (a, 1.0, 1.0)).collect();
+        assert!(moments_of(&two).is_none());
+    }
+}
