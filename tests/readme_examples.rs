@@ -143,6 +143,10 @@ fn parse_curl(words: &[String], line: usize, expect: Expectation) -> CurlCommand
                 headers.push((k.trim().to_string(), v.trim().to_string()));
             }
             "-d" | "--data" | "--data-raw" | "--data-binary" => body = Some(value()),
+            // Where the body goes and what curl prints after it: local output only.
+            "-o" | "--output" | "-w" | "--write-out" => {
+                value();
+            }
             w if w.starts_with("http://") => url = Some(w.to_string()),
             other => panic!("README line {line}: unsupported curl argument {other:?}"),
         }

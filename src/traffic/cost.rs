@@ -21,7 +21,7 @@
 //!   busiest hour, downtown has about 65 within range: about 5×);
 //! - the per-draw cost is `fixed + per_vehicle × N` for the estimator the draws run
 //!   ([`draw_cost_model`]): the linearised eq. 24 costs 1 per vehicle, the realised
-//!   centroid about 2, the realised weighted posterior about 11 plus a fixed part.
+//!   centroid about 2, the realised weighted posterior about 5 plus a fixed part.
 //!
 //! A request whose cost is over the budget (`serve --accuracy-max-cost`, default
 //! [`DEFAULT_MAX_COST`]) is refused before any draw runs, with a message that says what would
@@ -49,20 +49,22 @@ pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 /// Cost of one draw of `estimator` with N vehicles, vehicle-draws: `fixed + per_vehicle × N`
 /// ([`draw_cost_model`]).
 ///
-/// Measured per draw with `draw_errors` on one thread, 64 draws each (uniform headings,
-/// σ² = 0.5 m², w = 2 m, the dev profile): per draw at N = 12, 50, 300, 2 000,
-/// `linearized` 0.004, 0.013, 0.076, 0.66 ms; `centroid` 0.008, 0.025, 0.145, 1.2 ms;
-/// `weighted` 20.6, 12.7, 1.8, 7.2 ms. In units of one linearised vehicle-draw (about
-/// 0.3 µs): `linearized` 1 per vehicle; `centroid` about 2 per vehicle (exact
-/// intersection plus the realised noise and Jacobians); `weighted` about 11 per vehicle at
-/// N = 2 000 plus a fixed part of up to 62 000 (20 ms at N = 12, where the posterior is far
-/// from Gaussian and the adaptive cubature runs). The model is an upper bound of those
-/// measurements at every N measured (12, 50, 300, 2 000).
+/// Measured per draw with `realised::one_draw` on one thread, 64 draws each after one
+/// warm-up draw (uniform headings, σ² = 0.5 m², w = 2 m, the release build, 2026-12-15, load
+/// average 3.3): per draw at N = 3, 12, 50, 150, 300, 2 000, `linearized` 0.0012, 0.0010,
+/// 0.0035, 0.010, 0.020, 0.134 ms; `centroid` 0.0013, 0.0021, 0.0081, 0.021, 0.037,
+/// 0.224 ms; `weighted` 5.2, 2.1, 0.75, 0.27, 0.084, 0.54 ms. In units of one linearised
+/// vehicle-draw in the same run (0.067 µs from N = 50 on): `linearized` 1 per vehicle;
+/// `centroid` about 2 per vehicle (exact intersection plus the realised noise); `weighted`
+/// 13 000, 25 000, 11 000, 4 000, 1 300 and 8 100 (4 per vehicle at N = 2 000, where the
+/// expansion fast path runs; the fixed part is the adaptive cubature at N ≤ 12, where the
+/// posterior is far from Gaussian). The model (`weighted` 30 000 + 5·N) is an upper bound of
+/// those measurements at every N measured, with a margin of 1.2× at N = 12.
 pub fn draw_cost_model(estimator: Estimator) -> (u64, u64) {
     match estimator {
         Estimator::Linearized => (0, 1),
         Estimator::Centroid => (20, 2),
-        Estimator::Weighted => (62_000, 11),
+        Estimator::Weighted => (30_000, 5),
     }
 }
 
@@ -222,7 +224,7 @@ mod tests {
             estimator: Estimator::Weighted,
             ..params(10)
         };
-        assert_eq!(prediction_cost(&weighted, 1_000), 10 * (62_000 + 11_000));
+        assert_eq!(prediction_cost(&weighted, 1_000), 10 * (30_000 + 5_000));
         assert_eq!(prediction_cost(&weighted, 2), 10);
     }
 
