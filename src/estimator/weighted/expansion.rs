@@ -138,9 +138,9 @@ fn collapse(posterior: &Posterior, frame: &Frame, x_max: f64) -> Collapsed {
     k[2][0] -= 0.5 * precision * m[(0, 0)];
     k[1][1] -= precision * m[(0, 1)];
     k[0][2] -= 0.5 * precision * m[(1, 1)];
-    let mut factorial = [1.0; N];
+    let mut inverse_factorial = [1.0; N];
     for d in 1..N {
-        factorial[d] = factorial[d - 1] * d as f64;
+        inverse_factorial[d] = inverse_factorial[d - 1] / d as f64;
     }
     let mut sharp = Vec::new();
     let mut smooth = Vec::new();
@@ -180,17 +180,21 @@ fn collapse(posterior: &Posterior, frame: &Frame, x_max: f64) -> Collapsed {
             sharp.push(Sharp { index: i, u0, c });
             continue;
         }
-        // k[a][b] += g_{a+b} c₁^a c₂^b / (a! b!), the expansion of g_{a+b} (c·z)^{a+b}/(a+b)!.
+        // k[a][b] += g_{a+b} c₁^a c₂^b / (a! b!), the expansion of g_{a+b} (c·z)^{a+b}/(a+b)!;
+        // the powers carry their inverse factorials, so the 45 terms are multiplications.
         let mut px = [1.0; N];
         let mut py = [1.0; N];
         for d in 1..N {
             px[d] = px[d - 1] * c.x;
             py[d] = py[d - 1] * c.y;
         }
-        for a in 0..N {
-            let pa = px[a] / factorial[a];
-            for b in 0..N - a {
-                k[a][b] += g[a + b] * pa * py[b] / factorial[b];
+        for d in 0..N {
+            px[d] *= inverse_factorial[d];
+            py[d] *= inverse_factorial[d];
+        }
+        for (a, (row, pa)) in k.iter_mut().zip(px).enumerate() {
+            for (b, (kb, pb)) in row.iter_mut().zip(py).take(N - a).enumerate() {
+                *kb += g[a + b] * pa * pb;
             }
         }
         if with_outliers && outlier > 0.0 {
