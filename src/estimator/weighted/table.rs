@@ -23,7 +23,8 @@
 //! `tests` below.
 //!
 //! # Cost and reuse
-//! A table has 784 intervals (75 KB of polynomial coefficients) and costs about 2 400 exact evaluations to build and check.
+//! A table has 784 intervals (75 KB of polynomial coefficients) and costs about 3 100 exact
+//! evaluations to build and check (785 knots, 3 check points per interval; about 0.3 ms).
 //! Tables are cached per thread ([`CACHED_TABLES`] classes, the oldest replaced), so the
 //! draws of one prediction, which share their class, build it once per thread. A class gets a
 //! table only with at least [`MIN_TABLE_VEHICLES`] vehicles, and a posterior tabulates at most
