@@ -409,7 +409,8 @@ proptest! {
     #[test]
     fn estimate_matches_one_built_on_the_reference_polygon(
         kind in 0u8..8,
-        n in prop_oneof![3usize..20, 20usize..300, 300usize..1500],
+        // From 1 024 one-sided lanes on, Ω's lines are filtered while streaming.
+        n in prop_oneof![3usize..20, 20usize..300, 300usize..3000],
         seed in any::<u64>(),
         two_sided in any::<bool>(),
     ) {

@@ -24,7 +24,9 @@
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, record_tightest, scale_offsets, tightest, Seed, Tightest, NO_TIGHTEST};
+use super::prune::{
+    prune, record_tightest, scale_offsets, tightest, Filter, Seed, Tightest, NO_TIGHTEST,
+};
 use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
@@ -34,6 +36,16 @@ use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
 const PRUNE_MIN_LINES: usize = 128;
+/// From this many half-planes on, [`intersect_with_noise_free`] stores only the lines that a
+/// seed polygon from a prefix of them does not show redundant ([`Filter`]).
+const STREAM_MIN_LINES: usize = 1024;
+
+/// The prefix of `count` half-planes whose intersection seeds the streaming filter: `count /
+/// 16` within [256, 2048] (the seed costs about its size; the lines it leaves are about
+/// `count / prefix` times those it keeps of the prefix).
+fn stream_prefix(count: usize) -> usize {
+    (count / 16).clamp(256, 2048).min(count)
+}
 
 /// The open half-plane `{t : normal·t < offset}`. `normal` must be a unit vector; `tag` is
 /// returned with the polygon edge that this half-plane supports.
@@ -101,6 +113,8 @@ struct Built {
     /// The tightest line per direction bucket seen from the origin, for the seed polygon;
     /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
     best: Option<Tightest>,
+    /// When set, lines it shows redundant are counted in the statistics but not stored.
+    filter: Option<Filter>,
 }
 
 impl Built {
@@ -115,6 +129,7 @@ impl Built {
             finite_check: 0.0,
             key_check: 0.0,
             best: track_tightest.then_some(NO_TIGHTEST),
+            filter: None,
         }
     }
 
@@ -135,6 +150,11 @@ impl Built {
         if h.offset > self.highest {
             self.highest = h.offset;
         }
+        if let Some(filter) = &self.filter {
+            if !filter.keeps(key, h.normal.x, h.normal.y, h.offset) {
+                return;
+            }
+        }
         let line = Line {
             key,
             nx: h.normal.x,
@@ -146,6 +166,35 @@ impl Built {
             record_tightest(best, &line, h.offset, self.lines.len());
         }
         self.lines.push(line);
+    }
+
+    /// Sets the streaming filter from the intersection of the lines stored so far, when it
+    /// is bounded and inside the bounding box (else nothing is filtered). Exact: that
+    /// intersection contains the final one, so every line it shows redundant is redundant.
+    fn filter_by_stored(&mut self) {
+        if !(self.finite() && self.key_check == 0.0 && self.lines.len() >= 3) {
+            return;
+        }
+        let scale = self
+            .lines
+            .iter()
+            .map(|l| l.b.abs())
+            .fold(0.0, f64::max);
+        if !(scale > 0.0) {
+            return;
+        }
+        let prefix = self.lines.clone();
+        let best = tightest(&prefix, Vector2::zeros());
+        let Some(seed) = general(prefix, &best, 1.0 / scale) else {
+            return;
+        };
+        if seed.touches_box() {
+            return;
+        }
+        let vertices: Vec<Vector2<f64>> = seed.vertices.iter().map(|v| v * scale).collect();
+        if vertices.iter().all(|v| v.x.is_finite() && v.y.is_finite()) {
+            self.filter = Some(Filter::new(&vertices, scale));
+        }
     }
 
     /// True when every offset and normal pushed is finite.
@@ -231,15 +280,30 @@ pub(crate) fn intersect_with_noise_free(
     plane: impl Fn(usize) -> (HalfPlane, f64, f64),
 ) -> (Intersection, NoiseFree) {
     with_tangents(count, |tangents| {
-        let mut omega = Built::with_capacity(count, true);
-        for i in 0..count {
+        let streaming = count >= STREAM_MIN_LINES;
+        let prefix = if streaming {
+            stream_prefix(count)
+        } else {
+            count
+        };
+        let mut omega = Built::with_capacity(if streaming { prefix * 2 } else { count }, true);
+        let mut add = |omega: &mut Built, i: usize| {
             let (h, w, weight) = plane(i);
             let key = pseudo_angle(h.normal.x, h.normal.y);
             omega.push(&h, key);
-            tangents.record(key, w, weight);
+            tangents.record_normal(key, h.normal.x, h.normal.y, w, weight);
+        };
+        for i in 0..prefix {
+            add(&mut omega, i);
+        }
+        if streaming {
+            omega.filter_by_stored();
+            for i in prefix..count {
+                add(&mut omega, i);
+            }
         }
         let finite = omega.finite() && omega.key_check == 0.0;
-        let omega0 = match tangents.moments(&omega.lines, finite, |i| plane(i).2) {
+        let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
                 let (h, offset, _) = plane(i);

@@ -170,12 +170,11 @@ fn remove_redundant(
     centre: Vector2<f64>,
     scale: f64,
 ) {
-    let table = buckets();
-    let support = support_at(vertices, centre, &table.boundaries);
     let margin = PRUNE_MARGIN * (1.0 + centre.x.abs() + centre.y.abs());
-    let bound: Vec<f64> = (0..BUCKETS)
-        .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
-        .collect();
+    let mut bound = bucket_bounds(vertices, centre);
+    for b in &mut bound {
+        *b += margin;
+    }
     // A plain compaction loop: `retain_mut` costs about twice as many instructions here.
     let mut kept = 0;
     for read in 0..lines.len() {
@@ -187,6 +186,49 @@ fn remove_redundant(
         }
     }
     lines.truncate(kept);
+}
+
+/// `H_j = max(h(u_j), h(u_{j+1}), 0) / cos(δ_j / 2)` per bucket (module docs), without the
+/// margin, for the polygon with these vertices about `centre`.
+fn bucket_bounds(vertices: &[Vector2<f64>], centre: Vector2<f64>) -> [f64; BUCKETS] {
+    let table = buckets();
+    let support = support_at(vertices, centre, &table.boundaries);
+    std::array::from_fn(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j])
+}
+
+/// The redundancy test of [`prune`] against a seed polygon known before the lines are
+/// stored, so that lines it shows redundant are never stored (the centroid estimator's
+/// streaming pass, `super::halfplane`). In the input's units (metres), not normalised: the
+/// seed was computed at the scale `scale` of the lines it came from, and the margin is
+/// `PRUNE_MARGIN · (scale + |r|₁ + |b|)`, far above the rounding of the seed's vertices
+/// (relative to `scale`) and of the line's slack (relative to `|b| + |r|₁`).
+#[derive(Debug, Clone)]
+pub(super) struct Filter {
+    centre: Vector2<f64>,
+    /// `H_j + PRUNE_MARGIN · (scale + |r|₁)` per bucket.
+    bound: [f64; BUCKETS],
+}
+
+impl Filter {
+    /// The filter of the polygon with these vertices (input units, counter-clockwise, at
+    /// least three), about their mean; `scale` as in the type's docs.
+    pub(super) fn new(vertices: &[Vector2<f64>], scale: f64) -> Self {
+        let centre = vertices.iter().sum::<Vector2<f64>>() / vertices.len() as f64;
+        let margin = PRUNE_MARGIN * (scale + centre.x.abs() + centre.y.abs());
+        let mut bound = bucket_bounds(vertices, centre);
+        for b in &mut bound {
+            *b += margin;
+        }
+        Self { centre, bound }
+    }
+
+    /// False when the line `n·t < b` with pseudo-angle `key` contains the seed polygon (by
+    /// more than the margin), hence the intersection: it may be dropped. NaN keeps.
+    #[inline(always)]
+    pub(super) fn keeps(&self, key: f64, nx: f64, ny: f64, b: f64) -> bool {
+        let slack = b - (nx * self.centre.x + ny * self.centre.y);
+        !(slack > self.bound[bucket_of(key)] + PRUNE_MARGIN * b.abs())
+    }
 }
 
 /// `h(u) = max_k (v_k − centre)·u` for each direction `u`, with the vertices counter-clockwise

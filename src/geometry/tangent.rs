@@ -50,10 +50,33 @@ const INSERTION_BUCKET_MAX: u32 = 8;
 
 /// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
-struct Tangent {
+pub(super) struct Tangent {
     key: f64,
     nx: f64,
     ny: f64,
+}
+
+/// A line as the sort reads it: its key and normal.
+pub(super) trait Normal {
+    fn tangent(&self) -> Tangent;
+}
+
+impl Normal for Line {
+    #[inline(always)]
+    fn tangent(&self) -> Tangent {
+        Tangent {
+            key: self.key,
+            nx: self.nx,
+            ny: self.ny,
+        }
+    }
+}
+
+impl Normal for Tangent {
+    #[inline(always)]
+    fn tangent(&self) -> Tangent {
+        *self
+    }
 }
 
 /// Area, centroid and weighted centroid sensitivity of the circumscribed polygon.
@@ -73,6 +96,9 @@ pub(crate) struct TangentMoments {
 pub(super) struct Tangents {
     /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
     counts: Vec<u32>,
+    /// The lines in input order, when recorded with [`Tangents::record_normal`] (the caller
+    /// then keeps no line of its own for them).
+    input: Vec<Tangent>,
     sorted: Vec<Tangent>,
     /// The weights in the order of `sorted`, when they differ (else empty).
     weights: Vec<f64>,
@@ -138,6 +164,8 @@ impl Tangents {
     fn begin(&mut self, count: usize) {
         self.counts.clear();
         self.counts.resize(count + 1, 0);
+        self.input.clear();
+        self.input.reserve(count);
         self.expected = count;
         self.per_key = count as f64 / 4.0;
         self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
@@ -182,12 +210,31 @@ impl Tangents {
         }
     }
 
+    /// [`Tangents::record`], keeping the normal too (for [`Tangents::recorded_moments`]).
+    #[inline(always)]
+    pub(super) fn record_normal(&mut self, key: f64, nx: f64, ny: f64, offset: f64, weight: f64) {
+        self.record(key, offset, weight);
+        self.input.push(Tangent { key, nx, ny });
+    }
+
+    /// [`Tangents::moments`] of the lines recorded with [`Tangents::record_normal`].
+    pub(super) fn recorded_moments(
+        &mut self,
+        finite: bool,
+        weight: impl Fn(usize) -> f64,
+    ) -> Option<TangentMoments> {
+        let input = std::mem::take(&mut self.input);
+        let moments = self.moments(&input, finite, weight);
+        self.input = input;
+        moments
+    }
+
     /// The moments of the polygon circumscribing `|t| = w` tangent to `lines` (in the order
     /// recorded; `finite`: their keys and normals are finite), or `None` (module docs).
     /// `weight(i)` is the weight of line `i` (called only when the weights differ).
-    pub(super) fn moments(
+    pub(super) fn moments<L: Normal>(
         &mut self,
-        lines: &[Line],
+        lines: &[L],
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
@@ -232,7 +279,7 @@ impl Tangents {
     /// Sorts the lines with their weights by key into `sorted`: a counting sort on the
     /// buckets counted by [`Tangents::record`], then each bucket in order (ties keep input
     /// order).
-    fn sort(&mut self, lines: &[Line], weight: Option<impl Fn(usize) -> f64>) {
+    fn sort<L: Normal>(&mut self, lines: &[L], weight: Option<impl Fn(usize) -> f64>) {
         let n = lines.len();
         let mut largest = 0;
         let mut start = 0;
@@ -250,15 +297,12 @@ impl Tangents {
             self.weights.resize(n, 0.0);
         }
         for (i, line) in lines.iter().enumerate() {
-            let bucket = self.bucket(line.key);
+            let tangent = line.tangent();
+            let bucket = self.bucket(tangent.key);
             let slot = &mut self.counts[bucket];
             let at = *slot as usize;
             *slot += 1;
-            self.sorted[at] = Tangent {
-                key: line.key,
-                nx: line.nx,
-                ny: line.ny,
-            };
+            self.sorted[at] = tangent;
             if let Some(weight) = &weight {
                 self.weights[at] = weight(i);
             }
@@ -341,7 +385,7 @@ impl Tangents {
 
     /// Drops buffers above [`KEEP_MAX`] lines.
     fn trim(&mut self) {
-        if self.sorted.capacity() > KEEP_MAX {
+        if self.sorted.capacity().max(self.input.capacity()) > KEEP_MAX {
             *self = Self::default();
         }
     }
