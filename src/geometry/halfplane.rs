@@ -37,15 +37,14 @@ use super::ConvexPolygon;
 /// Below this many half-planes the seed costs more than it saves.
 const PRUNE_MIN_LINES: usize = 128;
 /// From this many half-planes on, [`intersect_with_noise_free`] stores only the lines that a
-/// seed polygon from a prefix of them does not show redundant ([`Filter`]).
+/// seed polygon from the lines before them does not show redundant ([`Filter`]): the seed is
+/// taken after [`STREAM_FIRST_SEED`] lines and again each time the count read has grown
+/// [`STREAM_SEED_GROWTH`]-fold (each seed costs about the lines stored, a small fraction).
 const STREAM_MIN_LINES: usize = 1024;
-
-/// The prefix of `count` half-planes whose intersection seeds the streaming filter: `count /
-/// 16` within [256, 2048] (the seed costs about its size; the lines it leaves are about
-/// `count / prefix` times those it keeps of the prefix).
-fn stream_prefix(count: usize) -> usize {
-    (count / 16).clamp(256, 2048).min(count)
-}
+/// Lines read before the first seed.
+const STREAM_FIRST_SEED: usize = 128;
+/// Growth of the count read between seeds.
+const STREAM_SEED_GROWTH: usize = 4;
 
 /// The open half-plane `{t : normal·t < offset}`. `normal` must be a unit vector; `tag` is
 /// returned with the polygon edge that this half-plane supports.
@@ -168,32 +167,17 @@ impl Built {
         self.lines.push(line);
     }
 
-    /// Sets the streaming filter from the intersection of the lines stored so far, when it
-    /// is bounded and inside the bounding box (else nothing is filtered). Exact: that
-    /// intersection contains the final one, so every line it shows redundant is redundant.
-    fn filter_by_stored(&mut self) {
+    /// Sets the streaming filter from the seed polygon of the lines stored so far, seen
+    /// from the previous filter's centre (at first the origin); it is kept when that seed
+    /// cannot filter. Exact: the seed contains the intersection of the stored lines, hence
+    /// the final one, so every line it shows redundant is redundant.
+    fn refresh_filter(&mut self) {
         if !(self.finite() && self.key_check == 0.0 && self.lines.len() >= 3) {
             return;
         }
-        let scale = self
-            .lines
-            .iter()
-            .map(|l| l.b.abs())
-            .fold(0.0, f64::max);
-        if !(scale > 0.0) {
-            return;
-        }
-        let prefix = self.lines.clone();
-        let best = tightest(&prefix, Vector2::zeros());
-        let Some(seed) = general(prefix, &best, 1.0 / scale) else {
-            return;
-        };
-        if seed.touches_box() {
-            return;
-        }
-        let vertices: Vec<Vector2<f64>> = seed.vertices.iter().map(|v| v * scale).collect();
-        if vertices.iter().all(|v| v.x.is_finite() && v.y.is_finite()) {
-            self.filter = Some(Filter::new(&vertices, scale));
+        let origin = self.filter.as_ref().map_or(Vector2::zeros(), Filter::centre);
+        if let Some(filter) = Filter::of_seed(&self.lines, origin) {
+            self.filter = Some(filter);
         }
     }
 
@@ -281,26 +265,21 @@ pub(crate) fn intersect_with_noise_free(
 ) -> (Intersection, NoiseFree) {
     with_tangents(count, |tangents| {
         let streaming = count >= STREAM_MIN_LINES;
-        let prefix = if streaming {
-            stream_prefix(count)
-        } else {
-            count
-        };
-        let mut omega = Built::with_capacity(if streaming { prefix * 2 } else { count }, true);
-        let mut add = |omega: &mut Built, i: usize| {
-            let (h, w, weight) = plane(i);
-            let key = pseudo_angle(h.normal.x, h.normal.y);
-            omega.push(&h, key);
-            tangents.record_normal(key, h.normal.x, h.normal.y, w, weight);
-        };
-        for i in 0..prefix {
-            add(&mut omega, i);
-        }
-        if streaming {
-            omega.filter_by_stored();
-            for i in prefix..count {
-                add(&mut omega, i);
+        let mut omega = Built::with_capacity(if streaming { count / 8 } else { count }, true);
+        let mut start = 0;
+        let mut end = if streaming { STREAM_FIRST_SEED } else { count };
+        // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
+        while start < count {
+            for i in start..end {
+                let (h, w, weight) = plane(i);
+                let key = pseudo_angle(h.normal.x, h.normal.y);
+                omega.push(&h, key);
+                tangents.record_normal(key, h.normal.x, h.normal.y, w, weight);
             }
+            if end < count {
+                omega.refresh_filter();
+            }
+            (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
         let finite = omega.finite() && omega.key_check == 0.0;
         let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {

@@ -210,6 +210,32 @@ pub(super) struct Filter {
 }
 
 impl Filter {
+    /// The filter of the seed polygon of `lines` (input units, finite) seen from `origin`:
+    /// the tightest line of each bucket as seen from there, intersected as in [`prune`]'s
+    /// rounds. `None` when that polygon is empty or touches the bounding box (nothing can
+    /// be filtered then).
+    pub(super) fn of_seed(lines: &[Line], origin: Vector2<f64>) -> Option<Self> {
+        let scale = lines.iter().map(|l| l.b.abs()).fold(0.0, f64::max);
+        if !(scale > 0.0 && scale.is_finite()) {
+            return None;
+        }
+        let best = tightest(lines, origin);
+        let seed = sweep(seed_lines(lines, &best, 1.0 / scale))?;
+        if seed.touches_box() {
+            return None;
+        }
+        let vertices: Vec<Vector2<f64>> = seed.vertices.iter().map(|v| v * scale).collect();
+        vertices
+            .iter()
+            .all(|v| v.x.is_finite() && v.y.is_finite())
+            .then(|| Self::new(&vertices, scale))
+    }
+
+    /// The point the filter's bounds are measured from (inside the seed polygon).
+    pub(super) fn centre(&self) -> Vector2<f64> {
+        self.centre
+    }
+
     /// The filter of the polygon with these vertices (input units, counter-clockwise, at
     /// least three), about their mean; `scale` as in the type's docs.
     pub(super) fn new(vertices: &[Vector2<f64>], scale: f64) -> Self {
