@@ -42,9 +42,9 @@ const PRUNE_MIN_LINES: usize = 128;
 /// [`STREAM_SEED_GROWTH`]-fold (each seed costs about the lines stored, a small fraction).
 const STREAM_MIN_LINES: usize = 1024;
 /// Lines read before the first seed.
-const STREAM_FIRST_SEED: usize = 128;
+const STREAM_FIRST_SEED: usize = 256;
 /// Growth of the count read between seeds.
-const STREAM_SEED_GROWTH: usize = 4;
+const STREAM_SEED_GROWTH: usize = 8;
 
 /// The open half-plane `{t : normal·t < offset}`. `normal` must be a unit vector; `tag` is
 /// returned with the polygon edge that this half-plane supports.
@@ -97,9 +97,10 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
     intersect_indexed(planes.len(), |i| planes[i])
 }
 
-/// Lines built from half-planes, with what the rest of the algorithm needs to know of them.
-struct Built {
-    lines: Vec<Line>,
+/// What the algorithm needs to know of every half-plane read, stored or not. A plain copy
+/// (the streaming loop keeps it in registers and writes it back).
+#[derive(Debug, Clone, Copy)]
+struct Stats {
     /// Largest |offset|.
     scale: f64,
     lowest: f64,
@@ -109,34 +110,22 @@ struct Built {
     finite_check: f64,
     /// `Σ key · 0`: NaN once a key is not finite (a zero normal).
     key_check: f64,
-    /// The tightest line per direction bucket seen from the origin, for the seed polygon;
-    /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
-    best: Option<Tightest>,
-    /// When set, lines it shows redundant are counted in the statistics but not stored.
-    filter: Option<Filter>,
 }
 
-impl Built {
-    /// `track_tightest`: record the seed lines while building (else `finish` finds them in a
-    /// pass of its own, only if it needs them).
-    fn with_capacity(count: usize, track_tightest: bool) -> Self {
-        Self {
-            lines: Vec::with_capacity(count + 4),
-            scale: 0.0,
-            lowest: f64::INFINITY,
-            highest: f64::NEG_INFINITY,
-            finite_check: 0.0,
-            key_check: 0.0,
-            best: track_tightest.then_some(NO_TIGHTEST),
-            filter: None,
-        }
-    }
+impl Stats {
+    const EMPTY: Self = Self {
+        scale: 0.0,
+        lowest: f64::INFINITY,
+        highest: f64::NEG_INFINITY,
+        finite_check: 0.0,
+        key_check: 0.0,
+    };
 
-    /// Adds half-plane `h`, whose normal has pseudo-angle `key`. (Inlined into the build
-    /// loops; the comparisons are written out so that they compile to min/max instructions.
-    /// NaN offsets are caught by [`Built::finite`], so min/max need no NaN rules.)
+    /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparisons are
+    /// written out so that they compile to min/max instructions. NaN offsets are caught by
+    /// `finite_check`, so min/max need no NaN rules.)
     #[inline(always)]
-    fn push(&mut self, h: &HalfPlane, key: f64) {
+    fn add(&mut self, h: &HalfPlane, key: f64) {
         self.finite_check += (h.offset + h.normal.x + h.normal.y) * 0.0;
         self.key_check += key * 0.0;
         let magnitude = h.offset.abs();
@@ -149,11 +138,44 @@ impl Built {
         if h.offset > self.highest {
             self.highest = h.offset;
         }
-        if let Some(filter) = &self.filter {
-            if !filter.keeps(key, h.normal.x, h.normal.y, h.offset) {
-                return;
-            }
+    }
+}
+
+/// Lines built from half-planes, with what the rest of the algorithm needs to know of them.
+struct Built {
+    lines: Vec<Line>,
+    stats: Stats,
+    /// The tightest line per direction bucket seen from the origin, for the seed polygon;
+    /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
+    best: Option<Tightest>,
+    /// The streaming filter (`refresh_filter`); the streaming loop stores only the lines it
+    /// keeps (all lines are counted in the stats).
+    filter: Option<Filter>,
+}
+
+impl Built {
+    /// `track_tightest`: record the seed lines while building (else `finish` finds them in a
+    /// pass of its own, only if it needs them).
+    fn with_capacity(count: usize, track_tightest: bool) -> Self {
+        Self {
+            lines: Vec::with_capacity(count + 4),
+            stats: Stats::EMPTY,
+            best: track_tightest.then_some(NO_TIGHTEST),
+            filter: None,
         }
+    }
+
+    /// Adds half-plane `h`, whose normal has pseudo-angle `key` (inlined into the build
+    /// loops).
+    #[inline(always)]
+    fn push(&mut self, h: &HalfPlane, key: f64) {
+        self.stats.add(h, key);
+        self.store(h, key);
+    }
+
+    /// Stores half-plane `h` (already counted in the stats), with its pseudo-angle `key`.
+    #[inline(always)]
+    fn store(&mut self, h: &HalfPlane, key: f64) {
         let line = Line {
             key,
             nx: h.normal.x,
@@ -172,7 +194,7 @@ impl Built {
     /// cannot filter. Exact: the seed contains the intersection of the stored lines, hence
     /// the final one, so every line it shows redundant is redundant.
     fn refresh_filter(&mut self) {
-        if !(self.finite() && self.key_check == 0.0 && self.lines.len() >= 3) {
+        if !(self.finite() && self.stats.key_check == 0.0 && self.lines.len() >= 3) {
             return;
         }
         let origin = self.filter.as_ref().map_or(Vector2::zeros(), Filter::centre);
@@ -183,7 +205,7 @@ impl Built {
 
     /// True when every offset and normal pushed is finite.
     fn finite(&self) -> bool {
-        self.finite_check == 0.0
+        self.stats.finite_check == 0.0
     }
 
     /// The intersection of the lines; `reference` computes it the reference way when needed.
@@ -194,14 +216,14 @@ impl Built {
         if !self.finite() {
             return Intersection::Empty;
         }
-        if self.key_check != 0.0 {
+        if self.stats.key_check != 0.0 {
             // A zero normal: the reference's rules apply.
             return reference();
         }
         let Built {
             mut lines, best, ..
         } = self;
-        let (polygon, scale) = if self.lowest == self.highest && self.lowest > 0.0 {
+        let (polygon, scale) = if self.stats.lowest == self.stats.highest && self.stats.lowest > 0.0 {
             // Equal offsets with unit normals: every line is tangent to one circle about the
             // origin, so every direction is an edge (nothing to prune, no sweep, no box, and
             // no tolerance that needs normalised offsets).
@@ -213,7 +235,7 @@ impl Built {
             };
             (polygon, 1.0)
         } else {
-            let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
+            let scale = if self.stats.scale > 0.0 { self.stats.scale } else { 1.0 };
             // The offsets are normalised by `general` (in its pruning pass when it prunes);
             // the tightest lines do not depend on a positive scale.
             let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
@@ -268,20 +290,31 @@ pub(crate) fn intersect_with_noise_free(
         let mut omega = Built::with_capacity(if streaming { count / 8 } else { count }, true);
         let mut start = 0;
         let mut end = if streaming { STREAM_FIRST_SEED } else { count };
+        // Locals, so that they stay in registers through the loop.
+        let mut stats = omega.stats;
+        let mut recorded = tangents.recorded();
         // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
         while start < count {
+            let filter = omega.filter.clone();
             for i in start..end {
                 let (h, w, weight) = plane(i);
-                let key = pseudo_angle(h.normal.x, h.normal.y);
-                omega.push(&h, key);
-                tangents.record_normal(key, h.normal.x, h.normal.y, w, weight);
+                let (nx, ny) = (h.normal.x, h.normal.y);
+                let key = pseudo_angle(nx, ny);
+                stats.add(&h, key);
+                recorded.add(w, weight);
+                tangents.keep(key, nx, ny);
+                if filter.as_ref().is_none_or(|f| f.keeps(key, nx, ny, h.offset)) {
+                    omega.store(&h, key);
+                }
             }
+            omega.stats = stats;
+            tangents.set_recorded(recorded);
             if end < count {
                 omega.refresh_filter();
             }
             (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
-        let finite = omega.finite() && omega.key_check == 0.0;
+        let finite = omega.finite() && omega.stats.key_check == 0.0;
         let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
@@ -309,7 +342,7 @@ pub(crate) fn intersect_noise_free(
             built.push(&h, key);
             tangents.record(key, h.offset, weight);
         }
-        let finite = built.finite() && built.key_check == 0.0;
+        let finite = built.finite() && built.stats.key_check == 0.0;
         match tangents.moments(&built.lines, finite, |i| plane(i).1) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {

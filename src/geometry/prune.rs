@@ -1,7 +1,8 @@
 //! Discarding redundant half-planes in linear time before the sort.
 //!
 //! At large N most constraints of Ω do not touch it. One pass keeps, for each of
-//! [`BUCKETS`] direction buckets (equal ranges of the pseudo-angle key), the tightest line seen
+//! [`BUCKETS`] direction buckets (equal ranges of the pseudo-angle key, centred on
+//! `4j / BUCKETS`, the first one across the wrap from 4 to 0), the tightest line seen
 //! from a point `r`; their intersection, the seed polygon `P`, contains Ω. The support
 //! function of `P` about `r`, `h(u) = max_{v ∈ P} (v − r)·u`, is evaluated at the bucket
 //! boundaries `u_j`. For a unit `a` between `u_j` and `u_{j+1}` (an arc of angle `δ_j < π/2`),
@@ -20,10 +21,11 @@ use std::sync::OnceLock;
 
 use nalgebra::Vector2;
 
-use super::sweep::{box_lines, direction_of_key, insertion_sort, merge_parallel, sweep, Line};
+use super::sweep::{box_lines, direction_of_key, merge_parallel, order, sweep, Line};
 
 /// Direction buckets of the seed polygon.
 pub(super) const BUCKETS: usize = 64;
+const _: () = assert!(BUCKETS.is_power_of_two());
 /// Seed-and-prune rounds at most.
 const ROUNDS: usize = 3;
 /// Safety margin of the redundancy test, relative to `1 + |r|₁` in normalised units.
@@ -39,7 +41,10 @@ fn buckets() -> &'static Buckets {
     static TABLE: OnceLock<Buckets> = OnceLock::new();
     TABLE.get_or_init(|| {
         let boundaries: Vec<Vector2<f64>> = (0..=BUCKETS)
-            .map(|j| direction_of_key(4.0 * j as f64 / BUCKETS as f64))
+            .map(|j| {
+                let key = 4.0 * (j as f64 - 0.5) / BUCKETS as f64;
+                direction_of_key(key.rem_euclid(4.0))
+            })
             .collect();
         let inverse_cos_half = boundaries
             .windows(2)
@@ -53,11 +58,15 @@ fn buckets() -> &'static Buckets {
     })
 }
 
-/// The bucket of a pseudo-angle key (keys are in [0, 4]; 4 joins the last bucket).
+/// The bucket of a pseudo-angle key in [0, 4]: `key · BUCKETS / 4` rounded to the nearest
+/// integer, modulo [`BUCKETS`] (so keys near 4 join keys near 0, the same directions). A key
+/// on a boundary may go to either side: its direction is the boundary, which both buckets'
+/// bounds cover. Rounding by adding 2⁵² and reading the low bits: three instructions where a
+/// saturating cast and a clamp cost about ten. Other values (NaN) land in some bucket.
 #[inline(always)]
 pub(super) fn bucket_of(key: f64) -> usize {
-    // Via i32: one conversion instruction (the cast saturates; NaN gives 0).
-    ((key * (BUCKETS as f64 / 4.0)) as i32).clamp(0, BUCKETS as i32 - 1) as usize
+    const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
+    ((key * (BUCKETS as f64 / 4.0) + ROUND).to_bits() as usize) & (BUCKETS - 1)
 }
 
 /// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`; an empty
@@ -98,9 +107,10 @@ fn seed_lines(lines: &[Line], best: &Tightest, scale: f64) -> Vec<Line> {
             ..lines[i]
         })
         .collect();
-    // Bucket order is key order: only the four box lines need moving into place.
+    // Bucket order is key order but for the first bucket's keys near 4 and the four box
+    // lines (an insertion sort would move each of those across a quarter of the seed).
     seed.extend(box_lines());
-    insertion_sort(&mut seed);
+    seed.sort_unstable_by(order);
     merge_parallel(&mut seed);
     seed
 }

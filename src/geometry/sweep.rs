@@ -97,12 +97,13 @@ pub(super) fn box_lines() -> [Line; 4] {
     ]
 }
 
-fn order(a: &Line, b: &Line) -> std::cmp::Ordering {
+/// The order of [`sort_lines`]: by key, then by offset.
+pub(super) fn order(a: &Line, b: &Line) -> std::cmp::Ordering {
     a.key.total_cmp(&b.key).then(a.b.total_cmp(&b.b))
 }
 
 /// Insertion sort by (key, offset), for small or nearly sorted slices.
-pub(super) fn insertion_sort(lines: &mut [Line]) {
+fn insertion_sort(lines: &mut [Line]) {
     for i in 1..lines.len() {
         let mut j = i;
         while j > 0 && order(&lines[j - 1], &lines[j]).is_gt() {

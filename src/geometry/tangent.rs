@@ -106,12 +106,52 @@ pub(super) struct Tangents {
     expected: usize,
     per_key: f64,
     last_bucket: u32,
+    recorded: Recorded,
+}
+
+/// The range of the offsets and weights recorded. A plain copy (the streaming loop keeps it
+/// in registers: [`Tangents::recorded`], [`Tangents::set_recorded`]).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Recorded {
     lowest: f64,
     highest: f64,
     lightest: f64,
     heaviest: f64,
     /// `Σ (offset + weight) · 0`: 0 while both are finite, NaN after.
     check: f64,
+}
+
+impl Default for Recorded {
+    fn default() -> Self {
+        Self {
+            lowest: f64::INFINITY,
+            highest: f64::NEG_INFINITY,
+            lightest: f64::INFINITY,
+            heaviest: f64::NEG_INFINITY,
+            check: 0.0,
+        }
+    }
+}
+
+impl Recorded {
+    /// Counts one line's offset and weight. Min/max only: no branches. Non-finite values are
+    /// caught by `check`, so min/max need no NaN rules.
+    #[inline(always)]
+    pub(super) fn add(&mut self, offset: f64, weight: f64) {
+        self.check += (offset + weight) * 0.0;
+        if offset < self.lowest {
+            self.lowest = offset;
+        }
+        if offset > self.highest {
+            self.highest = offset;
+        }
+        if weight < self.lightest {
+            self.lightest = weight;
+        }
+        if weight > self.heaviest {
+            self.heaviest = weight;
+        }
+    }
 }
 
 /// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
@@ -169,11 +209,7 @@ impl Tangents {
         self.expected = count;
         self.per_key = count as f64 / 4.0;
         self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
-        self.lowest = f64::INFINITY;
-        self.highest = f64::NEG_INFINITY;
-        self.lightest = f64::INFINITY;
-        self.heaviest = f64::NEG_INFINITY;
-        self.check = 0.0;
+        self.recorded = Recorded::default();
     }
 
     /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
@@ -187,37 +223,43 @@ impl Tangents {
     }
 
     /// Records the next line's key, offset and weight (the line itself is passed to
-    /// [`Tangents::moments`]). Min/max only: no branches, nothing stored per line.
+    /// [`Tangents::moments`]). Nothing is stored per line.
     #[inline(always)]
     pub(super) fn record(&mut self, key: f64, offset: f64, weight: f64) {
+        self.count(key);
+        self.recorded.add(offset, weight);
+    }
+
+    /// Counts the next line's key in its bucket.
+    #[inline(always)]
+    fn count(&mut self, key: f64) {
         let bucket = self.bucket(key);
         if let Some(count) = self.counts.get_mut(bucket + 1) {
             *count += 1;
         }
-        // Non-finite values are caught by `check`, so min/max need no NaN rules.
-        self.check += (offset + weight) * 0.0;
-        if offset < self.lowest {
-            self.lowest = offset;
-        }
-        if offset > self.highest {
-            self.highest = offset;
-        }
-        if weight < self.lightest {
-            self.lightest = weight;
-        }
-        if weight > self.heaviest {
-            self.heaviest = weight;
-        }
     }
 
-    /// [`Tangents::record`], keeping the normal too (for [`Tangents::recorded_moments`]).
+    /// Counts and keeps the next line's key and normal, for [`Tangents::recorded_moments`]
+    /// (its offset and weight go to [`Recorded::add`], on the copy from
+    /// [`Tangents::recorded`]).
     #[inline(always)]
-    pub(super) fn record_normal(&mut self, key: f64, nx: f64, ny: f64, offset: f64, weight: f64) {
-        self.record(key, offset, weight);
+    pub(super) fn keep(&mut self, key: f64, nx: f64, ny: f64) {
+        self.count(key);
         self.input.push(Tangent { key, nx, ny });
     }
 
-    /// [`Tangents::moments`] of the lines recorded with [`Tangents::record_normal`].
+    /// The offsets' and weights' range so far.
+    pub(super) fn recorded(&self) -> Recorded {
+        self.recorded
+    }
+
+    /// Replaces the offsets' and weights' range (by the copy updated from
+    /// [`Tangents::recorded`]).
+    pub(super) fn set_recorded(&mut self, recorded: Recorded) {
+        self.recorded = recorded;
+    }
+
+    /// [`Tangents::moments`] of the lines kept with [`Tangents::keep`].
     pub(super) fn recorded_moments(
         &mut self,
         finite: bool,
@@ -238,19 +280,25 @@ impl Tangents {
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
-        let w = self.lowest;
+        let Recorded {
+            lowest: w,
+            highest,
+            lightest,
+            heaviest,
+            check,
+        } = self.recorded;
         let n = lines.len();
         let usable = finite
             && n == self.expected
             && (3..i32::MAX as usize).contains(&n)
-            && self.highest == w
+            && highest == w
             && w > 0.0
             && w.is_finite()
-            && self.check == 0.0;
+            && check == 0.0;
         if !usable {
             return None;
         }
-        let common = (self.lightest == self.heaviest).then_some(self.lightest);
+        let common = (lightest == heaviest).then_some(lightest);
         self.sort(lines, common.is_none().then_some(weight));
         let sums = match common {
             Some(common) => self.edge_sums(|_| common),
