@@ -101,37 +101,37 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
 /// (the streaming loop keeps it in registers and writes it back).
 #[derive(Debug, Clone, Copy)]
 struct Stats {
-    /// Largest |offset|.
-    scale: f64,
     lowest: f64,
     highest: f64,
-    /// `Σ (b + a_x + a_y) · 0`: 0 while every offset and normal is finite, NaN after (a
-    /// branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN).
-    finite_check: f64,
-    /// `Σ key · 0`: NaN once a key is not finite (a zero normal).
-    key_check: f64,
+    /// `Σ (b + a_x + a_y + key) · 0`: 0 while every offset, normal and key is finite, NaN
+    /// after (a branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN; a key is NaN for
+    /// a zero normal).
+    check: f64,
 }
 
 impl Stats {
     const EMPTY: Self = Self {
-        scale: 0.0,
         lowest: f64::INFINITY,
         highest: f64::NEG_INFINITY,
-        finite_check: 0.0,
-        key_check: 0.0,
+        check: 0.0,
     };
+
+    /// True when every offset, normal and key counted is finite.
+    fn finite(&self) -> bool {
+        self.check == 0.0
+    }
+
+    /// Largest |offset| (when finite and at least one was counted).
+    fn scale(&self) -> f64 {
+        self.highest.max(-self.lowest)
+    }
 
     /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparisons are
     /// written out so that they compile to min/max instructions. NaN offsets are caught by
-    /// `finite_check`, so min/max need no NaN rules.)
+    /// `check`, so min/max need no NaN rules.)
     #[inline(always)]
     fn add(&mut self, h: &HalfPlane, key: f64) {
-        self.finite_check += (h.offset + h.normal.x + h.normal.y) * 0.0;
-        self.key_check += key * 0.0;
-        let magnitude = h.offset.abs();
-        if magnitude > self.scale {
-            self.scale = magnitude;
-        }
+        self.check += (h.offset + h.normal.x + h.normal.y + key) * 0.0;
         if h.offset < self.lowest {
             self.lowest = h.offset;
         }
@@ -194,7 +194,7 @@ impl Built {
     /// cannot filter. Exact: the seed contains the intersection of the stored lines, hence
     /// the final one, so every line it shows redundant is redundant.
     fn refresh_filter(&mut self) {
-        if !(self.finite() && self.stats.key_check == 0.0 && self.lines.len() >= 3) {
+        if !(self.stats.finite() && self.lines.len() >= 3) {
             return;
         }
         let origin = self.filter.as_ref().map_or(Vector2::zeros(), Filter::centre);
@@ -203,21 +203,13 @@ impl Built {
         }
     }
 
-    /// True when every offset and normal pushed is finite.
-    fn finite(&self) -> bool {
-        self.stats.finite_check == 0.0
-    }
-
     /// The intersection of the lines; `reference` computes it the reference way when needed.
     fn finish(self, reference: impl FnOnce() -> Intersection) -> Intersection {
         if self.lines.is_empty() {
             return Intersection::Unbounded;
         }
-        if !self.finite() {
-            return Intersection::Empty;
-        }
-        if self.stats.key_check != 0.0 {
-            // A zero normal: the reference's rules apply.
+        if !self.stats.finite() {
+            // Non-finite input (`Empty` there) or a zero normal: the reference's rules apply.
             return reference();
         }
         let Built {
@@ -235,7 +227,8 @@ impl Built {
             };
             (polygon, 1.0)
         } else {
-            let scale = if self.stats.scale > 0.0 { self.stats.scale } else { 1.0 };
+            let scale = self.stats.scale();
+            let scale = if scale > 0.0 { scale } else { 1.0 };
             // The offsets are normalised by `general` (in its pruning pass when it prunes);
             // the tightest lines do not depend on a positive scale.
             let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
@@ -314,7 +307,7 @@ pub(crate) fn intersect_with_noise_free(
             }
             (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
-        let finite = omega.finite() && omega.stats.key_check == 0.0;
+        let finite = omega.stats.finite();
         let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
@@ -342,7 +335,7 @@ pub(crate) fn intersect_noise_free(
             built.push(&h, key);
             tangents.record(key, h.offset, weight);
         }
-        let finite = built.finite() && built.stats.key_check == 0.0;
+        let finite = built.stats.finite();
         match tangents.moments(&built.lines, finite, |i| plane(i).1) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
