@@ -448,6 +448,22 @@ fn large_noisy_configurations_match_the_reference() {
     }
 }
 
+/// Large one-sided configurations, where Ω's lines are filtered while the vehicles are read
+/// (from 1 024 on): in random order, and sorted by heading, so that the first seeds see the
+/// normals in a half-circle (no filter: unbounded) and the later ones see them all.
+#[test]
+fn large_streamed_estimates_match_the_reference() {
+    for (kind, n) in [(0u8, 20_000usize), (1, 8_000), (3, 30_000), (4, 5_000)] {
+        let mut vehicles = vehicles(kind, n, 78, false, MIXED);
+        compare_estimates(&vehicles, false, 1e-8).unwrap();
+        vehicles.sort_by(|a, b| {
+            let angle = |v: &Vehicle| v.normal().y.atan2(v.normal().x);
+            angle(a).total_cmp(&angle(b))
+        });
+        compare_estimates(&vehicles, false, 1e-8).unwrap();
+    }
+}
+
 /// The polygon circumscribing the circle of radius `w` with edge normals at these angles
 /// (radians, with weights), in closed form from the sorted distinct angles: edge k touches
 /// the circle at `w u(θ_k)` and runs `w tan(Δ_{k−1}/2)` back and `w tan(Δ_k/2)` on along the

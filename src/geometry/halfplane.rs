@@ -197,7 +197,10 @@ impl Built {
         if !(self.stats.finite() && self.lines.len() >= 3) {
             return;
         }
-        let origin = self.filter.as_ref().map_or(Vector2::zeros(), Filter::centre);
+        let origin = self
+            .filter
+            .as_ref()
+            .map_or(Vector2::zeros(), Filter::centre);
         if let Some(filter) = Filter::of_seed(&self.lines, origin) {
             self.filter = Some(filter);
         }
@@ -215,7 +218,8 @@ impl Built {
         let Built {
             mut lines, best, ..
         } = self;
-        let (polygon, scale) = if self.stats.lowest == self.stats.highest && self.stats.lowest > 0.0 {
+        let (polygon, scale) = if self.stats.lowest == self.stats.highest && self.stats.lowest > 0.0
+        {
             // Equal offsets with unit normals: every line is tangent to one circle about the
             // origin, so every direction is an edge (nothing to prune, no sweep, no box, and
             // no tolerance that needs normalised offsets).
@@ -296,7 +300,10 @@ pub(crate) fn intersect_with_noise_free(
                 stats.add(&h, key);
                 recorded.add(w, weight);
                 tangents.keep(key, nx, ny);
-                if filter.as_ref().is_none_or(|f| f.keeps(key, nx, ny, h.offset)) {
+                if filter
+                    .as_ref()
+                    .is_none_or(|f| f.keeps(key, nx, ny, h.offset))
+                {
                     omega.store(&h, key);
                 }
             }

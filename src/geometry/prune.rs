@@ -298,3 +298,90 @@ fn support_at(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::super::reference::intersect_half_planes_reference;
+    use super::super::sweep::pseudo_angle;
+    use super::super::{HalfPlane, Intersection};
+    use super::*;
+
+    fn cross(a: Vector2<f64>, b: Vector2<f64>) -> f64 {
+        a.x * b.y - a.y * b.x
+    }
+
+    /// Every direction lies on the arc from its bucket's first boundary to the next (angles
+    /// from atan2, independent of the key), including the bucket across the wrap.
+    #[test]
+    fn a_direction_lies_between_its_buckets_boundaries() {
+        let table = buckets();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut angles: Vec<f64> = (0..20_000)
+            .map(|_| rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))
+            .collect();
+        // The boundaries themselves and the four axes.
+        angles.extend((0..=BUCKETS).map(|j| {
+            let u = table.boundaries[j];
+            u.y.atan2(u.x)
+        }));
+        angles.extend([0.0, 0.5, 1.0, 1.5, -0.5].map(|q| q * std::f64::consts::PI));
+        for angle in angles {
+            let d = Vector2::new(angle.cos(), angle.sin());
+            let j = bucket_of(pseudo_angle(d.x, d.y));
+            let (from, to) = (table.boundaries[j], table.boundaries[j + 1]);
+            assert!(
+                cross(from, d) >= -1e-12 && cross(d, to) >= -1e-12 && from.dot(&d) > 0.0,
+                "angle {angle} in bucket {j}"
+            );
+        }
+    }
+
+    /// The filter of a prefix's seed drops only lines that contain the whole intersection
+    /// (checked on the reference polygon's vertices), and on the estimator-like lines most
+    /// of those after the prefix.
+    #[test]
+    fn the_streaming_filter_drops_only_redundant_lines() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for round in 0..6 {
+            let centre = Vector2::new(rng.random_range(-50.0..50.0), rng.random_range(-5.0..5.0));
+            let planes: Vec<HalfPlane> = (0..4_000)
+                .map(|tag| {
+                    let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let normal = Vector2::new(angle.cos(), angle.sin());
+                    let slack = 2.0 - rng.random_range(-1.5..1.5);
+                    HalfPlane {
+                        normal,
+                        offset: slack + normal.dot(&centre),
+                        tag,
+                    }
+                })
+                .collect();
+            let lines: Vec<Line> = planes
+                .iter()
+                .map(|h| Line::new(h.normal.x, h.normal.y, h.offset, h.tag))
+                .collect();
+            let Intersection::Bounded(omega) = intersect_half_planes_reference(&planes) else {
+                panic!("bounded by construction");
+            };
+            let origin = if round % 2 == 0 {
+                Vector2::zeros()
+            } else {
+                centre
+            };
+            let filter = Filter::of_seed(&lines[..256], origin).expect("a bounded seed");
+            let mut dropped = 0;
+            for line in &lines[256..] {
+                if !filter.keeps(line.key, line.nx, line.ny, line.b) {
+                    dropped += 1;
+                    for v in &omega.vertices {
+                        assert!(line.nx * v.x + line.ny * v.y <= line.b + 1e-9);
+                    }
+                }
+            }
+            assert!(dropped > 3_000, "dropped {dropped} of 3 744");
+        }
+    }
+}
