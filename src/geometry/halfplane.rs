@@ -101,8 +101,12 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
 /// (the streaming loop keeps it in registers and writes it back).
 #[derive(Debug, Clone, Copy)]
 struct Stats {
-    lowest: f64,
-    highest: f64,
+    /// Largest |offset|.
+    scale: f64,
+    /// OR and AND of the offsets' bits: equal when every offset is the same (integer
+    /// operations, which leave the floating-point registers to the loop).
+    offset_or: u64,
+    offset_and: u64,
     /// `Σ (b + a_x + a_y + key) · 0`: 0 while every offset, normal and key is finite, NaN
     /// after (a branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN; a key is NaN for
     /// a zero normal).
@@ -111,8 +115,9 @@ struct Stats {
 
 impl Stats {
     const EMPTY: Self = Self {
-        lowest: f64::INFINITY,
-        highest: f64::NEG_INFINITY,
+        scale: 0.0,
+        offset_or: 0,
+        offset_and: u64::MAX,
         check: 0.0,
     };
 
@@ -121,23 +126,24 @@ impl Stats {
         self.check == 0.0
     }
 
-    /// Largest |offset| (when finite and at least one was counted).
-    fn scale(&self) -> f64 {
-        self.highest.max(-self.lowest)
+    /// The offset, when every offset counted is the same (bit for bit).
+    fn common_offset(&self) -> Option<f64> {
+        (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
     }
 
-    /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparisons are
-    /// written out so that they compile to min/max instructions. NaN offsets are caught by
-    /// `check`, so min/max need no NaN rules.)
+    /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparison is
+    /// written out so that it compiles to a max instruction. NaN offsets are caught by
+    /// `check`, so it needs no NaN rule.)
     #[inline(always)]
     fn add(&mut self, h: &HalfPlane, key: f64) {
         self.check += (h.offset + h.normal.x + h.normal.y + key) * 0.0;
-        if h.offset < self.lowest {
-            self.lowest = h.offset;
+        let magnitude = h.offset.abs();
+        if magnitude > self.scale {
+            self.scale = magnitude;
         }
-        if h.offset > self.highest {
-            self.highest = h.offset;
-        }
+        let bits = h.offset.to_bits();
+        self.offset_or |= bits;
+        self.offset_and &= bits;
     }
 }
 
@@ -218,8 +224,7 @@ impl Built {
         let Built {
             mut lines, best, ..
         } = self;
-        let (polygon, scale) = if self.stats.lowest == self.stats.highest && self.stats.lowest > 0.0
-        {
+        let (polygon, scale) = if self.stats.common_offset().is_some_and(|b| b > 0.0) {
             // Equal offsets with unit normals: every line is tangent to one circle about the
             // origin, so every direction is an edge (nothing to prune, no sweep, no box, and
             // no tolerance that needs normalised offsets).
@@ -231,7 +236,7 @@ impl Built {
             };
             (polygon, 1.0)
         } else {
-            let scale = self.stats.scale();
+            let scale = self.stats.scale;
             let scale = if scale > 0.0 { scale } else { 1.0 };
             // The offsets are normalised by `general` (in its pruning pass when it prunes);
             // the tightest lines do not depend on a positive scale.

@@ -109,14 +109,16 @@ pub(super) struct Tangents {
     recorded: Recorded,
 }
 
-/// The range of the offsets and weights recorded. A plain copy (the streaming loop keeps it
-/// in registers: [`Tangents::recorded`], [`Tangents::set_recorded`]).
+/// Whether the offsets and the weights recorded are each all the same: the OR and AND of
+/// their bits (equal when every value is the same; integer operations, which leave the
+/// floating-point registers to the loop). A plain copy (the streaming loop keeps it in
+/// registers: [`Tangents::recorded`], [`Tangents::set_recorded`]).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Recorded {
-    lowest: f64,
-    highest: f64,
-    lightest: f64,
-    heaviest: f64,
+    offset_or: u64,
+    offset_and: u64,
+    weight_or: u64,
+    weight_and: u64,
     /// `Σ (offset + weight) · 0`: 0 while both are finite, NaN after.
     check: f64,
 }
@@ -124,33 +126,35 @@ pub(super) struct Recorded {
 impl Default for Recorded {
     fn default() -> Self {
         Self {
-            lowest: f64::INFINITY,
-            highest: f64::NEG_INFINITY,
-            lightest: f64::INFINITY,
-            heaviest: f64::NEG_INFINITY,
+            offset_or: 0,
+            offset_and: u64::MAX,
+            weight_or: 0,
+            weight_and: u64::MAX,
             check: 0.0,
         }
     }
 }
 
 impl Recorded {
-    /// Counts one line's offset and weight. Min/max only: no branches. Non-finite values are
-    /// caught by `check`, so min/max need no NaN rules.
+    /// Counts one line's offset and weight. No branches.
     #[inline(always)]
     pub(super) fn add(&mut self, offset: f64, weight: f64) {
         self.check += (offset + weight) * 0.0;
-        if offset < self.lowest {
-            self.lowest = offset;
-        }
-        if offset > self.highest {
-            self.highest = offset;
-        }
-        if weight < self.lightest {
-            self.lightest = weight;
-        }
-        if weight > self.heaviest {
-            self.heaviest = weight;
-        }
+        let (offset, weight) = (offset.to_bits(), weight.to_bits());
+        self.offset_or |= offset;
+        self.offset_and &= offset;
+        self.weight_or |= weight;
+        self.weight_and &= weight;
+    }
+
+    /// The offset, when all are the same (bit for bit).
+    fn common_offset(&self) -> Option<f64> {
+        (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
+    }
+
+    /// The weight, when all are the same (bit for bit).
+    fn common_weight(&self) -> Option<f64> {
+        (self.weight_or == self.weight_and).then(|| f64::from_bits(self.weight_and))
     }
 }
 
@@ -280,25 +284,19 @@ impl Tangents {
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
-        let Recorded {
-            lowest: w,
-            highest,
-            lightest,
-            heaviest,
-            check,
-        } = self.recorded;
         let n = lines.len();
+        let recorded = self.recorded;
+        let w = recorded.common_offset()?;
         let usable = finite
             && n == self.expected
             && (3..i32::MAX as usize).contains(&n)
-            && highest == w
             && w > 0.0
             && w.is_finite()
-            && check == 0.0;
+            && recorded.check == 0.0;
         if !usable {
             return None;
         }
-        let common = (lightest == heaviest).then_some(lightest);
+        let common = recorded.common_weight();
         self.sort(lines, common.is_none().then_some(weight));
         let sums = match common {
             Some(common) => self.edge_sums(|_| common),
