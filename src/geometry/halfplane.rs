@@ -36,6 +36,8 @@ use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
 const PRUNE_MIN_LINES: usize = 128;
+/// The same after the streaming filter, which leaves few lines that touch Ω or nearly.
+const FILTERED_PRUNE_MIN_LINES: usize = 512;
 /// From this many half-planes on, [`intersect_with_noise_free`] stores only the lines that a
 /// seed polygon from the lines before them does not show redundant ([`Filter`]): the seed is
 /// taken after [`STREAM_FIRST_SEED`] lines and again each time the count read has grown
@@ -44,7 +46,7 @@ const STREAM_MIN_LINES: usize = 1024;
 /// Lines read before the first seed.
 const STREAM_FIRST_SEED: usize = 256;
 /// Growth of the count read between seeds.
-const STREAM_SEED_GROWTH: usize = 8;
+const STREAM_SEED_GROWTH: usize = 16;
 
 /// The open half-plane `{t : normal·t < offset}`. `normal` must be a unit vector; `tag` is
 /// returned with the polygon edge that this half-plane supports.
@@ -195,6 +197,17 @@ impl Built {
         self.lines.push(line);
     }
 
+    /// Drops the stored lines that the streaming filter shows redundant (those stored before
+    /// it was set, the seeds' own lines among them); the tightest lines are then found again
+    /// by [`Built::finish`].
+    fn compact(&mut self) {
+        let Some(filter) = &self.filter else {
+            return;
+        };
+        self.lines.retain(|l| filter.keeps(l.key, l.nx, l.ny, l.b));
+        self.best = None;
+    }
+
     /// Sets the streaming filter from the seed polygon of the lines stored so far, seen
     /// from the previous filter's centre (at first the origin); it is kept when that seed
     /// cannot filter. Exact: the seed contains the intersection of the stored lines, hence
@@ -221,6 +234,11 @@ impl Built {
             // Non-finite input (`Empty` there) or a zero normal: the reference's rules apply.
             return reference();
         }
+        let prune_min = if self.filter.is_some() {
+            FILTERED_PRUNE_MIN_LINES
+        } else {
+            PRUNE_MIN_LINES
+        };
         let Built {
             mut lines, best, ..
         } = self;
@@ -240,8 +258,7 @@ impl Built {
             let scale = if scale > 0.0 { scale } else { 1.0 };
             // The offsets are normalised by `general` (in its pruning pass when it prunes);
             // the tightest lines do not depend on a positive scale.
-            let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
-            let Some(polygon) = general(lines, &best, 1.0 / scale) else {
+            let Some(polygon) = general(lines, best, 1.0 / scale, prune_min) else {
                 return Intersection::Empty;
             };
             if polygon.touches_box() {
@@ -289,7 +306,12 @@ pub(crate) fn intersect_with_noise_free(
 ) -> (Intersection, NoiseFree) {
     with_tangents(count, |tangents| {
         let streaming = count >= STREAM_MIN_LINES;
-        let mut omega = Built::with_capacity(if streaming { count / 8 } else { count }, true);
+        let capacity = if streaming {
+            (count / 8).max(2 * STREAM_FIRST_SEED)
+        } else {
+            count
+        };
+        let mut omega = Built::with_capacity(capacity, true);
         let mut start = 0;
         let mut end = if streaming { STREAM_FIRST_SEED } else { count };
         // Locals, so that they stay in registers through the loop.
@@ -319,6 +341,7 @@ pub(crate) fn intersect_with_noise_free(
             }
             (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
+        omega.compact();
         let finite = omega.stats.finite();
         let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
@@ -366,12 +389,18 @@ pub(crate) enum NoiseFree {
     Polygon(Intersection),
 }
 
-/// Normalise (offsets × `inverse_scale`), prune, sort and sweep for the general case
-/// (`best`: the tightest line per bucket seen from the origin). `None` when the intersection
-/// is empty.
-fn general(mut lines: Vec<Line>, best: &Tightest, inverse_scale: f64) -> Option<SweptPolygon> {
-    if lines.len() >= PRUNE_MIN_LINES {
-        match prune(&mut lines, best, inverse_scale) {
+/// Normalise (offsets × `inverse_scale`), prune (from `prune_min` lines on), sort and sweep
+/// for the general case (`best`: the tightest line per bucket seen from the origin, found
+/// here if `None`). `None` when the intersection is empty.
+fn general(
+    mut lines: Vec<Line>,
+    best: Option<Tightest>,
+    inverse_scale: f64,
+    prune_min: usize,
+) -> Option<SweptPolygon> {
+    if lines.len() >= prune_min {
+        let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
+        match prune(&mut lines, &best, inverse_scale) {
             Seed::Empty => return None,
             Seed::Pruned | Seed::Unknown => {}
         }

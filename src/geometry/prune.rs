@@ -99,7 +99,7 @@ pub(super) fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
 /// The seed lines (offsets multiplied by `scale`) plus the bounding box, sorted and merged for
 /// the sweep.
 fn seed_lines(lines: &[Line], best: &Tightest, scale: f64) -> Vec<Line> {
-    let mut seed: Vec<Line> = best
+    let mut body: Vec<Line> = best
         .iter()
         .filter(|(slack, _)| *slack < f64::INFINITY)
         .map(|&(_, i)| Line {
@@ -107,10 +107,21 @@ fn seed_lines(lines: &[Line], best: &Tightest, scale: f64) -> Vec<Line> {
             ..lines[i]
         })
         .collect();
-    // Bucket order is key order but for the first bucket's keys near 4 and the four box
-    // lines (an insertion sort would move each of those across a quarter of the seed).
-    seed.extend(box_lines());
-    seed.sort_unstable_by(order);
+    // One line per bucket, in bucket order, which is key order but for a key near 4 in the
+    // first bucket: it goes last. Then the four box lines (sorted) are merged in.
+    if body.first().is_some_and(|l| l.key > 2.0) {
+        body.rotate_left(1);
+    }
+    let mut seed = Vec::with_capacity(body.len() + 4);
+    let mut boxes = box_lines().into_iter().peekable();
+    for line in body {
+        while let Some(side) = boxes.next_if(|side| order(side, &line).is_le()) {
+            seed.push(side);
+        }
+        seed.push(line);
+    }
+    seed.extend(boxes);
+    debug_assert!(seed.windows(2).all(|w| order(&w[0], &w[1]).is_le()));
     merge_parallel(&mut seed);
     seed
 }
