@@ -20,7 +20,10 @@
 //!
 //! For the centroid estimator, [`intersect_with_noise_free`] builds Ω and, in the same pass,
 //! Ω₀; when every half-width is the same, Ω₀ is returned as its moments only, computed from
-//! the sorted normals without a polygon (`super::tangent`).
+//! the sorted normals without a polygon (`super::tangent`). From 1 024 half-planes on, that
+//! pass stores only the lines of Ω that a seed polygon from the lines before them does not
+//! show redundant (`super::prune::Filter`, the same test as step 2, exact for the same
+//! reason).
 
 use nalgebra::Vector2;
 
@@ -297,7 +300,8 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
 /// `plane(i) = (h, w, weight)` gives Ω's half-plane `h` and Ω₀'s half-plane
 /// `{t : h.normal·t < w}` (same tag) with the weight of its sensitivity (`σ²`). Ω is that of
 /// [`intersect_half_planes`]. When every `w` is the same Ω₀ is a polygon circumscribing a
-/// circle and its moments come straight from the sorted normals ([`super::tangent`]);
+/// circle and its moments come straight from the sorted normals ([`super::tangent`]). From
+/// [`STREAM_MIN_LINES`] on, Ω's lines are filtered while they are read (see the constant);
 /// otherwise (or when that path declines: unbounded, degenerate) Ω₀ is intersected in a
 /// second pass over `plane` and returned as a polygon.
 pub(crate) fn intersect_with_noise_free(

@@ -25,7 +25,8 @@
 //! is crowded, to order each bucket; the weights travel alongside only when they differ.
 //! Buffers are kept per thread between calls (up to [`KEEP_MAX`] lines), which spares the
 //! page faults of fresh allocations. The bucket counts are taken while the caller builds its
-//! lines ([`Tangents::record`]), so the lines themselves are read once, by the scatter.
+//! lines ([`Tangents::record`], or [`Tangents::keep`], which also keeps the key and normal
+//! when the caller stores no line of its own), so the lines are read once, by the scatter.
 //!
 //! Conventions are those of [`super::sweep::circumscribed`], which builds the same polygon
 //! vertex by vertex: lines whose pseudo-angle keys differ by less than [`PARALLEL_TOL`] are
@@ -96,7 +97,7 @@ pub(crate) struct TangentMoments {
 pub(super) struct Tangents {
     /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
     counts: Vec<u32>,
-    /// The lines in input order, when recorded with [`Tangents::record_normal`] (the caller
+    /// The lines in input order, when counted with [`Tangents::keep`] (the caller
     /// then keeps no line of its own for them).
     input: Vec<Tangent>,
     sorted: Vec<Tangent>,
