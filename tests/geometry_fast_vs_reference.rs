@@ -409,7 +409,8 @@ proptest! {
     #[test]
     fn estimate_matches_one_built_on_the_reference_polygon(
         kind in 0u8..8,
-        n in prop_oneof![3usize..20, 20usize..300, 300usize..1500],
+        // From 1 024 one-sided lanes on, Ω's lines are filtered while streaming.
+        n in prop_oneof![3usize..20, 20usize..300, 300usize..3000],
         seed in any::<u64>(),
         two_sided in any::<bool>(),
     ) {
@@ -444,6 +445,22 @@ proptest! {
 fn large_noisy_configurations_match_the_reference() {
     for (kind, n) in [(1u8, 20_000usize), (0, 50_000), (3, 30_000)] {
         compare(&planes(kind, n, 77), None).unwrap();
+    }
+}
+
+/// Large one-sided configurations, where Ω's lines are filtered while the vehicles are read
+/// (from 1 024 on): in random order, and sorted by heading, so that the first seeds see the
+/// normals in a half-circle (no filter: unbounded) and the later ones see them all.
+#[test]
+fn large_streamed_estimates_match_the_reference() {
+    for (kind, n) in [(0u8, 20_000usize), (1, 8_000), (3, 30_000), (4, 5_000)] {
+        let mut vehicles = vehicles(kind, n, 78, false, MIXED);
+        compare_estimates(&vehicles, false, 1e-8).unwrap();
+        vehicles.sort_by(|a, b| {
+            let angle = |v: &Vehicle| v.normal().y.atan2(v.normal().x);
+            angle(a).total_cmp(&angle(b))
+        });
+        compare_estimates(&vehicles, false, 1e-8).unwrap();
     }
 }
 

@@ -20,11 +20,16 @@
 //!
 //! For the centroid estimator, [`intersect_with_noise_free`] builds Ω and, in the same pass,
 //! Ω₀; when every half-width is the same, Ω₀ is returned as its moments only, computed from
-//! the sorted normals without a polygon (`super::tangent`).
+//! the sorted normals without a polygon (`super::tangent`). From 1 024 half-planes on, that
+//! pass stores only the lines of Ω that a seed polygon from the lines before them does not
+//! show redundant (`super::prune::Filter`, the same test as step 2, exact for the same
+//! reason).
 
 use nalgebra::Vector2;
 
-use super::prune::{prune, record_tightest, scale_offsets, tightest, Seed, Tightest, NO_TIGHTEST};
+use super::prune::{
+    prune, record_tightest, scale_offsets, tightest, Filter, Seed, Tightest, NO_TIGHTEST,
+};
 use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
@@ -34,6 +39,17 @@ use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
 const PRUNE_MIN_LINES: usize = 128;
+/// The same after the streaming filter, which leaves few lines that touch Ω or nearly.
+const FILTERED_PRUNE_MIN_LINES: usize = 512;
+/// From this many half-planes on, [`intersect_with_noise_free`] stores only the lines that a
+/// seed polygon from the lines before them does not show redundant ([`Filter`]): the seed is
+/// taken after [`STREAM_FIRST_SEED`] lines and again each time the count read has grown
+/// [`STREAM_SEED_GROWTH`]-fold (each seed costs about the lines stored, a small fraction).
+const STREAM_MIN_LINES: usize = 1024;
+/// Lines read before the first seed.
+const STREAM_FIRST_SEED: usize = 256;
+/// Growth of the count read between seeds.
+const STREAM_SEED_GROWTH: usize = 16;
 
 /// The open half-plane `{t : normal·t < offset}`. `normal` must be a unit vector; `tag` is
 /// returned with the polygon edge that this half-plane supports.
@@ -86,21 +102,66 @@ pub fn intersect_half_planes(planes: &[HalfPlane]) -> Intersection {
     intersect_indexed(planes.len(), |i| planes[i])
 }
 
+/// What the algorithm needs to know of every half-plane read, stored or not. A plain copy
+/// (the streaming loop keeps it in registers and writes it back).
+#[derive(Debug, Clone, Copy)]
+struct Stats {
+    /// Largest |offset|.
+    scale: f64,
+    /// OR and AND of the offsets' bits: equal when every offset is the same (integer
+    /// operations, which leave the floating-point registers to the loop).
+    offset_or: u64,
+    offset_and: u64,
+    /// `Σ (b + a_x + a_y + key) · 0`: 0 while every offset, normal and key is finite, NaN
+    /// after (a branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN; a key is NaN for
+    /// a zero normal).
+    check: f64,
+}
+
+impl Stats {
+    const EMPTY: Self = Self {
+        scale: 0.0,
+        offset_or: 0,
+        offset_and: u64::MAX,
+        check: 0.0,
+    };
+
+    /// True when every offset, normal and key counted is finite.
+    fn finite(&self) -> bool {
+        self.check == 0.0
+    }
+
+    /// The offset, when every offset counted is the same (bit for bit).
+    fn common_offset(&self) -> Option<f64> {
+        (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
+    }
+
+    /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparison is
+    /// written out so that it compiles to a max instruction. NaN offsets are caught by
+    /// `check`, so it needs no NaN rule.)
+    #[inline(always)]
+    fn add(&mut self, h: &HalfPlane, key: f64) {
+        self.check += (h.offset + h.normal.x + h.normal.y + key) * 0.0;
+        let magnitude = h.offset.abs();
+        if magnitude > self.scale {
+            self.scale = magnitude;
+        }
+        let bits = h.offset.to_bits();
+        self.offset_or |= bits;
+        self.offset_and &= bits;
+    }
+}
+
 /// Lines built from half-planes, with what the rest of the algorithm needs to know of them.
 struct Built {
     lines: Vec<Line>,
-    /// Largest |offset|.
-    scale: f64,
-    lowest: f64,
-    highest: f64,
-    /// `Σ (b + a_x + a_y) · 0`: 0 while every offset and normal is finite, NaN after (a
-    /// branch-free finiteness test: `±∞ · 0` and `∞ − ∞` are NaN).
-    finite_check: f64,
-    /// `Σ key · 0`: NaN once a key is not finite (a zero normal).
-    key_check: f64,
+    stats: Stats,
     /// The tightest line per direction bucket seen from the origin, for the seed polygon;
     /// `None` when it is left to [`Built::finish`] (which needs it only for unequal offsets).
     best: Option<Tightest>,
+    /// The streaming filter (`refresh_filter`); the streaming loop stores only the lines it
+    /// keeps (all lines are counted in the stats).
+    filter: Option<Filter>,
 }
 
 impl Built {
@@ -109,32 +170,23 @@ impl Built {
     fn with_capacity(count: usize, track_tightest: bool) -> Self {
         Self {
             lines: Vec::with_capacity(count + 4),
-            scale: 0.0,
-            lowest: f64::INFINITY,
-            highest: f64::NEG_INFINITY,
-            finite_check: 0.0,
-            key_check: 0.0,
+            stats: Stats::EMPTY,
             best: track_tightest.then_some(NO_TIGHTEST),
+            filter: None,
         }
     }
 
-    /// Adds half-plane `h`, whose normal has pseudo-angle `key`. (Inlined into the build
-    /// loops; the comparisons are written out so that they compile to min/max instructions.
-    /// NaN offsets are caught by [`Built::finite`], so min/max need no NaN rules.)
+    /// Adds half-plane `h`, whose normal has pseudo-angle `key` (inlined into the build
+    /// loops).
     #[inline(always)]
     fn push(&mut self, h: &HalfPlane, key: f64) {
-        self.finite_check += (h.offset + h.normal.x + h.normal.y) * 0.0;
-        self.key_check += key * 0.0;
-        let magnitude = h.offset.abs();
-        if magnitude > self.scale {
-            self.scale = magnitude;
-        }
-        if h.offset < self.lowest {
-            self.lowest = h.offset;
-        }
-        if h.offset > self.highest {
-            self.highest = h.offset;
-        }
+        self.stats.add(h, key);
+        self.store(h, key);
+    }
+
+    /// Stores half-plane `h` (already counted in the stats), with its pseudo-angle `key`.
+    #[inline(always)]
+    fn store(&mut self, h: &HalfPlane, key: f64) {
         let line = Line {
             key,
             nx: h.normal.x,
@@ -148,9 +200,32 @@ impl Built {
         self.lines.push(line);
     }
 
-    /// True when every offset and normal pushed is finite.
-    fn finite(&self) -> bool {
-        self.finite_check == 0.0
+    /// Drops the stored lines that the streaming filter shows redundant (those stored before
+    /// it was set, the seeds' own lines among them); the tightest lines are then found again
+    /// by [`Built::finish`].
+    fn compact(&mut self) {
+        let Some(filter) = &self.filter else {
+            return;
+        };
+        self.lines.retain(|l| filter.keeps(l.key, l.nx, l.ny, l.b));
+        self.best = None;
+    }
+
+    /// Sets the streaming filter from the seed polygon of the lines stored so far, seen
+    /// from the previous filter's centre (at first the origin); it is kept when that seed
+    /// cannot filter. Exact: the seed contains the intersection of the stored lines, hence
+    /// the final one, so every line it shows redundant is redundant.
+    fn refresh_filter(&mut self) {
+        if !(self.stats.finite() && self.lines.len() >= 3) {
+            return;
+        }
+        let origin = self
+            .filter
+            .as_ref()
+            .map_or(Vector2::zeros(), Filter::centre);
+        if let Some(filter) = Filter::of_seed(&self.lines, origin) {
+            self.filter = Some(filter);
+        }
     }
 
     /// The intersection of the lines; `reference` computes it the reference way when needed.
@@ -158,17 +233,19 @@ impl Built {
         if self.lines.is_empty() {
             return Intersection::Unbounded;
         }
-        if !self.finite() {
-            return Intersection::Empty;
-        }
-        if self.key_check != 0.0 {
-            // A zero normal: the reference's rules apply.
+        if !self.stats.finite() {
+            // Non-finite input (`Empty` there) or a zero normal: the reference's rules apply.
             return reference();
         }
+        let prune_min = if self.filter.is_some() {
+            FILTERED_PRUNE_MIN_LINES
+        } else {
+            PRUNE_MIN_LINES
+        };
         let Built {
             mut lines, best, ..
         } = self;
-        let (polygon, scale) = if self.lowest == self.highest && self.lowest > 0.0 {
+        let (polygon, scale) = if self.stats.common_offset().is_some_and(|b| b > 0.0) {
             // Equal offsets with unit normals: every line is tangent to one circle about the
             // origin, so every direction is an edge (nothing to prune, no sweep, no box, and
             // no tolerance that needs normalised offsets).
@@ -180,11 +257,11 @@ impl Built {
             };
             (polygon, 1.0)
         } else {
-            let scale = if self.scale > 0.0 { self.scale } else { 1.0 };
+            let scale = self.stats.scale;
+            let scale = if scale > 0.0 { scale } else { 1.0 };
             // The offsets are normalised by `general` (in its pruning pass when it prunes);
             // the tightest lines do not depend on a positive scale.
-            let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
-            let Some(polygon) = general(lines, &best, 1.0 / scale) else {
+            let Some(polygon) = general(lines, best, 1.0 / scale, prune_min) else {
                 return Intersection::Empty;
             };
             if polygon.touches_box() {
@@ -223,7 +300,8 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
 /// `plane(i) = (h, w, weight)` gives Ω's half-plane `h` and Ω₀'s half-plane
 /// `{t : h.normal·t < w}` (same tag) with the weight of its sensitivity (`σ²`). Ω is that of
 /// [`intersect_half_planes`]. When every `w` is the same Ω₀ is a polygon circumscribing a
-/// circle and its moments come straight from the sorted normals ([`super::tangent`]);
+/// circle and its moments come straight from the sorted normals ([`super::tangent`]). From
+/// [`STREAM_MIN_LINES`] on, Ω's lines are filtered while they are read (see the constant);
 /// otherwise (or when that path declines: unbounded, degenerate) Ω₀ is intersected in a
 /// second pass over `plane` and returned as a polygon.
 pub(crate) fn intersect_with_noise_free(
@@ -231,15 +309,45 @@ pub(crate) fn intersect_with_noise_free(
     plane: impl Fn(usize) -> (HalfPlane, f64, f64),
 ) -> (Intersection, NoiseFree) {
     with_tangents(count, |tangents| {
-        let mut omega = Built::with_capacity(count, true);
-        for i in 0..count {
-            let (h, w, weight) = plane(i);
-            let key = pseudo_angle(h.normal.x, h.normal.y);
-            omega.push(&h, key);
-            tangents.record(key, w, weight);
+        let streaming = count >= STREAM_MIN_LINES;
+        let capacity = if streaming {
+            (count / 8).max(2 * STREAM_FIRST_SEED)
+        } else {
+            count
+        };
+        let mut omega = Built::with_capacity(capacity, true);
+        let mut start = 0;
+        let mut end = if streaming { STREAM_FIRST_SEED } else { count };
+        // Locals, so that they stay in registers through the loop.
+        let mut stats = omega.stats;
+        let mut recorded = tangents.recorded();
+        // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
+        while start < count {
+            let filter = omega.filter.clone();
+            for i in start..end {
+                let (h, w, weight) = plane(i);
+                let (nx, ny) = (h.normal.x, h.normal.y);
+                let key = pseudo_angle(nx, ny);
+                stats.add(&h, key);
+                recorded.add(w, weight);
+                tangents.keep(key, nx, ny);
+                if filter
+                    .as_ref()
+                    .is_none_or(|f| f.keeps(key, nx, ny, h.offset))
+                {
+                    omega.store(&h, key);
+                }
+            }
+            omega.stats = stats;
+            tangents.set_recorded(recorded);
+            if end < count {
+                omega.refresh_filter();
+            }
+            (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
-        let finite = omega.finite() && omega.key_check == 0.0;
-        let omega0 = match tangents.moments(&omega.lines, finite, |i| plane(i).2) {
+        omega.compact();
+        let finite = omega.stats.finite();
+        let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
                 let (h, offset, _) = plane(i);
@@ -266,7 +374,7 @@ pub(crate) fn intersect_noise_free(
             built.push(&h, key);
             tangents.record(key, h.offset, weight);
         }
-        let finite = built.finite() && built.key_check == 0.0;
+        let finite = built.stats.finite();
         match tangents.moments(&built.lines, finite, |i| plane(i).1) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
@@ -285,12 +393,18 @@ pub(crate) enum NoiseFree {
     Polygon(Intersection),
 }
 
-/// Normalise (offsets × `inverse_scale`), prune, sort and sweep for the general case
-/// (`best`: the tightest line per bucket seen from the origin). `None` when the intersection
-/// is empty.
-fn general(mut lines: Vec<Line>, best: &Tightest, inverse_scale: f64) -> Option<SweptPolygon> {
-    if lines.len() >= PRUNE_MIN_LINES {
-        match prune(&mut lines, best, inverse_scale) {
+/// Normalise (offsets × `inverse_scale`), prune (from `prune_min` lines on), sort and sweep
+/// for the general case (`best`: the tightest line per bucket seen from the origin, found
+/// here if `None`). `None` when the intersection is empty.
+fn general(
+    mut lines: Vec<Line>,
+    best: Option<Tightest>,
+    inverse_scale: f64,
+    prune_min: usize,
+) -> Option<SweptPolygon> {
+    if lines.len() >= prune_min {
+        let best = best.unwrap_or_else(|| tightest(&lines, Vector2::zeros()));
+        match prune(&mut lines, &best, inverse_scale) {
             Seed::Empty => return None,
             Seed::Pruned | Seed::Unknown => {}
         }

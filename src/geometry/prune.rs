@@ -1,7 +1,8 @@
 //! Discarding redundant half-planes in linear time before the sort.
 //!
 //! At large N most constraints of Ω do not touch it. One pass keeps, for each of
-//! [`BUCKETS`] direction buckets (equal ranges of the pseudo-angle key), the tightest line seen
+//! [`BUCKETS`] direction buckets (equal ranges of the pseudo-angle key, centred on
+//! `4j / BUCKETS`, the first one across the wrap from 4 to 0), the tightest line seen
 //! from a point `r`; their intersection, the seed polygon `P`, contains Ω. The support
 //! function of `P` about `r`, `h(u) = max_{v ∈ P} (v − r)·u`, is evaluated at the bucket
 //! boundaries `u_j`. For a unit `a` between `u_j` and `u_{j+1}` (an arc of angle `δ_j < π/2`),
@@ -20,10 +21,11 @@ use std::sync::OnceLock;
 
 use nalgebra::Vector2;
 
-use super::sweep::{box_lines, direction_of_key, insertion_sort, merge_parallel, sweep, Line};
+use super::sweep::{box_lines, direction_of_key, merge_parallel, order, sweep, Line};
 
 /// Direction buckets of the seed polygon.
 pub(super) const BUCKETS: usize = 64;
+const _: () = assert!(BUCKETS.is_power_of_two());
 /// Seed-and-prune rounds at most.
 const ROUNDS: usize = 3;
 /// Safety margin of the redundancy test, relative to `1 + |r|₁` in normalised units.
@@ -39,7 +41,10 @@ fn buckets() -> &'static Buckets {
     static TABLE: OnceLock<Buckets> = OnceLock::new();
     TABLE.get_or_init(|| {
         let boundaries: Vec<Vector2<f64>> = (0..=BUCKETS)
-            .map(|j| direction_of_key(4.0 * j as f64 / BUCKETS as f64))
+            .map(|j| {
+                let key = 4.0 * (j as f64 - 0.5) / BUCKETS as f64;
+                direction_of_key(key.rem_euclid(4.0))
+            })
             .collect();
         let inverse_cos_half = boundaries
             .windows(2)
@@ -53,11 +58,15 @@ fn buckets() -> &'static Buckets {
     })
 }
 
-/// The bucket of a pseudo-angle key (keys are in [0, 4]; 4 joins the last bucket).
+/// The bucket of a pseudo-angle key in [0, 4]: `key · BUCKETS / 4` rounded to the nearest
+/// integer, modulo [`BUCKETS`] (so keys near 4 join keys near 0, the same directions). A key
+/// on a boundary may go to either side: its direction is the boundary, which both buckets'
+/// bounds cover. Rounding by adding 2⁵² and reading the low bits: three instructions where a
+/// saturating cast and a clamp cost about ten. Other values (NaN) land in some bucket.
 #[inline(always)]
 pub(super) fn bucket_of(key: f64) -> usize {
-    // Via i32: one conversion instruction (the cast saturates; NaN gives 0).
-    ((key * (BUCKETS as f64 / 4.0)) as i32).clamp(0, BUCKETS as i32 - 1) as usize
+    const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
+    ((key * (BUCKETS as f64 / 4.0) + ROUND).to_bits() as usize) & (BUCKETS - 1)
 }
 
 /// The tightest line seen so far in each bucket, as `(slack b − a·r, position)`; an empty
@@ -90,7 +99,7 @@ pub(super) fn tightest(lines: &[Line], origin: Vector2<f64>) -> Tightest {
 /// The seed lines (offsets multiplied by `scale`) plus the bounding box, sorted and merged for
 /// the sweep.
 fn seed_lines(lines: &[Line], best: &Tightest, scale: f64) -> Vec<Line> {
-    let mut seed: Vec<Line> = best
+    let mut body: Vec<Line> = best
         .iter()
         .filter(|(slack, _)| *slack < f64::INFINITY)
         .map(|&(_, i)| Line {
@@ -98,9 +107,21 @@ fn seed_lines(lines: &[Line], best: &Tightest, scale: f64) -> Vec<Line> {
             ..lines[i]
         })
         .collect();
-    // Bucket order is key order: only the four box lines need moving into place.
-    seed.extend(box_lines());
-    insertion_sort(&mut seed);
+    // One line per bucket, in bucket order, which is key order but for a key near 4 in the
+    // first bucket: it goes last. Then the four box lines (sorted) are merged in.
+    if body.first().is_some_and(|l| l.key > 2.0) {
+        body.rotate_left(1);
+    }
+    let mut seed = Vec::with_capacity(body.len() + 4);
+    let mut boxes = box_lines().into_iter().peekable();
+    for line in body {
+        while let Some(side) = boxes.next_if(|side| order(side, &line).is_le()) {
+            seed.push(side);
+        }
+        seed.push(line);
+    }
+    seed.extend(boxes);
+    debug_assert!(seed.windows(2).all(|w| order(&w[0], &w[1]).is_le()));
     merge_parallel(&mut seed);
     seed
 }
@@ -170,12 +191,11 @@ fn remove_redundant(
     centre: Vector2<f64>,
     scale: f64,
 ) {
-    let table = buckets();
-    let support = support_at(vertices, centre, &table.boundaries);
     let margin = PRUNE_MARGIN * (1.0 + centre.x.abs() + centre.y.abs());
-    let bound: Vec<f64> = (0..BUCKETS)
-        .map(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j] + margin)
-        .collect();
+    let mut bound = bucket_bounds(vertices, centre);
+    for b in &mut bound {
+        *b += margin;
+    }
     // A plain compaction loop: `retain_mut` costs about twice as many instructions here.
     let mut kept = 0;
     for read in 0..lines.len() {
@@ -187,6 +207,75 @@ fn remove_redundant(
         }
     }
     lines.truncate(kept);
+}
+
+/// `H_j = max(h(u_j), h(u_{j+1}), 0) / cos(δ_j / 2)` per bucket (module docs), without the
+/// margin, for the polygon with these vertices about `centre`.
+fn bucket_bounds(vertices: &[Vector2<f64>], centre: Vector2<f64>) -> [f64; BUCKETS] {
+    let table = buckets();
+    let support = support_at(vertices, centre, &table.boundaries);
+    std::array::from_fn(|j| support[j].max(support[j + 1]).max(0.0) * table.inverse_cos_half[j])
+}
+
+/// The redundancy test of [`prune`] against a seed polygon known before the lines are
+/// stored, so that lines it shows redundant are never stored (the centroid estimator's
+/// streaming pass, `super::halfplane`). In the input's units (metres), not normalised: the
+/// seed was computed at the scale `scale` of the lines it came from, and the margin is
+/// `PRUNE_MARGIN · (scale + |r|₁ + |b|)`, far above the rounding of the seed's vertices
+/// (relative to `scale`) and of the line's slack (relative to `|b| + |r|₁`).
+#[derive(Debug, Clone)]
+pub(super) struct Filter {
+    centre: Vector2<f64>,
+    /// `H_j + PRUNE_MARGIN · (scale + |r|₁)` per bucket.
+    bound: [f64; BUCKETS],
+}
+
+impl Filter {
+    /// The filter of the seed polygon of `lines` (input units, finite) seen from `origin`:
+    /// the tightest line of each bucket as seen from there, intersected as in [`prune`]'s
+    /// rounds. `None` when that polygon is empty or touches the bounding box (nothing can
+    /// be filtered then).
+    pub(super) fn of_seed(lines: &[Line], origin: Vector2<f64>) -> Option<Self> {
+        let scale = lines.iter().map(|l| l.b.abs()).fold(0.0, f64::max);
+        if !(scale > 0.0 && scale.is_finite()) {
+            return None;
+        }
+        let best = tightest(lines, origin);
+        let seed = sweep(seed_lines(lines, &best, 1.0 / scale))?;
+        if seed.touches_box() {
+            return None;
+        }
+        let vertices: Vec<Vector2<f64>> = seed.vertices.iter().map(|v| v * scale).collect();
+        vertices
+            .iter()
+            .all(|v| v.x.is_finite() && v.y.is_finite())
+            .then(|| Self::new(&vertices, scale))
+    }
+
+    /// The point the filter's bounds are measured from (inside the seed polygon).
+    pub(super) fn centre(&self) -> Vector2<f64> {
+        self.centre
+    }
+
+    /// The filter of the polygon with these vertices (input units, counter-clockwise, at
+    /// least three), about their mean; `scale` as in the type's docs.
+    pub(super) fn new(vertices: &[Vector2<f64>], scale: f64) -> Self {
+        let centre = vertices.iter().sum::<Vector2<f64>>() / vertices.len() as f64;
+        let margin = PRUNE_MARGIN * (scale + centre.x.abs() + centre.y.abs());
+        let mut bound = bucket_bounds(vertices, centre);
+        for b in &mut bound {
+            *b += margin;
+        }
+        Self { centre, bound }
+    }
+
+    /// False when the line `n·t < b` with pseudo-angle `key` contains the seed polygon (by
+    /// more than the margin), hence the intersection: it may be dropped. NaN keeps.
+    #[inline(always)]
+    pub(super) fn keeps(&self, key: f64, nx: f64, ny: f64, b: f64) -> bool {
+        let slack = b - (nx * self.centre.x + ny * self.centre.y);
+        !(slack > self.bound[bucket_of(key)] + PRUNE_MARGIN * b.abs())
+    }
 }
 
 /// `h(u) = max_k (v_k − centre)·u` for each direction `u`, with the vertices counter-clockwise
@@ -219,4 +308,91 @@ fn support_at(
             v.get(k).map_or(f64::INFINITY, |p| p.dot(u))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::super::reference::intersect_half_planes_reference;
+    use super::super::sweep::pseudo_angle;
+    use super::super::{HalfPlane, Intersection};
+    use super::*;
+
+    fn cross(a: Vector2<f64>, b: Vector2<f64>) -> f64 {
+        a.x * b.y - a.y * b.x
+    }
+
+    /// Every direction lies on the arc from its bucket's first boundary to the next (angles
+    /// from atan2, independent of the key), including the bucket across the wrap.
+    #[test]
+    fn a_direction_lies_between_its_buckets_boundaries() {
+        let table = buckets();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut angles: Vec<f64> = (0..20_000)
+            .map(|_| rng.random_range(-std::f64::consts::PI..std::f64::consts::PI))
+            .collect();
+        // The boundaries themselves and the four axes.
+        angles.extend((0..=BUCKETS).map(|j| {
+            let u = table.boundaries[j];
+            u.y.atan2(u.x)
+        }));
+        angles.extend([0.0, 0.5, 1.0, 1.5, -0.5].map(|q| q * std::f64::consts::PI));
+        for angle in angles {
+            let d = Vector2::new(angle.cos(), angle.sin());
+            let j = bucket_of(pseudo_angle(d.x, d.y));
+            let (from, to) = (table.boundaries[j], table.boundaries[j + 1]);
+            assert!(
+                cross(from, d) >= -1e-12 && cross(d, to) >= -1e-12 && from.dot(&d) > 0.0,
+                "angle {angle} in bucket {j}"
+            );
+        }
+    }
+
+    /// The filter of a prefix's seed drops only lines that contain the whole intersection
+    /// (checked on the reference polygon's vertices), and on the estimator-like lines most
+    /// of those after the prefix.
+    #[test]
+    fn the_streaming_filter_drops_only_redundant_lines() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for round in 0..6 {
+            let centre = Vector2::new(rng.random_range(-50.0..50.0), rng.random_range(-5.0..5.0));
+            let planes: Vec<HalfPlane> = (0..4_000)
+                .map(|tag| {
+                    let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let normal = Vector2::new(angle.cos(), angle.sin());
+                    let slack = 2.0 - rng.random_range(-1.5..1.5);
+                    HalfPlane {
+                        normal,
+                        offset: slack + normal.dot(&centre),
+                        tag,
+                    }
+                })
+                .collect();
+            let lines: Vec<Line> = planes
+                .iter()
+                .map(|h| Line::new(h.normal.x, h.normal.y, h.offset, h.tag))
+                .collect();
+            let Intersection::Bounded(omega) = intersect_half_planes_reference(&planes) else {
+                panic!("bounded by construction");
+            };
+            let origin = if round % 2 == 0 {
+                Vector2::zeros()
+            } else {
+                centre
+            };
+            let filter = Filter::of_seed(&lines[..256], origin).expect("a bounded seed");
+            let mut dropped = 0;
+            for line in &lines[256..] {
+                if !filter.keeps(line.key, line.nx, line.ny, line.b) {
+                    dropped += 1;
+                    for v in &omega.vertices {
+                        assert!(line.nx * v.x + line.ny * v.y <= line.b + 1e-9);
+                    }
+                }
+            }
+            assert!(dropped > 3_000, "dropped {dropped} of 3 744");
+        }
+    }
 }

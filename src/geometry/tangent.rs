@@ -25,7 +25,8 @@
 //! is crowded, to order each bucket; the weights travel alongside only when they differ.
 //! Buffers are kept per thread between calls (up to [`KEEP_MAX`] lines), which spares the
 //! page faults of fresh allocations. The bucket counts are taken while the caller builds its
-//! lines ([`Tangents::record`]), so the lines themselves are read once, by the scatter.
+//! lines ([`Tangents::record`], or [`Tangents::keep`], which also keeps the key and normal
+//! when the caller stores no line of its own), so the lines are read once, by the scatter.
 //!
 //! Conventions are those of [`super::sweep::circumscribed`], which builds the same polygon
 //! vertex by vertex: lines whose pseudo-angle keys differ by less than [`PARALLEL_TOL`] are
@@ -50,10 +51,33 @@ const INSERTION_BUCKET_MAX: u32 = 8;
 
 /// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
-struct Tangent {
+pub(super) struct Tangent {
     key: f64,
     nx: f64,
     ny: f64,
+}
+
+/// A line as the sort reads it: its key and normal.
+pub(super) trait Normal {
+    fn tangent(&self) -> Tangent;
+}
+
+impl Normal for Line {
+    #[inline(always)]
+    fn tangent(&self) -> Tangent {
+        Tangent {
+            key: self.key,
+            nx: self.nx,
+            ny: self.ny,
+        }
+    }
+}
+
+impl Normal for Tangent {
+    #[inline(always)]
+    fn tangent(&self) -> Tangent {
+        *self
+    }
 }
 
 /// Area, centroid and weighted centroid sensitivity of the circumscribed polygon.
@@ -73,6 +97,9 @@ pub(crate) struct TangentMoments {
 pub(super) struct Tangents {
     /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
     counts: Vec<u32>,
+    /// The lines in input order, when counted with [`Tangents::keep`] (the caller
+    /// then keeps no line of its own for them).
+    input: Vec<Tangent>,
     sorted: Vec<Tangent>,
     /// The weights in the order of `sorted`, when they differ (else empty).
     weights: Vec<f64>,
@@ -80,12 +107,56 @@ pub(super) struct Tangents {
     expected: usize,
     per_key: f64,
     last_bucket: u32,
-    lowest: f64,
-    highest: f64,
-    lightest: f64,
-    heaviest: f64,
+    recorded: Recorded,
+}
+
+/// Whether the offsets and the weights recorded are each all the same: the OR and AND of
+/// their bits (equal when every value is the same; integer operations, which leave the
+/// floating-point registers to the loop). A plain copy (the streaming loop keeps it in
+/// registers: [`Tangents::recorded`], [`Tangents::set_recorded`]).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Recorded {
+    offset_or: u64,
+    offset_and: u64,
+    weight_or: u64,
+    weight_and: u64,
     /// `Σ (offset + weight) · 0`: 0 while both are finite, NaN after.
     check: f64,
+}
+
+impl Default for Recorded {
+    fn default() -> Self {
+        Self {
+            offset_or: 0,
+            offset_and: u64::MAX,
+            weight_or: 0,
+            weight_and: u64::MAX,
+            check: 0.0,
+        }
+    }
+}
+
+impl Recorded {
+    /// Counts one line's offset and weight. No branches.
+    #[inline(always)]
+    pub(super) fn add(&mut self, offset: f64, weight: f64) {
+        self.check += (offset + weight) * 0.0;
+        let (offset, weight) = (offset.to_bits(), weight.to_bits());
+        self.offset_or |= offset;
+        self.offset_and &= offset;
+        self.weight_or |= weight;
+        self.weight_and &= weight;
+    }
+
+    /// The offset, when all are the same (bit for bit).
+    fn common_offset(&self) -> Option<f64> {
+        (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
+    }
+
+    /// The weight, when all are the same (bit for bit).
+    fn common_weight(&self) -> Option<f64> {
+        (self.weight_or == self.weight_and).then(|| f64::from_bits(self.weight_and))
+    }
 }
 
 /// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
@@ -138,14 +209,12 @@ impl Tangents {
     fn begin(&mut self, count: usize) {
         self.counts.clear();
         self.counts.resize(count + 1, 0);
+        self.input.clear();
+        self.input.reserve(count);
         self.expected = count;
         self.per_key = count as f64 / 4.0;
         self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
-        self.lowest = f64::INFINITY;
-        self.highest = f64::NEG_INFINITY;
-        self.lightest = f64::INFINITY;
-        self.heaviest = f64::NEG_INFINITY;
-        self.check = 0.0;
+        self.recorded = Recorded::default();
     }
 
     /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
@@ -159,51 +228,76 @@ impl Tangents {
     }
 
     /// Records the next line's key, offset and weight (the line itself is passed to
-    /// [`Tangents::moments`]). Min/max only: no branches, nothing stored per line.
+    /// [`Tangents::moments`]). Nothing is stored per line.
     #[inline(always)]
     pub(super) fn record(&mut self, key: f64, offset: f64, weight: f64) {
+        self.count(key);
+        self.recorded.add(offset, weight);
+    }
+
+    /// Counts the next line's key in its bucket.
+    #[inline(always)]
+    fn count(&mut self, key: f64) {
         let bucket = self.bucket(key);
         if let Some(count) = self.counts.get_mut(bucket + 1) {
             *count += 1;
         }
-        // Non-finite values are caught by `check`, so min/max need no NaN rules.
-        self.check += (offset + weight) * 0.0;
-        if offset < self.lowest {
-            self.lowest = offset;
-        }
-        if offset > self.highest {
-            self.highest = offset;
-        }
-        if weight < self.lightest {
-            self.lightest = weight;
-        }
-        if weight > self.heaviest {
-            self.heaviest = weight;
-        }
+    }
+
+    /// Counts and keeps the next line's key and normal, for [`Tangents::recorded_moments`]
+    /// (its offset and weight go to [`Recorded::add`], on the copy from
+    /// [`Tangents::recorded`]).
+    #[inline(always)]
+    pub(super) fn keep(&mut self, key: f64, nx: f64, ny: f64) {
+        self.count(key);
+        self.input.push(Tangent { key, nx, ny });
+    }
+
+    /// The offsets' and weights' range so far.
+    pub(super) fn recorded(&self) -> Recorded {
+        self.recorded
+    }
+
+    /// Replaces the offsets' and weights' range (by the copy updated from
+    /// [`Tangents::recorded`]).
+    pub(super) fn set_recorded(&mut self, recorded: Recorded) {
+        self.recorded = recorded;
+    }
+
+    /// [`Tangents::moments`] of the lines kept with [`Tangents::keep`].
+    pub(super) fn recorded_moments(
+        &mut self,
+        finite: bool,
+        weight: impl Fn(usize) -> f64,
+    ) -> Option<TangentMoments> {
+        let input = std::mem::take(&mut self.input);
+        let moments = self.moments(&input, finite, weight);
+        self.input = input;
+        moments
     }
 
     /// The moments of the polygon circumscribing `|t| = w` tangent to `lines` (in the order
     /// recorded; `finite`: their keys and normals are finite), or `None` (module docs).
     /// `weight(i)` is the weight of line `i` (called only when the weights differ).
-    pub(super) fn moments(
+    pub(super) fn moments<L: Normal>(
         &mut self,
-        lines: &[Line],
+        lines: &[L],
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
-        let w = self.lowest;
         let n = lines.len();
+        let recorded = self.recorded;
+        let w = recorded.common_offset()?;
         let usable = finite
             && n == self.expected
             && (3..i32::MAX as usize).contains(&n)
-            && self.highest == w
             && w > 0.0
             && w.is_finite()
-            && self.check == 0.0;
+            && recorded.check == 0.0;
         if !usable {
             return None;
         }
-        let common = (self.lightest == self.heaviest).then_some(self.lightest);
+        let common = recorded.common_weight();
         self.sort(lines, common.is_none().then_some(weight));
         let sums = match common {
             Some(common) => self.edge_sums(|_| common),
@@ -232,7 +326,7 @@ impl Tangents {
     /// Sorts the lines with their weights by key into `sorted`: a counting sort on the
     /// buckets counted by [`Tangents::record`], then each bucket in order (ties keep input
     /// order).
-    fn sort(&mut self, lines: &[Line], weight: Option<impl Fn(usize) -> f64>) {
+    fn sort<L: Normal>(&mut self, lines: &[L], weight: Option<impl Fn(usize) -> f64>) {
         let n = lines.len();
         let mut largest = 0;
         let mut start = 0;
@@ -250,15 +344,12 @@ impl Tangents {
             self.weights.resize(n, 0.0);
         }
         for (i, line) in lines.iter().enumerate() {
-            let bucket = self.bucket(line.key);
+            let tangent = line.tangent();
+            let bucket = self.bucket(tangent.key);
             let slot = &mut self.counts[bucket];
             let at = *slot as usize;
             *slot += 1;
-            self.sorted[at] = Tangent {
-                key: line.key,
-                nx: line.nx,
-                ny: line.ny,
-            };
+            self.sorted[at] = tangent;
             if let Some(weight) = &weight {
                 self.weights[at] = weight(i);
             }
@@ -341,7 +432,7 @@ impl Tangents {
 
     /// Drops buffers above [`KEEP_MAX`] lines.
     fn trim(&mut self) {
-        if self.sorted.capacity() > KEEP_MAX {
+        if self.sorted.capacity().max(self.input.capacity()) > KEEP_MAX {
             *self = Self::default();
         }
     }
