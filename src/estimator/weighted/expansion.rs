@@ -51,7 +51,7 @@ use super::{MEAN_TOLERANCE_M, RELATIVE_TOLERANCE};
 use crate::cancel::{CancelToken, Cancelled};
 
 /// Gauss–Hermite orders of the fast path (those of the exact ladder).
-pub(super) const EXPANSION_ORDERS: [usize; 5] = [4, 6, 10, 14, 20];
+pub(super) const EXPANSION_ORDERS: [usize; 5] = super::HERMITE_ORDERS;
 /// The order whose largest node classifies the vehicles (its grid is where `SMOOTH_SPAN` holds).
 const CLASSIFYING_ORDER: usize = 10;
 /// Largest share of sharp vehicles for which the fast path is tried.
