@@ -154,22 +154,25 @@ impl Posterior {
         }
     }
 
+    /// Vehicle `i`'s factor table, if its class has one.
+    #[inline]
+    fn table(&self, i: usize) -> Option<&FactorTable> {
+        match self.table_of[i] {
+            NO_TABLE => None,
+            t => Some(&self.tables[usize::from(t)]),
+        }
+    }
+
     /// `(ln M_i, ε_i c_i / M_i)` from vehicle `i`'s table, `None` without one or outside it.
     #[inline]
     fn tabulated(&self, i: usize, upper: f64) -> Option<(f64, f64)> {
-        match self.table_of[i] {
-            NO_TABLE => None,
-            t => self.tables[usize::from(t)].interpolate(upper),
-        }
+        self.table(i)?.interpolate(upper)
     }
 
     /// `(ln M_i, g′, g″)` from vehicle `i`'s table, `None` without one or outside it.
     #[inline]
     pub(super) fn tabulated_derivatives(&self, i: usize, upper: f64) -> Option<(f64, f64, f64)> {
-        match self.table_of[i] {
-            NO_TABLE => None,
-            t => self.tables[usize::from(t)].interpolate_derivatives(upper),
-        }
+        self.table(i)?.interpolate_derivatives(upper)
     }
 
     pub(super) fn len(&self) -> usize {
@@ -236,16 +239,12 @@ impl Posterior {
             &self.slope_east[..n],
             &self.slope_north[..n],
         );
-        let table_of = &self.table_of[..n];
         for i in 0..n {
             let upper = intercept[i] + east[i] * tau.x + north[i] * tau.y;
-            if table_of[i] != NO_TABLE {
-                if let Some(log_m) = self.tables[usize::from(table_of[i])].interpolate_log(upper) {
-                    total += log_m;
-                    continue;
-                }
-            }
-            total += self.log_factor_exact(i, upper);
+            total += match self.table(i).and_then(|t| t.interpolate_log(upper)) {
+                Some(log_m) => log_m,
+                None => self.log_factor_exact(i, upper),
+            };
         }
         total
     }
@@ -254,11 +253,9 @@ impl Posterior {
     /// `ln M` where there is one) without the responsibility.
     #[inline]
     pub(super) fn log_factor(&self, i: usize, upper: f64) -> f64 {
-        match self.table_of[i] {
-            NO_TABLE => None,
-            t => self.tables[usize::from(t)].interpolate_log(upper),
-        }
-        .unwrap_or_else(|| self.log_mixture(i, upper).0)
+        self.table(i)
+            .and_then(|t| t.interpolate_log(upper))
+            .unwrap_or_else(|| self.log_mixture(i, upper).0)
     }
 
     /// `ln M_i` at standardized `u` without the table (flat factors as their constant).
