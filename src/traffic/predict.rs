@@ -29,9 +29,10 @@
 //!    observable draws; `rms_stderr_m = sd(e_k²) / (2 rms_m sqrt(m))` is the delta-method
 //!    standard error of `rms_m` over `m` observable draws.
 //! 6. **Adaptive K.** Draws run in batches of [`BATCH_DRAWS`]. After each batch, once at least
-//!    [`MIN_OBSERVABLE_FOR_STOP`] draws are observable and `rms_stderr_m ≤ target_rel_stderr ·
-//!    rms_m`, no more batches run; `k` is the most draws. `target_rel_stderr = 0` runs all K.
-//!    The decision depends only on whole batches in draw order, so it is deterministic.
+//!    [`min_observable_for_stop`]`(K)` draws are observable (half of K, at least 32 and at most
+//!    64) and `rms_stderr_m ≤ target_rel_stderr · rms_m`, no more batches run; `k` is the most
+//!    draws. `target_rel_stderr = 0` runs all K. The decision depends only on whole batches in
+//!    draw order, so it is deterministic.
 //!
 //! Draw `k` uses its own generator `ChaCha8Rng::seed_from_u64(mix(seed, k))`, so the result
 //! does not depend on how draws are split over threads.
@@ -59,8 +60,17 @@ pub const DEFAULT_CAP_M: f64 = 3.0;
 pub const DEFAULT_TARGET_REL_STDERR: f64 = 0.05;
 /// Draws per batch of the adaptive K.
 pub const BATCH_DRAWS: usize = 32;
-/// Observable draws needed before the adaptive K may stop.
-pub const MIN_OBSERVABLE_FOR_STOP: usize = 64;
+/// Most observable draws the adaptive K waits for before it may stop.
+pub const MAX_OBSERVABLE_FOR_STOP: usize = 64;
+
+/// Observable draws needed before the adaptive K may stop, for at most `k` draws: half of K,
+/// clamped to [`BATCH_DRAWS`, `MAX_OBSERVABLE_FOR_STOP`]. The default `GET /accuracy`
+/// (K = 200) waits for 64; a map (K = 64) may stop after its first batch of 32, where a
+/// Rayleigh-like error already has a relative standard error of about `1/(2√32) ≈ 0.09`,
+/// under the map's target of 0.1. With a fixed 64 a map's K = 64 could never stop early.
+pub fn min_observable_for_stop(k: u32) -> usize {
+    (k as usize / 2).clamp(BATCH_DRAWS, MAX_OBSERVABLE_FOR_STOP)
+}
 /// Largest accepted `lateral_std_m`, metres.
 pub const MAX_LATERAL_STD_M: f64 = 100.0;
 
@@ -376,7 +386,7 @@ pub fn draw_errors(
         if params.target_rel_stderr > 0.0 && outcomes.len() < k {
             let stats = summarise(&outcomes, params.cap_m);
             if let (Some(rms), Some(se)) = (stats.rms_m, stats.rms_stderr_m) {
-                if stats.observable_draws as usize >= MIN_OBSERVABLE_FOR_STOP
+                if stats.observable_draws as usize >= min_observable_for_stop(params.k)
                     && se <= params.target_rel_stderr * rms
                 {
                     break;
@@ -638,7 +648,7 @@ mod tests {
             };
             let before = draw_errors(&p, 40, &fewer, 1, &CancelToken::never()).unwrap();
             assert!(
-                (before.observable_draws as usize) < MIN_OBSERVABLE_FOR_STOP
+                (before.observable_draws as usize) < min_observable_for_stop(params.k)
                     || before.rms_stderr_m.unwrap() > 0.05 * before.rms_m.unwrap()
             );
         }

@@ -95,7 +95,8 @@ pub struct PredictionParams {
     #[param(value_type = Option<f64>, minimum = 0, maximum = 100)]
     pub lateral_std_m: Option<String>,
     /// Adaptive K: draws stop once `rms_stderr_m ≤ target_rel_stderr · rms_m` (checked every
-    /// 32 draws, after at least 64 observable ones), in [0, 1]; 0 runs all `k` draws.
+    /// 32 draws, after at least `clamp(k/2, 32, 64)` observable ones), in [0, 1]; 0 runs all
+    /// `k` draws.
     /// Default 0.05 for `/accuracy`, 0.1 for `/accuracy/map`.
     #[param(value_type = Option<f64>, minimum = 0, maximum = 1)]
     pub target_rel_stderr: Option<String>,
