@@ -427,6 +427,24 @@ fn tabulated_factors_match_brute_force_at_small_and_moderate_n() {
     }
 }
 
+/// Fewer than 8 vehicles: the posterior's only class is tabulated too (its largest class
+/// always is), and the adaptive cubature reads every factor from the table. Brute force over
+/// a box of ±60 m, where the prior N(0, (10 m)²) has fallen by 18 nats.
+#[test]
+fn tabulated_factors_match_brute_force_with_few_vehicles() {
+    for (seed, count, eps) in [(41, 3, 0.01), (42, 5, 0.01), (43, 7, 0.0)] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (vehicles, _) = realised_vehicles(&mut rng, count, 0.5f64.sqrt());
+        check(
+            &format!("realised N = {count}, eps = {eps}"),
+            &vehicles,
+            eps,
+            prior(10.0),
+            60.0,
+        );
+    }
+}
+
 /// One sharp vehicle (σ = 2 cm) whose lane edge passes through the posterior of 2 000 soft
 /// ones: the fast path must evaluate it exactly (or refuse), never smooth it over.
 #[test]

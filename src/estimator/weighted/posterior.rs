@@ -112,11 +112,9 @@ impl Posterior {
     }
 
     /// Gives the largest classes of one-sided vehicles sharing `(1 − ε, εc)` a table
-    /// (`table.rs`: at least [`MIN_TABLE_VEHICLES`] vehicles, at most [`MAX_TABLE_CLASSES`]).
+    /// (`table.rs`: the largest class always, the others with at least
+    /// [`MIN_TABLE_VEHICLES`] vehicles, at most [`MAX_TABLE_CLASSES`] in all).
     fn tabulate(&mut self) {
-        if self.len() < MIN_TABLE_VEHICLES {
-            return;
-        }
         let mut classes: Vec<((u64, u64), usize)> = Vec::new();
         for i in 0..self.len() {
             if self.gap[i].is_finite() {
@@ -134,8 +132,8 @@ impl Posterior {
             }
         }
         classes.sort_by_key(|c| std::cmp::Reverse(c.1));
-        for ((a, b), count) in classes.into_iter().take(MAX_TABLE_CLASSES) {
-            if count < MIN_TABLE_VEHICLES {
+        for (rank, ((a, b), count)) in classes.into_iter().take(MAX_TABLE_CLASSES).enumerate() {
+            if rank > 0 && count < MIN_TABLE_VEHICLES {
                 break;
             }
             let Some(table) = table_for(f64::from_bits(a), f64::from_bits(b)) else {

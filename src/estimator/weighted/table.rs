@@ -26,10 +26,13 @@
 //! A table has 784 intervals (75 KB of polynomial coefficients) and costs about 3 100 exact
 //! evaluations to build and check (785 knots, 3 check points per interval; about 0.3 ms).
 //! Tables are cached per thread ([`CACHED_TABLES`] classes, the oldest replaced), so the
-//! draws of one prediction, which share their class, build it once per thread. A class gets a
-//! table only with at least [`MIN_TABLE_VEHICLES`] vehicles, and a posterior tabulates at most
-//! [`MAX_TABLE_CLASSES`] classes (the largest), so per-vehicle ε overrides cannot make a
-//! request build thousands of tables.
+//! draws of one prediction, which share their class, build it once per thread. A posterior's
+//! largest class always gets a table: with few vehicles the posterior is far from Gaussian and
+//! the adaptive cubature evaluates every factor 10 000 to 30 000 times (N = 3 to 20), so one
+//! build pays for itself within the first estimate (N = 3: 5.4 → 1.8 ms per estimate). Other
+//! classes need at least [`MIN_TABLE_VEHICLES`] vehicles, and a posterior tabulates at most
+//! [`MAX_TABLE_CLASSES`] classes, so per-vehicle ε overrides cannot make a request build
+//! thousands of tables.
 
 use std::cell::RefCell;
 use std::sync::Arc;
@@ -42,7 +45,7 @@ pub(super) const TABLE_U_LO: f64 = -16.0;
 pub(super) const TABLE_STEP: f64 = 1.0 / 32.0;
 /// Largest accepted interpolation error at the check points, in `ln M` and in `r`.
 pub(super) const TABLE_TOLERANCE: f64 = 1e-10;
-/// A class needs this many vehicles to be tabulated.
+/// A class other than a posterior's largest needs this many vehicles to be tabulated.
 pub(super) const MIN_TABLE_VEHICLES: usize = 8;
 /// Most tabulated classes per posterior.
 pub(super) const MAX_TABLE_CLASSES: usize = 4;
