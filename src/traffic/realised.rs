@@ -163,27 +163,25 @@ pub fn draw_vehicles(
     let sigma = params.sigma2_m2.sqrt();
     let w = params.half_width_m;
     let limits = VehicleLimits::default();
-    let vehicles = normals
-        .iter()
-        .enumerate()
-        .map(|(i, normal)| {
-            let offset = lateral_offset(rng, params.lateral_std_m, w);
-            let noise = sigma * rng.sample::<f64, _>(StandardNormal);
-            let fix = normal * (offset + noise) + tau;
-            Vehicle::from_report(
-                i,
-                &VehicleReport {
-                    fix: [fix.x, fix.y],
-                    lane_point: [0.0, 0.0],
-                    normal: [normal.x, normal.y],
-                    half_width: w,
-                    sigma,
-                    two_sided: false,
-                },
-                &limits,
-            )
-        })
-        .collect::<Result<Vec<_>, _>>()?;
+    // Sized up front: collecting an iterator of `Result`s cannot, and grew the vector in steps.
+    let mut vehicles = Vec::with_capacity(normals.len());
+    for (i, normal) in normals.iter().enumerate() {
+        let offset = lateral_offset(rng, params.lateral_std_m, w);
+        let noise = sigma * rng.sample::<f64, _>(StandardNormal);
+        let fix = normal * (offset + noise) + tau;
+        vehicles.push(Vehicle::from_report(
+            i,
+            &VehicleReport {
+                fix: [fix.x, fix.y],
+                lane_point: [0.0, 0.0],
+                normal: [normal.x, normal.y],
+                half_width: w,
+                sigma,
+                two_sided: false,
+            },
+            &limits,
+        )?);
+    }
     Ok((vehicles, tau))
 }
 

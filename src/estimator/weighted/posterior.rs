@@ -44,6 +44,9 @@ pub(super) struct Posterior {
     /// Index into `tables` of each vehicle's tabulated factor, [`NO_TABLE`] if exact.
     table_of: Vec<u8>,
     tables: Vec<Arc<FactorTable>>,
+    /// Whether every vehicle reads the first table (one class, as in every `/accuracy` draw):
+    /// the hot loops then skip the per-vehicle table lookup.
+    one_table: bool,
 }
 
 /// `table_of` entry of a vehicle whose factor is evaluated exactly.
@@ -68,6 +71,7 @@ impl Posterior {
             prior_precision: 1.0 / (prior.std_m * prior.std_m),
             table_of: vec![NO_TABLE; n],
             tables: Vec::new(),
+            one_table: false,
         };
         let mut last: (Option<(u64, u64)>, [f64; 5]) = (None, [0.0; 5]);
         for (v, &eps) in vehicles.iter().zip(epsilon) {
@@ -108,7 +112,18 @@ impl Posterior {
             model.log_flat.push(log_flat);
         }
         model.tabulate();
+        model.one_table = !model.tables.is_empty() && model.table_of.iter().all(|&t| t == 0);
         model
+    }
+
+    /// The table every vehicle reads, when there is one ([`Posterior::one_table`]).
+    #[inline]
+    fn common_table(&self) -> Option<&FactorTable> {
+        if self.one_table {
+            self.tables.first().map(|t| &**t)
+        } else {
+            None
+        }
     }
 
     /// Gives the largest classes of one-sided vehicles sharing `(1 − ε, εc)` a table
@@ -237,6 +252,16 @@ impl Posterior {
             &self.slope_east[..n],
             &self.slope_north[..n],
         );
+        if let Some(table) = self.common_table() {
+            for i in 0..n {
+                let upper = intercept[i] + east[i] * tau.x + north[i] * tau.y;
+                total += match table.interpolate_log(upper) {
+                    Some(log_m) => log_m,
+                    None => self.log_factor_exact(i, upper),
+                };
+            }
+            return total;
+        }
         for i in 0..n {
             let upper = intercept[i] + east[i] * tau.x + north[i] * tau.y;
             total += match self.table(i).and_then(|t| t.interpolate_log(upper)) {
@@ -290,27 +315,61 @@ impl Posterior {
         total
     }
 
+    /// `(ln M_i, g′, g″)` of vehicle `i` at standardized `u` by the exact formulas.
+    fn exact_derivatives(&self, i: usize, upper: f64) -> (f64, f64, f64) {
+        mixture_derivatives(
+            upper,
+            upper - self.gap[i],
+            self.inlier_weight[i],
+            self.outlier_weight[i],
+            self.log_inlier[i],
+            self.log_outlier[i],
+        )
+    }
+
     /// `−ln p`, its gradient and Hessian.
     pub(super) fn objective(&self, tau: &Vector2<f64>) -> (f64, Vector2<f64>, Matrix2<f64>) {
         let mut value = -self.log_prior(tau);
         let mut gradient = (tau - self.prior_mean) * self.prior_precision;
         let mut hessian = Matrix2::identity() * self.prior_precision;
+        if let Some(table) = self.common_table() {
+            // The same sums with one table and scalar accumulators (the Hessian is symmetric).
+            let n = self.len();
+            let (intercept, east, north) = (
+                &self.intercept[..n],
+                &self.slope_east[..n],
+                &self.slope_north[..n],
+            );
+            let (mut v, mut gx, mut gy, mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            for i in 0..n {
+                let (ax, ay) = (east[i], north[i]);
+                let upper = intercept[i] + ax * tau.x + ay * tau.y;
+                let (log_m, d1, d2) = match table.interpolate_derivatives(upper) {
+                    Some(d) => d,
+                    None if self.flat(i, upper) => (self.log_flat[i], 0.0, 0.0),
+                    None => self.exact_derivatives(i, upper),
+                };
+                v += log_m;
+                gx += ax * d1;
+                gy += ay * d1;
+                hxx += ax * ax * d2;
+                hxy += ax * ay * d2;
+                hyy += ay * ay * d2;
+            }
+            value -= v;
+            gradient -= Vector2::new(gx, gy);
+            hessian -= Matrix2::new(hxx, hxy, hxy, hyy);
+            return (value, gradient, hessian);
+        }
         for i in 0..self.len() {
             let upper = self.standardized(i, tau);
             if self.flat(i, upper) {
                 value -= self.log_flat[i];
                 continue;
             }
-            let (log_m, d1, d2) = self.tabulated_derivatives(i, upper).unwrap_or_else(|| {
-                mixture_derivatives(
-                    upper,
-                    upper - self.gap[i],
-                    self.inlier_weight[i],
-                    self.outlier_weight[i],
-                    self.log_inlier[i],
-                    self.log_outlier[i],
-                )
-            });
+            let (log_m, d1, d2) = self
+                .tabulated_derivatives(i, upper)
+                .unwrap_or_else(|| self.exact_derivatives(i, upper));
             let a = Vector2::new(self.slope_east[i], self.slope_north[i]);
             value -= log_m;
             gradient -= a * d1;
@@ -446,4 +505,72 @@ pub(super) fn newton_mode(
         value,
         hessian,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::{VehicleLimits, VehicleReport};
+
+    /// One class of one-sided lanes whose margins at τ = 0 run from far outside the table
+    /// (u ≈ −20, exact formulas) through it to flat (u > 8.5).
+    fn one_class(count: usize) -> Vec<Vehicle> {
+        (0..count)
+            .map(|i| {
+                let angle = i as f64 * 2.399_963;
+                let normal = Vector2::new(angle.cos(), angle.sin());
+                // n·x from −1 (u = 10) to 8 (u = −20) with σ = 0.3 m and w = 2 m.
+                let along = -1.0 + 9.0 * (i as f64 / (count - 1) as f64);
+                let fix = normal * along;
+                Vehicle::from_report(
+                    i,
+                    &VehicleReport {
+                        fix: [fix.x, fix.y],
+                        lane_point: [0.0, 0.0],
+                        normal: [normal.x, normal.y],
+                        half_width: 2.0,
+                        sigma: 0.3,
+                        two_sided: false,
+                    },
+                    &VehicleLimits::default(),
+                )
+                .unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_one_table_loops_equal_the_per_vehicle_loops() {
+        let vehicles = one_class(200);
+        let prior = Prior {
+            mean: Vector2::new(0.5, -0.2),
+            std_m: 10.0,
+        };
+        for eps in [0.0, 0.01] {
+            let epsilon = vec![eps; vehicles.len()];
+            let fast = Posterior::new(&vehicles, &prior, &epsilon);
+            assert!(fast.one_table, "eps {eps}: one class must give one table");
+            let mut general = Posterior::new(&vehicles, &prior, &epsilon);
+            general.one_table = false;
+            for tau in [
+                Vector2::new(0.0, 0.0),
+                Vector2::new(0.3, -0.4),
+                Vector2::new(-2.0, 1.5),
+            ] {
+                let (a, b) = (fast.log_density(&tau), general.log_density(&tau));
+                assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0), "{a} vs {b}");
+                let (va, ga, ha) = fast.objective(&tau);
+                let (vb, gb, hb) = general.objective(&tau);
+                assert!((va - vb).abs() <= 1e-12 * va.abs().max(1.0), "{va} vs {vb}");
+                assert!(
+                    (ga - gb).norm() <= 1e-12 * gb.norm().max(1.0),
+                    "{ga} vs {gb}"
+                );
+                assert!(
+                    (ha - hb).norm() <= 1e-12 * hb.norm().max(1.0),
+                    "{ha} vs {hb}"
+                );
+            }
+        }
+    }
 }

@@ -27,23 +27,6 @@ fn hermite(x: f64) -> [f64; TAYLOR_DEGREE] {
     he
 }
 
-/// Binomial coefficients `C(n, k)` for `n < TAYLOR_DEGREE`.
-const fn binomials() -> [[f64; TAYLOR_DEGREE]; TAYLOR_DEGREE] {
-    let mut c = [[0.0; TAYLOR_DEGREE]; TAYLOR_DEGREE];
-    let mut n = 0;
-    while n < TAYLOR_DEGREE {
-        c[n][0] = 1.0;
-        let mut k = 1;
-        while k <= n {
-            c[n][k] = c[n - 1][k - 1] + if k < n { c[n - 1][k] } else { 0.0 };
-            k += 1;
-        }
-        n += 1;
-    }
-    c
-}
-const BINOMIAL: [[f64; TAYLOR_DEGREE]; TAYLOR_DEGREE] = binomials();
-
 /// `[g(u), g′(u), …, g⁽⁸⁾(u)]` for `g = ln((1 − ε)(Φ(u) − Φ(u − gap)) + εc)`; `inlier = 1 − ε`,
 /// `outlier = εc` (0 without outliers), `gap = ∞` for a one-sided lane.
 pub(super) fn log_factor_taylor(
@@ -86,31 +69,38 @@ pub(super) fn taylor_from_ratios(
     ratio_upper: f64,
     ratio_lower: f64,
 ) -> [f64; TAYLOR_DEGREE + 1] {
-    let one_sided = lower == f64::NEG_INFINITY;
     let hu = hermite(upper);
-    let hl = if one_sided {
-        [0.0; TAYLOR_DEGREE]
-    } else {
-        hermite(lower)
-    };
     // Raw moments r_k = M⁽ᵏ⁾/M = (−1)^{k−1} (He_{k−1}(u) φ(u) − He_{k−1}(l) φ(l)) (1 − ε)/M.
+    let sign = |k: usize| if k % 2 == 1 { 1.0 } else { -1.0 };
     let mut r = [0.0; TAYLOR_DEGREE + 1];
-    r[0] = 1.0;
-    for k in 1..=TAYLOR_DEGREE {
-        let sign = if k % 2 == 1 { 1.0 } else { -1.0 };
-        r[k] = sign * (hu[k - 1] * ratio_upper - hl[k - 1] * ratio_lower);
-    }
-    // Cumulants: κ_n = r_n − Σ_{m=1}^{n−1} C(n−1, m−1) κ_m r_{n−m}.
-    let mut g = [0.0; TAYLOR_DEGREE + 1];
-    g[0] = value;
-    for n in 1..=TAYLOR_DEGREE {
-        let mut kappa = r[n];
-        for m in 1..n {
-            kappa -= BINOMIAL[n - 1][m - 1] * g[m] * r[n - m];
+    if lower == f64::NEG_INFINITY {
+        for k in 1..=TAYLOR_DEGREE {
+            r[k] = sign(k) * hu[k - 1] * ratio_upper;
         }
-        g[n] = kappa;
+    } else {
+        let hl = hermite(lower);
+        for k in 1..=TAYLOR_DEGREE {
+            r[k] = sign(k) * (hu[k - 1] * ratio_upper - hl[k - 1] * ratio_lower);
+        }
     }
-    g
+    // Cumulants: κ_n = r_n − Σ_{m=1}^{n−1} C(n−1, m−1) κ_m r_{n−m}, written out (the loop
+    // form with a table of binomials cost 3× as many instructions: it ran once per smooth
+    // vehicle of every expansion, about 500 instructions a call).
+    let [_, r1, r2, r3, r4, r5, r6, r7, r8] = r;
+    let k1 = r1;
+    let k2 = r2 - k1 * r1;
+    let k3 = r3 - (k1 * r2 + 2.0 * k2 * r1);
+    let k4 = r4 - (k1 * r3 + 3.0 * (k2 * r2 + k3 * r1));
+    let k5 = r5 - (k1 * r4 + 4.0 * (k2 * r3 + k4 * r1) + 6.0 * k3 * r2);
+    let k6 = r6 - (k1 * r5 + 5.0 * (k2 * r4 + k5 * r1) + 10.0 * (k3 * r3 + k4 * r2));
+    let k7 =
+        r7 - (k1 * r6 + 6.0 * (k2 * r5 + k6 * r1) + 15.0 * (k3 * r4 + k5 * r2) + 20.0 * k4 * r3);
+    let k8 = r8
+        - (k1 * r7
+            + 7.0 * (k2 * r6 + k7 * r1)
+            + 21.0 * (k3 * r5 + k6 * r2)
+            + 35.0 * (k4 * r4 + k5 * r3));
+    [value, k1, k2, k3, k4, k5, k6, k7, k8]
 }
 
 #[cfg(test)]
