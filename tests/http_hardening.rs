@@ -136,6 +136,55 @@ fn the_default_budget_admits_every_default_query_and_map() {
     assert!(capped.cost <= DEFAULT_MAX_COST, "{}", capped.cost);
 }
 
+/// A map is priced with each cell's own N: the N its prediction then uses, and the sum of
+/// `K × draw_cost(N)` over its cells. Before, every cell was priced with the whole time
+/// bin's N (about 5× too many vehicles downtown), and the weighted posterior's draw at the
+/// adaptive cubature's cost, so no weighted whole-coverage map fitted the default budget.
+#[test]
+fn a_map_is_priced_with_each_cells_own_vehicle_count() {
+    use cmm_accuracy::cancel::CancelToken;
+    use cmm_accuracy::traffic::cost::{draw_cost, VehicleCount};
+    use cmm_accuracy::traffic::realised::Estimator;
+    let service = AccuracyService::embedded_default().unwrap();
+    let query = |time: &str, cell_m: f64, estimator: Estimator| MapQuery {
+        time: time.into(),
+        bbox: None,
+        cell_m,
+        params: PredictParams {
+            estimator,
+            ..default_map_params()
+        },
+    };
+    let rush = query("2013-04-15T08:30:00-04:00", 800.0, Estimator::Linearized);
+    let plan = service.plan_map(&rush).unwrap();
+    let map = service.map(&rush, &CancelToken::never()).unwrap();
+    assert_eq!(plan.vehicles.len(), map.cells.len());
+    let used: Vec<u64> = map.cells.iter().map(|c| c.n_vehicles).collect();
+    assert_eq!(plan.vehicles, used);
+    assert!(used.iter().any(|&n| n > 1_000) && used.iter().any(|&n| n < 100));
+    let sum: u64 = used
+        .iter()
+        .map(|&n| u64::from(rush.params.k) * draw_cost(&rush.params, n))
+        .sum();
+    assert_eq!(plan.cost, sum);
+    assert_eq!(
+        cmm_accuracy::traffic::cost::prediction_cost(&rush.params, VehicleCount::Exact(2_000)),
+        u64::from(rush.params.k) * 2_000
+    );
+    // The weighted whole-coverage map: admitted in the rush hour (it takes a few seconds),
+    // refused at night, where most cells hold 3 to 50 vehicles and every draw takes the
+    // adaptive cubature (about 2 ms; the whole map about a minute, over the request timeout).
+    let weighted = |time: &str| {
+        service
+            .plan_map(&query(time, DEFAULT_MAP_CELL_M, Estimator::Weighted))
+            .unwrap()
+            .cost
+    };
+    assert!(weighted("2013-04-15T08:30:00-04:00") <= DEFAULT_MAX_COST);
+    assert!(weighted("2013-04-15T16:30:00-04:00") <= DEFAULT_MAX_COST);
+    assert!(weighted("2013-04-15T03:30:00-04:00") > DEFAULT_MAX_COST);
+}
+
 /// Before: with every pool thread stuck, `/readyz` still said ready with `pool_available: 0`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn readiness_fails_while_every_pool_thread_is_stuck() {

@@ -1,27 +1,29 @@
 //! Admission control for `/accuracy`: the cost of a request, estimated before it runs.
 //!
-//! **Unit: vehicle-draws.** One prediction makes K draws of N road angles and evaluates each
-//! draw with the per-draw estimator (today eq. 24 with exact geometry, through
-//! [`crate::estimator::linearized_error`]), whose cost grows about linearly in N (the exact
-//! half-plane intersection is O(N log N); from N = 200 to 20 000 the time per vehicle-draw
-//! grows by about 1.5×, measured through `GET /accuracy`, README "Reliability"). So
+//! **Unit: vehicle-draws**, the time of one vehicle in one draw of the linearised eq. 24 with
+//! exact geometry ([`crate::estimator::linearized_error`], about 0.07 µs in the release
+//! build; from N = 200 to 20 000 the time per vehicle-draw grows by about 1.5×, measured
+//! through `GET /accuracy`, README "Reliability"). One prediction makes at most K draws of N
+//! road angles and evaluates each with the estimator it names. So
 //!
 //! ```text
-//! cost = predictions × K × (fixed(estimator) + per_vehicle(estimator) × N_bound)
+//! cost = Σ over predictions of K × draw_cost(N)
 //! ```
 //!
-//! - `predictions`: 1 for `GET /accuracy`, the number of uncached queries of a batch, the
-//!   number of cells of a map;
-//! - `N_bound`: the query's `n` when given; otherwise an upper bound of the derived
-//!   `N = round(E / penetration)` capped at `max_n`, where `E` is the expected number of
-//!   equipped vehicles within range. The bound replaces the in-range sum by the sum over the
-//!   whole time bin ([`bin_vehicle_bound`]), which costs one pass over the bin's cells instead
-//!   of one neighbourhood per cell. It is loose by the share of the city's vehicles that lie
-//!   within one radio range (the embedded city has 336 equipped vehicles present at its
-//!   busiest hour, downtown has about 65 within range: about 5×);
-//! - the per-draw cost is `fixed + per_vehicle × N` for the estimator the draws run
-//!   ([`draw_cost_model`]): the linearised eq. 24 costs 1 per vehicle, the realised
-//!   centroid about 2, the realised weighted posterior about 5 plus a fixed part.
+//! - a prediction is one `GET /accuracy`, one uncached query of a batch, one cell of a map;
+//! - `N`: a query's `n` when given. Otherwise a query or batch prices the bound
+//!   `N_bound = min(max_n, round(E_bin / penetration))`, where `E_bin` sums the expected
+//!   equipped vehicles over the whole time bin ([`bin_vehicle_bound`]) instead of those
+//!   within range: one pass over the bin's cells instead of a neighbourhood. It is loose by
+//!   the share of the city's vehicles that lie within one radio range (the embedded city has
+//!   336 equipped vehicles present at its busiest hour, downtown has about 65 within range:
+//!   about 5×), and it is priced with the most a draw can cost up to that N
+//!   ([`draw_cost_up_to`]). A map prices each cell with its own N, the one its prediction
+//!   will use ([`super::in_range`]: the same in-range sum, indexed once per map);
+//! - the per-draw cost [`draw_cost`] depends on the estimator the draws run: the linearised
+//!   eq. 24 costs 1 per vehicle, the realised centroid about 2, the realised weighted
+//!   posterior 45 000 below 48 vehicles (the adaptive cubature), less from there, and 6 per
+//!   vehicle from N = 250.
 //!
 //! A request whose cost is over the budget (`serve --accuracy-max-cost`, default
 //! [`DEFAULT_MAX_COST`]) is refused before any draw runs, with a message that says what would
@@ -34,47 +36,82 @@ use super::QueryError;
 
 /// Default budget, vehicle-draws per request.
 ///
-/// Chosen from measurement (README, "Reliability"): the largest default whole-coverage map of
-/// the embedded distribution (400 m cells, K = 64, Monday 16:30) is priced at 6.4·10⁸, and the
-/// same map with `N_bound` at `max_n` in every cell (the worst case of any distribution on the
-/// paper's Ann Arbor box) at 899 × 64 × 20 000 = 1.15·10⁹; the budget admits both, and every
-/// default query (K = 200: at most 4·10⁶). It refuses the hostile map of issue 10
-/// (`penetration=1e-12&cell_m=100&k=5000`: 13 794 cells × 5 000 × 20 000 = 1.38·10¹²) by a
-/// factor of about 1 000. The bound is loose (the real cost of the 16:30 map is about 20×
-/// lower), so an admitted request is not guaranteed to finish within the request timeout:
-/// the release build evaluates about 10⁷ vehicle-draws per second on 2 idle cores at N ≈ 200
-/// and about 1.5× fewer at N = 20 000; the timeout and cancellation bound such requests.
+/// Chosen from measurement (README, "Reliability"): priced with each cell's own N, the
+/// largest default whole-coverage map of the embedded distribution (400 m cells, K = 64,
+/// Monday 16:30) costs 3.6·10⁷, its weighted twin 2.9·10⁸, and the same map with N at
+/// `max_n` in every cell (the worst case of any distribution on the paper's Ann Arbor box)
+/// 899 × 64 × 20 000 = 1.15·10⁹; the budget admits them, and every default query (K = 200:
+/// at most 200 × 60 000 with the weighted bound at N = 10 000). It refuses the hostile map of
+/// issue 10 (`penetration=1e-12&cell_m=100&k=5000`: 13 794 cells × 5 000 × 20 000 =
+/// 1.38·10¹²) by a factor of about 1 000, and the weighted whole-coverage map at night
+/// (2.5·10⁹: cells of 3 to 50 vehicles, where each draw takes the adaptive cubature; the map
+/// would take about a minute). An admitted request is not guaranteed to finish within the
+/// request timeout: the release build evaluates about 10⁷ vehicle-draws per second on 2 idle
+/// cores at N ≈ 200 and about 1.5× fewer at N = 20 000; the timeout and cancellation bound
+/// such requests.
 pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 
-/// Cost of one draw of `estimator` with N vehicles, vehicle-draws: `fixed + per_vehicle × N`
-/// ([`draw_cost_model`]).
+/// Cost of one draw of `estimator` with exactly N = `n` vehicles, vehicle-draws.
+///
+/// - `linearized`: N (the unit);
+/// - `centroid`: 20 + 2N (exact intersection plus the realised noise);
+/// - `weighted`: by ranges of N ([`WEIGHTED_DRAW_COST`]), then 6N from N = 250. Below about
+///   50 vehicles the posterior is a soft polygon, far from Gaussian, and takes the adaptive
+///   cubature (10 000 to 30 000 evaluations); from 80 to 250 the Gauss–Hermite ladder or the
+///   expansion with many sharp vehicles; from 250 the expansion fast path.
 ///
 /// Measured per draw with `realised::one_draw` on one thread, 64 draws each after one
 /// warm-up draw (uniform headings, σ² = 0.5 m², w = 2 m, the release build, 2026-12-15, load
-/// average 3.3): per draw at N = 3, 12, 50, 150, 300, 2 000, `linearized` 0.0012, 0.0010,
-/// 0.0035, 0.010, 0.020, 0.134 ms; `centroid` 0.0013, 0.0021, 0.0081, 0.021, 0.037,
-/// 0.224 ms; `weighted` 5.2, 2.1, 0.75, 0.27, 0.084, 0.54 ms. In units of one linearised
-/// vehicle-draw in the same run (0.067 µs from N = 50 on): `linearized` 1 per vehicle;
-/// `centroid` about 2 per vehicle (exact intersection plus the realised noise); `weighted`
-/// 13 000, 25 000, 11 000, 4 000, 1 300 and 8 100 (4 per vehicle at N = 2 000, where the
-/// expansion fast path runs; the fixed part is the adaptive cubature at N ≤ 12, where the
-/// posterior is far from Gaussian). The model (`weighted` 30 000 + 5·N) is an upper bound of
-/// those measurements at every N measured, with a margin of 1.2× at N = 12.
-pub fn draw_cost_model(estimator: Estimator) -> (u64, u64) {
-    match estimator {
-        Estimator::Linearized => (0, 1),
-        Estimator::Centroid => (20, 2),
-        Estimator::Weighted => (30_000, 5),
-    }
-}
-
-/// Cost of one draw with N = `n` vehicles, vehicle-draws (see [`draw_cost_model`]).
+/// average 3.2), in units of one linearised vehicle-draw of the same run (0.068 µs, the mean
+/// from N = 50 on): `weighted` 29 800, 34 700, 30 300, 31 300, 28 400 and 29 500 at N = 3,
+/// 5, 8, 12, 20, 30; 12 100 at 50, 7 200 at 64; 2 500 to 3 700 from 80 to 200; 1 150 at
+/// 250, 1 080 at 300, 2 870 at 900, 6 150 at 1 300, 6 790 at 2 000 and 17 300 at 5 000
+/// (3.2 to 4.7 per vehicle). Every range's cost is an upper bound of its measurements with a
+/// margin of at least 1.3×. The model holds for the default σ and w; with a much smaller σ a
+/// weighted draw at large N can cost far more (README "Speed of a prediction"), which the
+/// request timeout bounds.
 pub fn draw_cost(params: &PredictParams, n: u64) -> u64 {
-    let (fixed, per_vehicle) = draw_cost_model(params.estimator);
     if n < 3 {
         return 1;
     }
-    fixed.saturating_add(per_vehicle.saturating_mul(n))
+    match params.estimator {
+        Estimator::Linearized => n,
+        Estimator::Centroid => 20u64.saturating_add(n.saturating_mul(2)),
+        Estimator::Weighted => WEIGHTED_DRAW_COST
+            .iter()
+            .find(|(below, _)| n < *below)
+            .map(|(_, cost)| *cost)
+            .unwrap_or_else(|| n.saturating_mul(WEIGHTED_PER_VEHICLE)),
+    }
+}
+
+/// The weighted draw's cost by range of N: `(N below, cost)`, vehicle-draws.
+pub const WEIGHTED_DRAW_COST: [(u64, u64); 3] = [(48, 45_000), (80, 16_000), (250, 5_000)];
+/// The weighted draw's cost per vehicle from N = 250, vehicle-draws.
+pub const WEIGHTED_PER_VEHICLE: u64 = 6;
+
+/// The most one draw can cost with at most `n_bound` vehicles (the draw cost is not
+/// monotone in N for `weighted`): `max over 3 ≤ N ≤ n_bound of draw_cost(N)`.
+pub fn draw_cost_up_to(params: &PredictParams, n_bound: u64) -> u64 {
+    match params.estimator {
+        Estimator::Weighted if n_bound >= 3 => {
+            let largest_fixed = WEIGHTED_DRAW_COST
+                .iter()
+                .map(|(_, cost)| *cost)
+                .max()
+                .unwrap_or(0);
+            largest_fixed.max(draw_cost(params, n_bound))
+        }
+        _ => draw_cost(params, n_bound),
+    }
+}
+
+/// How many vehicles a prediction draws with: known exactly (the query's `n`, or a map
+/// cell's own count) or only bounded (derived from the whole time bin).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VehicleCount {
+    Exact(u64),
+    AtMost(u64),
 }
 
 /// `E_bin`: the expected equipped vehicles over the whole time bin, an upper bound of the
@@ -83,25 +120,34 @@ pub fn bin_vehicle_bound(table: &TimeBin) -> f64 {
     table.cells.iter().map(|c| c.mean_vehicles.max(0.0)).sum()
 }
 
-/// `N_bound`: `n` when given, else `min(max_n, round(E_bin / penetration))`.
-pub fn n_bound(table: &TimeBin, n: Option<u64>, penetration: f64, max_n: u64) -> u64 {
+/// `N_bound`: exactly `n` when given, else at most `min(max_n, round(E_bin / penetration))`.
+pub fn n_bound(table: &TimeBin, n: Option<u64>, penetration: f64, max_n: u64) -> VehicleCount {
     match n {
-        Some(n) => n,
-        None => {
-            let derived = (bin_vehicle_bound(table) / penetration).round();
-            if derived.is_finite() && derived < max_n as f64 {
-                derived as u64
-            } else {
-                max_n
-            }
-        }
+        Some(n) => VehicleCount::Exact(n),
+        None => VehicleCount::AtMost(derived_n(bin_vehicle_bound(table), penetration, max_n)),
     }
 }
 
-/// The cost of one prediction: `K × draw_cost(N_bound)`, vehicle-draws (K is the most
-/// draws: the adaptive K may stop earlier, but admission prices the worst case).
-pub fn prediction_cost(params: &PredictParams, n_bound: u64) -> u64 {
-    u64::from(params.k).saturating_mul(draw_cost(params, n_bound))
+/// `min(max_n, round(equipped / penetration))`, the N a prediction derives from the expected
+/// equipped vehicles in range (as [`super::AccuracyService`] does).
+pub fn derived_n(equipped: f64, penetration: f64, max_n: u64) -> u64 {
+    let derived = (equipped / penetration).round();
+    if derived.is_finite() && derived < max_n as f64 {
+        derived as u64
+    } else {
+        max_n
+    }
+}
+
+/// The cost of one prediction: `K × draw_cost(N)` for an exact N, `K × draw_cost_up_to(N)`
+/// for a bound, vehicle-draws (K is the most draws: the adaptive K may stop earlier, but
+/// admission prices the worst case).
+pub fn prediction_cost(params: &PredictParams, count: VehicleCount) -> u64 {
+    let per_draw = match count {
+        VehicleCount::Exact(n) => draw_cost(params, n),
+        VehicleCount::AtMost(n) => draw_cost_up_to(params, n),
+    };
+    u64::from(params.k).saturating_mul(per_draw)
 }
 
 /// What a request is, for the hint of [`QueryError::TooExpensive`].
@@ -215,17 +261,37 @@ mod tests {
 
     #[test]
     fn cost_is_k_times_n_and_saturates() {
-        assert_eq!(prediction_cost(&params(200), 1_000), 200_000);
-        assert_eq!(prediction_cost(&params(u32::MAX), u64::MAX), u64::MAX);
+        use VehicleCount::{AtMost, Exact};
+        assert_eq!(prediction_cost(&params(200), Exact(1_000)), 200_000);
+        assert_eq!(prediction_cost(&params(200), AtMost(1_000)), 200_000);
+        assert_eq!(
+            prediction_cost(&params(u32::MAX), Exact(u64::MAX)),
+            u64::MAX
+        );
         let empty = TimeBin::default();
-        assert_eq!(n_bound(&empty, Some(42), 0.03, 20_000), 42);
-        assert_eq!(n_bound(&empty, None, 0.03, 20_000), 0);
+        assert_eq!(n_bound(&empty, Some(42), 0.03, 20_000), Exact(42));
+        assert_eq!(n_bound(&empty, None, 0.03, 20_000), AtMost(0));
+        assert_eq!(derived_n(1e9, 0.03, 20_000), 20_000);
+        assert_eq!(derived_n(3.0, 0.03, 20_000), 100);
         let weighted = PredictParams {
             estimator: Estimator::Weighted,
             ..params(10)
         };
-        assert_eq!(prediction_cost(&weighted, 1_000), 10 * (30_000 + 5_000));
-        assert_eq!(prediction_cost(&weighted, 2), 10);
+        // By range: the adaptive cubature below 48 vehicles costs more than 6 per vehicle up
+        // to N = 7 500, and a bound prices the dearest N below it.
+        assert_eq!(prediction_cost(&weighted, Exact(12)), 10 * 45_000);
+        assert_eq!(prediction_cost(&weighted, Exact(60)), 10 * 16_000);
+        assert_eq!(prediction_cost(&weighted, Exact(200)), 10 * 5_000);
+        assert_eq!(prediction_cost(&weighted, Exact(1_000)), 10 * 6_000);
+        assert_eq!(prediction_cost(&weighted, AtMost(1_000)), 10 * 45_000);
+        assert_eq!(prediction_cost(&weighted, AtMost(10_000)), 10 * 60_000);
+        assert_eq!(prediction_cost(&weighted, Exact(2)), 10);
+        assert_eq!(prediction_cost(&weighted, AtMost(2)), 10);
+        // The bound is the largest exact cost up to it, at every N.
+        for bound in 0..400 {
+            let most = (0..=bound).map(|n| draw_cost(&weighted, n)).max().unwrap();
+            assert_eq!(draw_cost_up_to(&weighted, bound), most, "N ≤ {bound}");
+        }
     }
 
     #[test]
@@ -233,7 +299,7 @@ mod tests {
         let budget = 1_000_000;
         // A map of 4 km × 4 km at 400 m: 100 cells, K = 50, N = 1 000: 5e6, five times the
         // budget.
-        let per = prediction_cost(&params(50), 1_000);
+        let per = prediction_cost(&params(50), VehicleCount::Exact(1_000));
         let extent_m = (4_000.0, 4_000.0);
         assert_eq!(map_cells(extent_m, 400.0), 100);
         let err = admit(

@@ -6,8 +6,11 @@
 //! draws are unobservable. This module computes the field only; `crate::render` draws it
 //! (PNG) or encodes it (GeoJSON).
 
-use super::cost::{admit, map_cells, map_side, n_bound, prediction_cost, RequestShape, MAX_CELL_M};
-use super::distribution::{BoundingBox, TimeBin};
+use super::cost::{
+    admit, derived_n, map_cells, map_side, prediction_cost, RequestShape, VehicleCount, MAX_CELL_M,
+};
+use super::distribution::{BoundingBox, Grid, TimeBin};
+use super::in_range::InRangeSums;
 use super::predict::PredictParams;
 use super::realised::Estimator;
 use super::service::{AccuracyResult, AccuracyService, TimeBinInfo};
@@ -229,7 +232,7 @@ fn evaluate_map(
         let (sx, sy) = (x0 + f64::from(col) * cell_m, y0 + f64::from(row) * cell_m);
         let (min_lat, min_lon) = grid.to_geodetic(sx, sy);
         let (max_lat, max_lon) = grid.to_geodetic(sx + cell_m, sy + cell_m);
-        let (clat, clon) = grid.to_geodetic(sx + cell_m / 2.0, sy + cell_m / 2.0);
+        let (clat, clon) = cell_centre(grid, map, index);
         let r: AccuracyResult =
             service.compute(table, clat, clon, None, params, info.clone(), 1, cancel)?;
         let observable = r.rms_m.is_some() && r.unobservable_fraction <= 0.5;
@@ -266,6 +269,16 @@ fn evaluate_map(
         time_bin,
         distribution: distribution.metadata.name.clone(),
     })
+}
+
+/// Latitude and longitude of the centre of cell `index` (row-major from the south-west).
+fn cell_centre(grid: &Grid, map: &MapGrid, index: u32) -> (f64, f64) {
+    let (col, row) = (index % map.cols, index / map.cols);
+    let (sx, sy) = (
+        map.x0 + f64::from(col) * map.cell_m,
+        map.y0 + f64::from(row) * map.cell_m,
+    );
+    grid.to_geodetic(sx + map.cell_m / 2.0, sy + map.cell_m / 2.0)
 }
 
 /// `evaluate(i)` for `i` in `0..total`, in index order, on up to `threads` threads
@@ -342,10 +355,13 @@ pub struct MapQuery {
 pub struct MapPlan {
     pub time_bin: TimeBinInfo,
     pub grid: MapGrid,
-    /// Cost of one cell, `K × N_bound × weight` vehicle-draws (see [`super::cost`]).
+    /// Mean cost of one cell, vehicle-draws (for the hints of a refusal).
     pub per_cell: u64,
-    /// Cost of the map: cells × `per_cell`.
+    /// Cost of the map: the sum over its cells of `K × draw_cost(N)` with each cell's own N
+    /// (see [`super::cost`]).
     pub cost: u64,
+    /// Each cell's N, in cell order.
+    pub vehicles: Vec<u64>,
 }
 
 impl AccuracyService {
@@ -356,14 +372,34 @@ impl AccuracyService {
         let bbox = query.bbox.unwrap_or(self.distribution().metadata.coverage);
         let grid = map_grid(self, &bbox, query.cell_m)?;
         let table = &self.distribution().hour_of_week[usize::from(time_bin.hour_of_week)];
-        let n = n_bound(table, None, query.params.penetration, self.limits().max_n);
-        let per_cell = prediction_cost(&query.params, n);
+        let vehicles = self.cell_vehicles(table, &grid, &query.params);
+        let cost = vehicles.iter().fold(0u64, |total, &n| {
+            total.saturating_add(prediction_cost(&query.params, VehicleCount::Exact(n)))
+        });
         Ok(MapPlan {
             time_bin,
             grid,
-            per_cell,
-            cost: per_cell.saturating_mul(grid.cells()),
+            per_cell: cost.div_ceil(grid.cells().max(1)),
+            cost,
+            vehicles,
         })
+    }
+
+    /// Each cell's N, in cell order, as its prediction will derive it: the expected equipped
+    /// vehicles within range of the cell centre ([`super::in_range`]) over the penetration,
+    /// capped at `max_n`. The centre goes through the same geodetic round trip as in
+    /// [`evaluate_map`].
+    fn cell_vehicles(&self, table: &TimeBin, map: &MapGrid, params: &PredictParams) -> Vec<u64> {
+        let grid = &self.distribution().grid;
+        let sums = InRangeSums::new(grid, table);
+        (0..map.cols * map.rows)
+            .map(|index| {
+                let (lat, lon) = cell_centre(grid, map, index);
+                let (east, north) = grid.to_local(lat, lon);
+                let equipped = sums.equipped(east, north, params.radius_m);
+                derived_n(equipped, params.penetration, self.limits().max_n)
+            })
+            .collect()
     }
 
     /// Validates a map query, refuses it with [`QueryError::TooExpensive`] when its cost

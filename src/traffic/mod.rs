@@ -7,13 +7,15 @@
 //! - [`predict`]: K draws of road angles evaluated with eq. 24 on exact geometry.
 //! - [`service`]: [`AccuracyService`], the distribution plus validation, cache and maps
 //!   (the cache itself, with single-flight misses, is `result_cache`).
-//! - [`cost`]: admission control, the cost of a request in vehicle-draws before it runs.
+//! - [`cost`]: admission control, the cost of a request in vehicle-draws before it runs;
+//!   [`in_range`] prices a map's cells with their own vehicle counts.
 
 pub mod bsmp1;
 pub mod cost;
 mod csv_fields;
 pub mod distribution;
 mod error;
+pub mod in_range;
 pub mod map;
 pub mod merge;
 pub mod predict;
