@@ -23,7 +23,7 @@
 //! - the per-draw cost [`draw_cost`] depends on the estimator the draws run: the linearised
 //!   eq. 24 costs 1 per vehicle, the realised centroid about 2, the realised weighted
 //!   posterior 45 000 below 48 vehicles (the adaptive cubature), less from there, and 6 per
-//!   vehicle from N = 250.
+//!   vehicle from N = 400.
 //!
 //! A request whose cost is over the budget (`serve --accuracy-max-cost`, default
 //! [`DEFAULT_MAX_COST`]) is refused before any draw runs, with a message that says what would
@@ -55,21 +55,21 @@ pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 ///
 /// - `linearized`: N (the unit);
 /// - `centroid`: 20 + 2N (exact intersection plus the realised noise);
-/// - `weighted`: by ranges of N ([`WEIGHTED_DRAW_COST`]), then 6N from N = 250. Below about
+/// - `weighted`: by ranges of N ([`WEIGHTED_DRAW_COST`]), then 6N from N = 400. Below about
 ///   50 vehicles the posterior is a soft polygon, far from Gaussian, and takes the adaptive
-///   cubature (10 000 to 30 000 evaluations); from 80 to 250 the Gauss–Hermite ladder or the
-///   expansion with many sharp vehicles; from 250 the expansion fast path.
+///   cubature (10 000 to 30 000 evaluations); from 80 to about 300 the Gauss–Hermite ladder
+///   or the expansion with many sharp vehicles; beyond, the expansion fast path.
 ///
-/// Measured per draw with `realised::one_draw` on one thread, 64 draws each after one
-/// warm-up draw (uniform headings, σ² = 0.5 m², w = 2 m, the release build, 2026-12-15, load
-/// average 3.2), in units of one linearised vehicle-draw of the same run (0.068 µs, the mean
-/// from N = 50 on): `weighted` 29 800, 34 700, 30 300, 31 300, 28 400 and 29 500 at N = 3,
-/// 5, 8, 12, 20, 30; 12 100 at 50, 7 200 at 64; 2 500 to 3 700 from 80 to 200; 1 150 at
-/// 250, 1 080 at 300, 2 870 at 900, 6 150 at 1 300, 6 790 at 2 000 and 17 300 at 5 000
-/// (3.2 to 4.7 per vehicle). Every range's cost is an upper bound of its measurements with a
-/// margin of at least 1.3×. The model holds for the default σ and w; with a much smaller σ a
-/// weighted draw at large N can cost far more (README "Speed of a prediction"), which the
-/// request timeout bounds.
+/// Measured with `cargo bench --bench prediction` (`realised::one_draw` on one thread, 64
+/// draws each after one warm-up draw, uniform headings, σ² = 0.5 m², w = 2 m, the release
+/// build, 2026-12-15, load average 2.4), in units of one linearised vehicle-draw of the same
+/// run (0.067 µs, the mean from N = 50 on): `weighted` 27 100 to 36 600 from N = 3 to 30,
+/// 12 600 at 50, 8 100 at 64, 3 100 to 3 900 from 80 to 200, 2 100 at 250, 2 000 at 300 and
+/// 600, 4 600 at 1 300, 6 900 at 2 000 and 18 000 at 5 000 (3.5 per vehicle); `centroid`
+/// 18 to 42 up to N = 20, then 2 to 3 per vehicle. Every range's cost is an upper bound of
+/// its measurements with a margin of at least 1.2× (README "Speed of a prediction" has the
+/// table). The model holds for the default σ and w; with a much smaller σ a weighted draw at
+/// large N can cost far more, which the request timeout bounds.
 pub fn draw_cost(params: &PredictParams, n: u64) -> u64 {
     if n < 3 {
         return 1;
@@ -86,8 +86,8 @@ pub fn draw_cost(params: &PredictParams, n: u64) -> u64 {
 }
 
 /// The weighted draw's cost by range of N: `(N below, cost)`, vehicle-draws.
-pub const WEIGHTED_DRAW_COST: [(u64, u64); 3] = [(48, 45_000), (80, 16_000), (250, 5_000)];
-/// The weighted draw's cost per vehicle from N = 250, vehicle-draws.
+pub const WEIGHTED_DRAW_COST: [(u64, u64); 3] = [(48, 45_000), (80, 16_000), (400, 5_000)];
+/// The weighted draw's cost per vehicle from N = 400, vehicle-draws.
 pub const WEIGHTED_PER_VEHICLE: u64 = 6;
 
 /// The most one draw can cost with at most `n_bound` vehicles (the draw cost is not
