@@ -160,34 +160,48 @@ impl Recorded {
 }
 
 /// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
-/// (the hot loop).
+/// (the hot loop keeps them in registers; no arrays, which the compiler would pack into
+/// vector registers and shuffle).
 #[derive(Debug, Default)]
 struct EdgeSums {
     /// `Σ t_k`: the area.
     area: f64,
     /// `Σ L_k m_k`.
-    moment: [f64; 2],
+    moment_x: f64,
+    moment_y: f64,
     /// `Σ ω_k L_k²`, `Σ ω_k L_k² m_k` and `Σ ω_k L_k² |m_k|²` (weights `ω_k`), for
     /// `Σ ω_k L_k² |m_k − c|²` without a second pass.
     s0: f64,
-    s1: [f64; 2],
+    s1_x: f64,
+    s1_y: f64,
     s2: f64,
 }
 
 impl EdgeSums {
     /// Adds edge `n` with the gap `back` before it and `on` after it.
     #[inline(always)]
-    fn add(&mut self, n: &Tangent, weight: f64, back: f64, on: f64) {
+    fn add(&mut self, nx: f64, ny: f64, weight: f64, back: f64, on: f64) {
         let length = back + on;
         let half_step = 0.5 * (on - back);
-        let (mx, my) = (n.nx - half_step * n.ny, n.ny + half_step * n.nx);
+        let (mx, my) = (nx - half_step * ny, ny + half_step * nx);
         let weighted = weight * length * length;
-        self.moment[0] += mx * length;
-        self.moment[1] += my * length;
+        self.moment_x += mx * length;
+        self.moment_y += my * length;
         self.s0 += weighted;
-        self.s1[0] += mx * weighted;
-        self.s1[1] += my * weighted;
+        self.s1_x += mx * weighted;
+        self.s1_y += my * weighted;
         self.s2 += weighted * (mx * mx + my * my);
+    }
+
+    /// The weighted sums times `weight` (the common weight, left out of the pass).
+    fn weighted(self, weight: f64) -> Self {
+        Self {
+            s0: self.s0 * weight,
+            s1_x: self.s1_x * weight,
+            s1_y: self.s1_y * weight,
+            s2: self.s2 * weight,
+            ..self
+        }
     }
 }
 
@@ -300,11 +314,12 @@ impl Tangents {
         let common = recorded.common_weight();
         self.sort(lines, common.is_none().then_some(weight));
         let sums = match common {
-            Some(common) => self.edge_sums(|_| common),
-            None => self.edge_sums(|k| self.weights[k]),
-        }?;
-        let centroid = Vector2::from(sums.moment) / (3.0 * sums.area);
-        let s1 = Vector2::from(sums.s1);
+            // A weight of 1 folds away in the pass; the common weight is applied once.
+            Some(common) => self.edge_sums(|_| 1.0)?.weighted(common),
+            None => self.edge_sums(|k| self.weights[k])?,
+        };
+        let centroid = Vector2::new(sums.moment_x, sums.moment_y) / (3.0 * sums.area);
+        let s1 = Vector2::new(sums.s1_x, sums.s1_y);
         // Σ ω L² |m − c|², expanded.
         let terms = sums.s2 + 2.0 * centroid.dot(&s1).abs() + centroid.norm_squared() * sums.s0;
         let sensitivity = sums.s2 - 2.0 * centroid.dot(&s1) + centroid.norm_squared() * sums.s0;
@@ -391,6 +406,10 @@ impl Tangents {
     /// One pass over the sorted lines: the first of each run of keys within [`PARALLEL_TOL`]
     /// (also across the wrap from 4 to 0) is an edge, and the gaps between edges give the
     /// sums. `None` for fewer than three edges or a gap of π or more (see [`gap`]).
+    ///
+    /// A plain indexed loop over scalars: the gap test is accumulated (`bounded`) instead of
+    /// leaving the loop, and the first two edges are found before it, so that the loop body
+    /// has one rarely taken branch (parallel lines).
     fn edge_sums(&self, weight: impl Fn(usize) -> f64) -> Option<EdgeSums> {
         let sorted = &self.sorted[..];
         let first = *sorted.first()?;
@@ -399,34 +418,51 @@ impl Tangents {
         while end > 1 && first.key + 4.0 - sorted[end - 1].key < PARALLEL_TOL {
             end -= 1;
         }
-        let mut sums = EdgeSums::default();
-        let (mut last, mut last_at) = (first, 0);
-        // The gaps before and after the first edge, and before `last`.
-        let (mut first_on, mut back) = (f64::NAN, f64::NAN);
-        let mut edges = 1usize;
         let sorted = &sorted[..end];
-        for (line, at) in sorted.iter().zip(0..).skip(1) {
-            if line.key - last.key < PARALLEL_TOL {
+        // The second edge: the first line not parallel to the first.
+        let mut second = 1;
+        while second < end && sorted[second].key - first.key < PARALLEL_TOL {
+            second += 1;
+        }
+        let last = *sorted.get(second)?;
+        let first_on = gap(&first, &last)?;
+        let mut sums = EdgeSums {
+            area: first_on,
+            ..EdgeSums::default()
+        };
+        // The edge before the line read (its normal and position) and the gap before it.
+        let (mut last_x, mut last_y, mut last_key, mut last_at) =
+            (last.nx, last.ny, last.key, second);
+        let mut back = first_on;
+        let mut bounded = true;
+        let mut edges = 2usize;
+        for at in second + 1..end {
+            let line = sorted[at];
+            if line.key - last_key < PARALLEL_TOL {
                 continue;
             }
-            let on = gap(&last, line)?;
+            let cross = last_x * line.ny - last_y * line.nx;
+            // False for NaN too, as in `gap`.
+            bounded &= cross > PARALLEL_TOL;
+            let on = cross / (1.0 + last_x * line.nx + last_y * line.ny);
             sums.area += on;
-            if edges == 1 {
-                first_on = on;
-            } else {
-                sums.add(&last, weight(last_at), back, on);
-            }
+            sums.add(last_x, last_y, weight(last_at), back, on);
             back = on;
-            (last, last_at) = (*line, at);
+            (last_x, last_y, last_key, last_at) = (line.nx, line.ny, line.key, at);
             edges += 1;
         }
-        if edges < 3 {
+        if !bounded || edges < 3 {
             return None;
         }
+        let last = Tangent {
+            key: last_key,
+            nx: last_x,
+            ny: last_y,
+        };
         let wrap = gap(&last, &first)?;
         sums.area += wrap;
-        sums.add(&last, weight(last_at), back, wrap);
-        sums.add(&first, weight(0), wrap, first_on);
+        sums.add(last_x, last_y, weight(last_at), back, wrap);
+        sums.add(first.nx, first.ny, weight(0), wrap, first_on);
         Some(sums)
     }
 
