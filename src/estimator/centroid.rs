@@ -4,7 +4,6 @@
 use nalgebra::{Matrix2, Vector2};
 
 use super::{Status, Vehicle, VehicleLimits, VehicleReport};
-use std::cell::Cell;
 
 use crate::geometry::{
     intersect_half_planes, intersect_indexed, intersect_noise_free, intersect_with_noise_free,
@@ -107,29 +106,35 @@ fn intersect_feasible_set(vehicles: &[Vehicle], noise_free: bool) -> Intersectio
     })
 }
 
-/// Ω and Ω₀ of the vehicles, and their common σ if they share one. For one-sided lanes both
-/// come from one pass over the vehicles (same normals, so one pseudo-angle each), and Ω₀ with
-/// equal half-widths as its moments only.
+/// Ω and Ω₀ of the vehicles, and their common σ if they share one (looked for only when Ω₀
+/// is a polygon: its moments need no σ). For one-sided lanes both come from one pass over the
+/// vehicles (same normals, so one pseudo-angle each), and Ω₀ with equal half-widths as its
+/// moments only.
 fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, NoiseFree, Option<f64>) {
     let first_sigma = vehicles.first().map_or(0.0, |v| v.sigma());
+    let common = || {
+        vehicles
+            .iter()
+            .all(|v| v.sigma() == first_sigma)
+            .then_some(first_sigma)
+    };
     if vehicles.iter().any(|v| v.two_sided()) {
-        let common = vehicles.iter().all(|v| v.sigma() == first_sigma);
         return (
             intersect_feasible_set(vehicles, false),
             NoiseFree::Polygon(intersect_feasible_set(vehicles, true)),
-            common.then_some(first_sigma),
+            common(),
         );
     }
-    let common = Cell::new(true);
     let (omega, omega0) = intersect_with_noise_free(vehicles.len(), |i| {
         let v = &vehicles[i];
-        if v.sigma() != first_sigma {
-            common.set(false);
-        }
         let h = one_sided_half_plane(vehicles, i, false);
-        (h, v.half_width(), v.sigma() * v.sigma())
+        (h, v.half_width(), v.sigma())
     });
-    (omega, omega0, common.get().then_some(first_sigma))
+    let common_sigma = match omega0 {
+        NoiseFree::Tangent(_) => None,
+        NoiseFree::Polygon(_) => common(),
+    };
+    (omega, omega0, common_sigma)
 }
 
 /// Adds one half-plane's `∂c/∂b` to its vehicle's `∂c/∂d_i`: `b = w − d` for the outer side
@@ -236,8 +241,7 @@ pub fn linearized_error_for(vehicles: &[Vehicle]) -> Option<LinearizedError> {
         NoiseFree::Polygon(intersect_feasible_set(vehicles, true))
     } else {
         intersect_noise_free(vehicles.len(), |i| {
-            let sigma = vehicles[i].sigma();
-            (one_sided_half_plane(vehicles, i, true), sigma * sigma)
+            (one_sided_half_plane(vehicles, i, true), vehicles[i].sigma())
         })
     };
     linearized_error_of(vehicles, omega0, None)

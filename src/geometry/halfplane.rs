@@ -136,6 +136,37 @@ impl Stats {
         (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
     }
 
+    /// Counts half-plane `h` (pseudo-angle `key`) in the finiteness test and the scale only,
+    /// not in the common offset (the streaming pass: [`Stats::set_common_offset`]).
+    #[inline(always)]
+    fn add_finite_scale(&mut self, h: &HalfPlane, key: f64) {
+        self.check += (h.offset + h.normal.x + h.normal.y + key) * 0.0;
+        let magnitude = h.offset.abs();
+        if magnitude > self.scale {
+            self.scale = magnitude;
+        }
+    }
+
+    /// Sets the common offset of `count` lines read, of which `stored` were stored, after
+    /// [`Stats::add_finite_scale`]: none unless every line was stored. Equal positive
+    /// offsets with unit normals make every line tangent to one circle inscribed in the
+    /// intersection, so none contains the streaming filter's seed polygon (which contains
+    /// the intersection) and none is dropped; so when one was dropped the offsets differ, and
+    /// otherwise they are all in `stored`. (Equal offsets that are not positive need no
+    /// tracking: only positive ones take the circumscribed path.)
+    fn set_common_offset(&mut self, stored: &[Line], count: usize) {
+        // OR ≠ AND: no common offset.
+        (self.offset_or, self.offset_and) = (u64::MAX, 0);
+        if stored.len() == count {
+            (self.offset_or, self.offset_and) = (0, u64::MAX);
+            for line in stored {
+                let bits = line.b.to_bits();
+                self.offset_or |= bits;
+                self.offset_and &= bits;
+            }
+        }
+    }
+
     /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparison is
     /// written out so that it compiles to a max instruction. NaN offsets are caught by
     /// `check`, so it needs no NaN rule.)
@@ -297,8 +328,8 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
 }
 
 /// Ω and the moments of Ω₀ of the one-sided centroid estimator, from one pass over the input:
-/// `plane(i) = (h, w, weight)` gives Ω's half-plane `h` and Ω₀'s half-plane
-/// `{t : h.normal·t < w}` (same tag) with the weight of its sensitivity (`σ²`). Ω is that of
+/// `plane(i) = (h, w, σ)` gives Ω's half-plane `h` and Ω₀'s half-plane
+/// `{t : h.normal·t < w}` (same tag) with the weight `σ²` of its sensitivity. Ω is that of
 /// [`intersect_half_planes`]. When every `w` is the same Ω₀ is a polygon circumscribing a
 /// circle and its moments come straight from the sorted normals ([`super::tangent`]). From
 /// [`STREAM_MIN_LINES`] on, Ω's lines are filtered while they are read (see the constant);
@@ -318,19 +349,21 @@ pub(crate) fn intersect_with_noise_free(
         let mut omega = Built::with_capacity(capacity, true);
         let mut start = 0;
         let mut end = if streaming { STREAM_FIRST_SEED } else { count };
-        // Locals, so that they stay in registers through the loop.
+        // Locals, so that they stay in registers through the loop. Ω's common offset is not
+        // tracked in the loop: see `Stats::set_common_offset`.
         let mut stats = omega.stats;
         let mut recorded = tangents.recorded();
         // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
         while start < count {
             let filter = omega.filter.clone();
+            let mut keeper = tangents.keeper();
             for i in start..end {
-                let (h, w, weight) = plane(i);
+                let (h, w, sigma) = plane(i);
                 let (nx, ny) = (h.normal.x, h.normal.y);
                 let key = pseudo_angle(nx, ny);
-                stats.add(&h, key);
-                recorded.add(w, weight);
-                tangents.keep(key, nx, ny);
+                stats.add_finite_scale(&h, key);
+                recorded.add(w, sigma);
+                keeper.keep(i, key, nx, ny);
                 if filter
                     .as_ref()
                     .is_none_or(|f| f.keeps(key, nx, ny, h.offset))
@@ -345,9 +378,10 @@ pub(crate) fn intersect_with_noise_free(
             }
             (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
+        omega.stats.set_common_offset(&omega.lines, count);
         omega.compact();
         let finite = omega.stats.finite();
-        let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
+        let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2.powi(2)) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
                 let (h, offset, _) = plane(i);
@@ -361,7 +395,8 @@ pub(crate) fn intersect_with_noise_free(
     })
 }
 
-/// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, weight)`.
+/// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, σ)`, the weight
+/// of the sensitivity being `σ²`.
 pub(crate) fn intersect_noise_free(
     count: usize,
     plane: impl Fn(usize) -> (HalfPlane, f64),
@@ -369,13 +404,13 @@ pub(crate) fn intersect_noise_free(
     with_tangents(count, |tangents| {
         let mut built = Built::with_capacity(count, false);
         for i in 0..count {
-            let (h, weight) = plane(i);
+            let (h, sigma) = plane(i);
             let key = pseudo_angle(h.normal.x, h.normal.y);
             built.push(&h, key);
-            tangents.record(key, h.offset, weight);
+            tangents.record(key, h.offset, sigma);
         }
         let finite = built.stats.finite();
-        match tangents.moments(&built.lines, finite, |i| plane(i).1) {
+        match tangents.moments(&built.lines, finite, |i| plane(i).1.powi(2)) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
                 intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())

@@ -110,8 +110,8 @@ pub(super) struct Tangents {
     recorded: Recorded,
 }
 
-/// Whether the offsets and the weights recorded are each all the same: the OR and AND of
-/// their bits (equal when every value is the same; integer operations, which leave the
+/// Whether the offsets and the weights' square roots (σ for a weight σ²) recorded are each
+/// all the same: the OR and AND of their bits (equal when every value is the same; integer operations, which leave the
 /// floating-point registers to the loop). A plain copy (the streaming loop keeps it in
 /// registers: [`Tangents::recorded`], [`Tangents::set_recorded`]).
 #[derive(Debug, Clone, Copy)]
@@ -137,11 +137,12 @@ impl Default for Recorded {
 }
 
 impl Recorded {
-    /// Counts one line's offset and weight. No branches.
+    /// Counts one line's offset and the square root `root` of its weight (σ for the weight
+    /// σ²: the caller need not square it). No branches.
     #[inline(always)]
-    pub(super) fn add(&mut self, offset: f64, weight: f64) {
-        self.check += (offset + weight) * 0.0;
-        let (offset, weight) = (offset.to_bits(), weight.to_bits());
+    pub(super) fn add(&mut self, offset: f64, root: f64) {
+        self.check += (offset + root) * 0.0;
+        let (offset, weight) = (offset.to_bits(), root.to_bits());
         self.offset_or |= offset;
         self.offset_and &= offset;
         self.weight_or |= weight;
@@ -153,9 +154,10 @@ impl Recorded {
         (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
     }
 
-    /// The weight, when all are the same (bit for bit).
+    /// The weight (the square of the root recorded), when all roots are the same (bit for
+    /// bit).
     fn common_weight(&self) -> Option<f64> {
-        (self.weight_or == self.weight_and).then(|| f64::from_bits(self.weight_and))
+        (self.weight_or == self.weight_and).then(|| f64::from_bits(self.weight_and).powi(2))
     }
 }
 
@@ -205,6 +207,41 @@ impl EdgeSums {
     }
 }
 
+/// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
+/// monotone map works; `per_key = N / 4`), at most `last_bucket = N − 1`. Rounding by adding
+/// 2⁵² and reading the low bits costs three instructions where a saturating float-to-integer
+/// cast costs about eight; exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
+#[inline(always)]
+fn bucket_of(key: f64, per_key: f64, last_bucket: u32) -> usize {
+    const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
+    ((key * per_key + ROUND).to_bits() as u32).min(last_bucket) as usize
+}
+
+/// The streaming pass's access to [`Tangents`]' bucket counts and input slots
+/// ([`Tangents::keeper`]), as locals the loop keeps in registers.
+pub(super) struct Keeper<'a> {
+    counts: &'a mut [u32],
+    input: &'a mut [Tangent],
+    per_key: f64,
+    last_bucket: u32,
+}
+
+impl Keeper<'_> {
+    /// Counts line `i`'s key in its bucket and keeps its key and normal, for
+    /// [`Tangents::recorded_moments`] (its offset and weight go to [`Recorded::add`], on the
+    /// copy from [`Tangents::recorded`]).
+    #[inline(always)]
+    pub(super) fn keep(&mut self, i: usize, key: f64, nx: f64, ny: f64) {
+        let bucket = bucket_of(key, self.per_key, self.last_bucket);
+        if let Some(count) = self.counts.get_mut(bucket + 1) {
+            *count += 1;
+        }
+        if let Some(slot) = self.input.get_mut(i) {
+            *slot = Tangent { key, nx, ny };
+        }
+    }
+}
+
 /// `t = tan(α/2)` of the gap `α` from `a` to `b`, or `None` when its sine is not above
 /// [`PARALLEL_TOL`] (a gap of π − [`PARALLEL_TOL`] or more: unbounded; false for NaN).
 #[inline(always)]
@@ -223,30 +260,24 @@ impl Tangents {
     fn begin(&mut self, count: usize) {
         self.counts.clear();
         self.counts.resize(count + 1, 0);
-        self.input.clear();
-        self.input.reserve(count);
         self.expected = count;
         self.per_key = count as f64 / 4.0;
         self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
         self.recorded = Recorded::default();
     }
 
-    /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
-    /// monotone map works), at most `N − 1`. Rounding by adding 2⁵² and reading the low bits
-    /// costs three instructions where a saturating float-to-integer cast costs about eight;
-    /// exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
+    /// The bucket of a key ([`bucket_of`]).
     #[inline(always)]
     fn bucket(&self, key: f64) -> usize {
-        const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
-        ((key * self.per_key + ROUND).to_bits() as u32).min(self.last_bucket) as usize
+        bucket_of(key, self.per_key, self.last_bucket)
     }
 
-    /// Records the next line's key, offset and weight (the line itself is passed to
-    /// [`Tangents::moments`]). Nothing is stored per line.
+    /// Records the next line's key, offset and weight's square root (the line itself is
+    /// passed to [`Tangents::moments`]). Nothing is stored per line.
     #[inline(always)]
-    pub(super) fn record(&mut self, key: f64, offset: f64, weight: f64) {
+    pub(super) fn record(&mut self, key: f64, offset: f64, root: f64) {
         self.count(key);
-        self.recorded.add(offset, weight);
+        self.recorded.add(offset, root);
     }
 
     /// Counts the next line's key in its bucket.
@@ -258,13 +289,21 @@ impl Tangents {
         }
     }
 
-    /// Counts and keeps the next line's key and normal, for [`Tangents::recorded_moments`]
-    /// (its offset and weight go to [`Recorded::add`], on the copy from
-    /// [`Tangents::recorded`]).
-    #[inline(always)]
-    pub(super) fn keep(&mut self, key: f64, nx: f64, ny: f64) {
-        self.count(key);
-        self.input.push(Tangent { key, nx, ny });
+    /// The bucket counts and the input slots of the `count` lines announced to
+    /// [`with_tangents`], for [`Keeper::keep`] (line `i` into slot `i`: no length to keep up
+    /// to date, as a push would). The slots are overwritten by the caller; their content
+    /// from earlier calls is never read.
+    pub(super) fn keeper(&mut self) -> Keeper<'_> {
+        let count = self.expected;
+        if self.input.len() < count {
+            self.input.resize(count, Tangent::default());
+        }
+        Keeper {
+            counts: &mut self.counts[..],
+            input: &mut self.input[..count],
+            per_key: self.per_key,
+            last_bucket: self.last_bucket,
+        }
     }
 
     /// The offsets' and weights' range so far.
@@ -284,7 +323,8 @@ impl Tangents {
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
-        let input = std::mem::take(&mut self.input);
+        let mut input = std::mem::take(&mut self.input);
+        input.truncate(self.expected);
         let moments = self.moments(&input, finite, weight);
         self.input = input;
         moments
@@ -520,7 +560,8 @@ pub(super) fn with_tangents<R>(count: usize, f: impl FnOnce(&mut Tangents) -> R)
 mod tests {
     use super::*;
 
-    /// The moments of lines with these normal angles (radians), offsets and weights.
+    /// The moments of lines with these normal angles (radians), offsets and weights (given as
+    /// their square roots to `record`).
     fn moments_of(lines: &[(f64, f64, f64)]) -> Option<TangentMoments> {
         with_tangents(lines.len(), |tangents| {
             let built: Vec<Line> = lines
@@ -528,7 +569,7 @@ mod tests {
                 .enumerate()
                 .map(|(i, &(angle, offset, weight))| {
                     let line = Line::new(angle.cos(), angle.sin(), offset, i);
-                    tangents.record(line.key, offset, weight);
+                    tangents.record(line.key, offset, weight.sqrt());
                     line
                 })
                 .collect();
@@ -541,7 +582,7 @@ mod tests {
     #[test]
     fn a_square_has_its_closed_form() {
         let quarter = std::f64::consts::FRAC_PI_2;
-        for (w, weights) in [(1.0, [1.0; 4]), (3.0, [1.0, 2.0, 3.0, 4.0])] {
+        for (w, weights) in [(1.0, [1.0; 4]), (3.0, [1.0, 4.0, 9.0, 16.0])] {
             let lines: Vec<(f64, f64, f64)> = (0..4)
                 .map(|k| (quarter * k as f64 + 0.3, w, weights[k]))
                 .collect();
