@@ -118,18 +118,21 @@ fn omega_and_omega0(vehicles: &[Vehicle]) -> (Intersection, NoiseFree, Option<f6
             .all(|v| v.sigma() == first_sigma)
             .then_some(first_sigma)
     };
-    if vehicles.iter().any(|v| v.two_sided()) {
+    // One-sided lanes (all of them, else `None` at the first two-sided one).
+    let one_sided = intersect_with_noise_free(vehicles.len(), |i| {
+        let v = &vehicles[i];
+        (!v.two_sided()).then(|| {
+            let h = one_sided_half_plane(vehicles, i, false);
+            (h, v.half_width(), v.sigma())
+        })
+    });
+    let Some((omega, omega0)) = one_sided else {
         return (
             intersect_feasible_set(vehicles, false),
             NoiseFree::Polygon(intersect_feasible_set(vehicles, true)),
             common(),
         );
-    }
-    let (omega, omega0) = intersect_with_noise_free(vehicles.len(), |i| {
-        let v = &vehicles[i];
-        let h = one_sided_half_plane(vehicles, i, false);
-        (h, v.half_width(), v.sigma())
-    });
+    };
     let common_sigma = match omega0 {
         NoiseFree::Tangent(_) => None,
         NoiseFree::Polygon(_) => common(),

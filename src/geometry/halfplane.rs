@@ -335,10 +335,15 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
 /// [`STREAM_MIN_LINES`] on, Ω's lines are filtered while they are read (see the constant);
 /// otherwise (or when that path declines: unbounded, degenerate) Ω₀ is intersected in a
 /// second pass over `plane` and returned as a polygon.
+///
+/// `None` as soon as a `plane(i)` is `None` (the estimator's two-sided lanes, which this
+/// function does not handle: checking them in this pass spares one of its own over the
+/// input). `plane` must depend on `i` only: once every `plane(i)` was `Some`, the fallbacks
+/// call it again.
 pub(crate) fn intersect_with_noise_free(
     count: usize,
-    plane: impl Fn(usize) -> (HalfPlane, f64, f64),
-) -> (Intersection, NoiseFree) {
+    plane: impl Fn(usize) -> Option<(HalfPlane, f64, f64)>,
+) -> Option<(Intersection, NoiseFree)> {
     with_tangents(count, |tangents| {
         let streaming = count >= STREAM_MIN_LINES;
         let capacity = if streaming {
@@ -358,7 +363,7 @@ pub(crate) fn intersect_with_noise_free(
             let filter = omega.filter.clone();
             let mut keeper = tangents.keeper();
             for i in start..end {
-                let (h, w, sigma) = plane(i);
+                let (h, w, sigma) = plane(i)?;
                 let (nx, ny) = (h.normal.x, h.normal.y);
                 let key = pseudo_angle(nx, ny);
                 stats.add_finite_scale(&h, key);
@@ -378,6 +383,8 @@ pub(crate) fn intersect_with_noise_free(
             }
             (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
+        // Every plane(i) was `Some`, so this default is never used.
+        let plane = |i| plane(i).unwrap_or((never_used_plane(), f64::NAN, f64::NAN));
         omega.stats.set_common_offset(&omega.lines, count);
         omega.compact();
         let finite = omega.stats.finite();
@@ -391,8 +398,17 @@ pub(crate) fn intersect_with_noise_free(
         let omega = omega.finish(|| {
             intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())
         });
-        (omega, omega0)
+        Some((omega, omega0))
     })
+}
+
+/// A non-finite half-plane, where one is needed but never used.
+fn never_used_plane() -> HalfPlane {
+    HalfPlane {
+        normal: Vector2::new(f64::NAN, f64::NAN),
+        offset: f64::NAN,
+        tag: 0,
+    }
 }
 
 /// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, σ)`, the weight
