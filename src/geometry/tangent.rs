@@ -412,7 +412,11 @@ impl Tangents {
         let weighted = weight.is_some();
         if largest <= INSERTION_BUCKET_MAX {
             // Every line is fewer than INSERTION_BUCKET_MAX places from its place.
-            insertion_sort(&mut self.sorted, weighted.then_some(&mut self.weights[..]));
+            if weighted {
+                insertion_sort(&mut self.sorted, Some(&mut self.weights[..]));
+            } else {
+                insertion_sort_keys(&mut self.sorted);
+            }
             return;
         }
         // Now counts[j] is the end of bucket j.
@@ -535,6 +539,31 @@ fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
         if let (Some(w), Some(weight)) = (weights.as_deref_mut(), weight) {
             w[j] = weight;
         }
+    }
+}
+
+/// [`insertion_sort`] without weights, with the largest key so far in a register: a line not
+/// below it (most lines: each is fewer than [`INSERTION_BUCKET_MAX`] places from its place)
+/// costs one load and one comparison.
+fn insertion_sort_keys(lines: &mut [Tangent]) {
+    let Some(first) = lines.first() else {
+        return;
+    };
+    let mut largest = first.key;
+    for i in 1..lines.len() {
+        let key = lines[i].key;
+        if !(largest > key) {
+            largest = key;
+            continue;
+        }
+        // `lines[i − 1]` holds the largest key so far, which stays the largest.
+        let line = lines[i];
+        let mut j = i;
+        while j > 0 && lines[j - 1].key > key {
+            lines[j] = lines[j - 1];
+            j -= 1;
+        }
+        lines[j] = line;
     }
 }
 
