@@ -386,6 +386,10 @@ pub(crate) fn intersect_with_noise_free(
         // Every plane(i) was `Some`, so this default is never used.
         let plane = |i| plane(i).unwrap_or((never_used_plane(), f64::NAN, f64::NAN));
         omega.stats.set_common_offset(&omega.lines, count);
+        if streaming {
+            // A last seed from all the lines stored, for the final filter.
+            omega.refresh_filter();
+        }
         omega.compact();
         let finite = omega.stats.finite();
         let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2.powi(2)) {
