@@ -34,7 +34,7 @@ use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
 };
-use super::tangent::{with_tangents, TangentMoments};
+use super::tangent::{with_tangents, Tangent, TangentMoments, Tangents};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -136,11 +136,12 @@ impl Stats {
         (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
     }
 
-    /// Counts half-plane `h` (pseudo-angle `key`) in the finiteness test and the scale only,
-    /// not in the common offset (the streaming pass: [`Stats::set_common_offset`]).
+    /// Counts half-plane `h` in the finiteness test and the scale only, not in the common
+    /// offset (the streaming pass: [`Stats::set_common_offset`]). `extra` is its normal's
+    /// pseudo-angle, plus any other values whose finiteness the caller wants tested.
     #[inline(always)]
-    fn add_finite_scale(&mut self, h: &HalfPlane, key: f64) {
-        self.check += (h.offset + h.normal.x + h.normal.y + key) * 0.0;
+    fn add_finite_scale(&mut self, h: &HalfPlane, extra: f64) {
+        self.check += (h.offset + h.normal.x + h.normal.y + extra) * 0.0;
         let magnitude = h.offset.abs();
         if magnitude > self.scale {
             self.scale = magnitude;
@@ -354,30 +355,13 @@ pub(crate) fn intersect_with_noise_free(
         let mut omega = Built::with_capacity(capacity, true);
         let mut start = 0;
         let mut end = if streaming { STREAM_FIRST_SEED } else { count };
-        // Locals, so that they stay in registers through the loop. Ω's common offset is not
-        // tracked in the loop: see `Stats::set_common_offset`.
-        let mut stats = omega.stats;
-        let mut recorded = tangents.recorded();
         // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
         while start < count {
             let filter = omega.filter.clone();
-            let mut keeper = tangents.keeper();
-            for i in start..end {
-                let (h, w, sigma) = plane(i)?;
-                let (nx, ny) = (h.normal.x, h.normal.y);
-                let key = pseudo_angle(nx, ny);
-                stats.add_finite_scale(&h, key);
-                recorded.add(w, sigma);
-                keeper.keep(i, key, nx, ny);
-                if filter
-                    .as_ref()
-                    .is_none_or(|f| f.keeps(key, nx, ny, h.offset))
-                {
-                    omega.store(&h, key);
-                }
+            match &filter {
+                Some(filter) => stream(start..end, &plane, filter, &mut omega, tangents)?,
+                None => stream(start..end, &plane, &NoFilter, &mut omega, tangents)?,
             }
-            omega.stats = stats;
-            tangents.set_recorded(recorded);
             if end < count {
                 omega.refresh_filter();
             }
@@ -404,6 +388,65 @@ pub(crate) fn intersect_with_noise_free(
         });
         Some((omega, omega0))
     })
+}
+
+/// The streaming filter's test as [`stream`] uses it: false when the line
+/// `n·t < b` with pseudo-angle `key` may be dropped.
+trait Keeps {
+    fn keeps(&self, key: f64, nx: f64, ny: f64, b: f64) -> bool;
+}
+
+impl Keeps for Filter {
+    #[inline(always)]
+    fn keeps(&self, key: f64, nx: f64, ny: f64, b: f64) -> bool {
+        Filter::keeps(self, key, nx, ny, b)
+    }
+}
+
+/// No filter yet: every line is stored.
+struct NoFilter;
+
+impl Keeps for NoFilter {
+    #[inline(always)]
+    fn keeps(&self, _: f64, _: f64, _: f64, _: f64) -> bool {
+        true
+    }
+}
+
+/// One round of [`intersect_with_noise_free`]'s pass over the input: lines `range` of
+/// `plane` are counted (Ω's finiteness and scale, Ω₀'s offsets, σ and bucket counts), Ω₀'s
+/// key and normal are kept, and Ω's line is stored when `filter` keeps it. `None` at the
+/// first `plane(i)` that is `None`. Compiled once per filter type, so that the loop has no
+/// test of its own for the filter's presence; the running statistics are locals, kept in
+/// registers, and one NaN accumulator serves Ω and Ω₀ (a non-finite half-width or σ then
+/// sends Ω to the reference too, which is only slower).
+#[inline(always)]
+fn stream(
+    range: std::ops::Range<usize>,
+    plane: &impl Fn(usize) -> Option<(HalfPlane, f64, f64)>,
+    filter: &impl Keeps,
+    omega: &mut Built,
+    tangents: &mut Tangents,
+) -> Option<()> {
+    let mut stats = omega.stats;
+    let mut recorded = tangents.recorded();
+    // Always in range (`range.end ≤ count`, the number of slots).
+    let (mut counter, slots) = tangents.keeper().split(range.clone())?;
+    for (i, slot) in range.zip(slots) {
+        let (h, w, sigma) = plane(i)?;
+        let (nx, ny) = (h.normal.x, h.normal.y);
+        let key = pseudo_angle(nx, ny);
+        stats.add_finite_scale(&h, key + w + sigma);
+        recorded.add_values(w, sigma);
+        *slot = Tangent { key, nx, ny };
+        counter.count(key);
+        if filter.keeps(key, nx, ny, h.offset) {
+            omega.store(&h, key);
+        }
+    }
+    omega.stats = stats;
+    tangents.set_recorded(recorded);
+    Some(())
 }
 
 /// A non-finite half-plane, where one is needed but never used.

@@ -52,9 +52,9 @@ const INSERTION_BUCKET_MAX: u32 = 8;
 /// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Tangent {
-    key: f64,
-    nx: f64,
-    ny: f64,
+    pub(super) key: f64,
+    pub(super) nx: f64,
+    pub(super) ny: f64,
 }
 
 /// A line as the sort reads it: its key and normal.
@@ -154,6 +154,17 @@ impl Recorded {
         (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
     }
 
+    /// [`Recorded::add`] without the finiteness test (the caller tests `offset` and `root`
+    /// itself).
+    #[inline(always)]
+    pub(super) fn add_values(&mut self, offset: f64, root: f64) {
+        let (offset, weight) = (offset.to_bits(), root.to_bits());
+        self.offset_or |= offset;
+        self.offset_and &= offset;
+        self.weight_or |= weight;
+        self.weight_and &= weight;
+    }
+
     /// The weight (the square of the root recorded), when all roots are the same (bit for
     /// bit).
     fn common_weight(&self) -> Option<f64> {
@@ -218,7 +229,8 @@ fn bucket_of(key: f64, per_key: f64, last_bucket: u32) -> usize {
 }
 
 /// The streaming pass's access to [`Tangents`]' bucket counts and input slots
-/// ([`Tangents::keeper`]), as locals the loop keeps in registers.
+/// ([`Tangents::keeper`]), as locals the loop keeps in registers: line `i` goes to slot `i`,
+/// so there is no length to keep up to date, as a push would.
 pub(super) struct Keeper<'a> {
     counts: &'a mut [u32],
     input: &'a mut [Tangent],
@@ -226,18 +238,36 @@ pub(super) struct Keeper<'a> {
     last_bucket: u32,
 }
 
-impl Keeper<'_> {
-    /// Counts line `i`'s key in its bucket and keeps its key and normal, for
-    /// [`Tangents::recorded_moments`] (its offset and weight go to [`Recorded::add`], on the
-    /// copy from [`Tangents::recorded`]).
+impl<'a> Keeper<'a> {
+    /// The bucket counter and the input slots of lines `range`, for the caller to fill (with
+    /// [`Counter::count`] for each), or `None` past the lines announced.
+    pub(super) fn split(
+        self,
+        range: std::ops::Range<usize>,
+    ) -> Option<(Counter<'a>, &'a mut [Tangent])> {
+        let counter = Counter {
+            counts: self.counts,
+            per_key: self.per_key,
+            last_bucket: self.last_bucket,
+        };
+        Some((counter, self.input.get_mut(range)?))
+    }
+}
+
+/// The bucket counts of [`Tangents`], from [`Keeper::split`].
+pub(super) struct Counter<'a> {
+    counts: &'a mut [u32],
+    per_key: f64,
+    last_bucket: u32,
+}
+
+impl Counter<'_> {
+    /// Counts a key in its bucket.
     #[inline(always)]
-    pub(super) fn keep(&mut self, i: usize, key: f64, nx: f64, ny: f64) {
+    pub(super) fn count(&mut self, key: f64) {
         let bucket = bucket_of(key, self.per_key, self.last_bucket);
         if let Some(count) = self.counts.get_mut(bucket + 1) {
             *count += 1;
-        }
-        if let Some(slot) = self.input.get_mut(i) {
-            *slot = Tangent { key, nx, ny };
         }
     }
 }
@@ -290,9 +320,8 @@ impl Tangents {
     }
 
     /// The bucket counts and the input slots of the `count` lines announced to
-    /// [`with_tangents`], for [`Keeper::keep`] (line `i` into slot `i`: no length to keep up
-    /// to date, as a push would). The slots are overwritten by the caller; their content
-    /// from earlier calls is never read.
+    /// [`with_tangents`], for [`Keeper::split`]. The slots are overwritten by the caller;
+    /// their content from earlier calls is never read.
     pub(super) fn keeper(&mut self) -> Keeper<'_> {
         let count = self.expected;
         if self.input.len() < count {
