@@ -567,3 +567,63 @@ fn large_equal_width_estimate_matches_the_closed_form() {
         assert!((predicted - expected).abs() < 1e-9 * expected);
     }
 }
+
+/// A copy of `v` with the given `two_sided` flag and fix (same lane, width and σ).
+fn relaid(v: &Vehicle, two_sided: bool, fix: Vector2<f64>) -> Vehicle {
+    Vehicle::from_report(
+        0,
+        &VehicleReport {
+            fix: [fix.x, fix.y],
+            lane_point: [v.lane_point().x, v.lane_point().y],
+            normal: [v.normal().x, v.normal().y],
+            half_width: v.half_width(),
+            sigma: v.sigma(),
+            two_sided,
+        },
+        &VehicleLimits::default(),
+    )
+    .expect("valid vehicle")
+}
+
+/// The streaming pass gives up at the first two-sided lane (which may come after seeds and
+/// filtered lines) and the two-sided path decides: one two-sided lane first, in the middle or
+/// last, at and around the line counts where streaming starts (1 024) and where a seed falls
+/// on the last line (4 096 = 256 · 16).
+#[test]
+fn a_late_two_sided_lane_matches_the_reference() {
+    for n in [1023usize, 1024, 1025, 4095, 4096, 4097, 20_000] {
+        let one_sided = vehicles(0, n, 91, false, MIXED);
+        compare_estimates(&one_sided, false, 1e-8).unwrap();
+        for at in [0, n / 2, n - 1] {
+            let mut mixed = one_sided.clone();
+            mixed[at] = relaid(&mixed[at], true, mixed[at].fix());
+            assert!(mixed.iter().filter(|v| v.two_sided()).count() == 1);
+            compare_estimates(&mixed, false, 1e-8).unwrap();
+        }
+    }
+}
+
+/// Equal offsets on Ω itself at streaming sizes (every fix on its lane's centre line, one
+/// half-width: Ω = Ω₀, every line tangent to one circle), where the common offset is found
+/// after the pass from the stored lines (none is filtered); and the same with one lane moved
+/// outwards, so that its line is redundant, may be filtered, and the offsets differ.
+#[test]
+fn equal_offsets_at_streaming_sizes_match_the_reference() {
+    for n in [1024usize, 1100, 2000] {
+        let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+        let widths = Widths {
+            equal: true,
+            common_sigma: true,
+        };
+        let mut tangent: Vec<Vehicle> = vehicles(0, n, 93, false, widths)
+            .iter()
+            .map(|v| relaid(v, false, v.lane_point()))
+            .collect();
+        compare_estimates(&tangent, true, 1e-6).unwrap();
+        let at = rng.random_range(0..n);
+        let v = tangent[at];
+        // d = (x − p)·n = −1 m: the line −n·τ < w − d = 3 m lies outside the circle.
+        tangent[at] = relaid(&v, false, v.lane_point() - v.normal());
+        compare_estimates(&tangent, true, 1e-6).unwrap();
+    }
+}

@@ -674,4 +674,46 @@ mod tests {
         let two: Vec<(f64, f64, f64)> = [0.0, 0.0, 3.0].iter().map(|&a| (a, 1.0, 1.0)).collect();
         assert!(moments_of(&two).is_none());
     }
+
+    /// The unweighted insertion pass against a stable comparison sort, on keys quantised so
+    /// that ties are common, each line fewer than `INSERTION_BUCKET_MAX` places from its
+    /// place (as after the counting scatter), including the empty and one-line cases.
+    #[test]
+    fn the_insertion_pass_is_a_stable_sort() {
+        use rand::{Rng, SeedableRng};
+        use rand_chacha::ChaCha8Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for n in [0usize, 1, 2, 3, 9, 100, 5_000] {
+            for levels in [2.0, 50.0, 1e6] {
+                // Sorted, then shuffled within blocks of INSERTION_BUCKET_MAX.
+                let mut keys: Vec<f64> = (0..n)
+                    .map(|_| (rng.random_range(0.0..4.0) * levels).floor() / levels)
+                    .collect();
+                keys.sort_by(f64::total_cmp);
+                let mut lines: Vec<Tangent> = keys
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &key)| Tangent {
+                        key,
+                        nx: i as f64,
+                        ny: 0.0,
+                    })
+                    .collect();
+                for block in lines.chunks_mut(INSERTION_BUCKET_MAX as usize) {
+                    for i in (1..block.len()).rev() {
+                        block.swap(i, rng.random_range(0..=i));
+                    }
+                }
+                let mut expected = lines.clone();
+                expected.sort_by(|a, b| a.key.total_cmp(&b.key));
+                insertion_sort_keys(&mut lines);
+                let order = |l: &[Tangent]| l.iter().map(|t| (t.key, t.nx)).collect::<Vec<_>>();
+                assert_eq!(
+                    order(&lines),
+                    order(&expected),
+                    "n = {n}, levels = {levels}"
+                );
+            }
+        }
+    }
 }
