@@ -684,7 +684,7 @@ mod tests {
         use rand_chacha::ChaCha8Rng;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for n in [0usize, 1, 2, 3, 9, 100, 5_000] {
-            for levels in [2.0, 50.0, 1e6] {
+            for levels in [2.0f64, 50.0, 1e6] {
                 // Sorted, then shuffled within blocks of INSERTION_BUCKET_MAX.
                 let mut keys: Vec<f64> = (0..n)
                     .map(|_| (rng.random_range(0.0..4.0) * levels).floor() / levels)
