@@ -6,6 +6,7 @@
 //! sort), or says that it is unbounded or empty. [`intersect_half_planes_reference`] is the
 //! classic O(N log N) sort and sweep it is checked against and falls back to.
 
+mod edges;
 mod halfplane;
 mod polygon;
 mod prune;

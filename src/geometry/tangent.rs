@@ -40,7 +40,7 @@ use std::cell::RefCell;
 
 use nalgebra::Vector2;
 
-use super::reference::PARALLEL_TOL;
+use super::edges::{EdgeSums, EdgeWalk};
 use super::sweep::Line;
 
 /// Largest line count whose buffers are kept for the next call (about 5 MB).
@@ -172,52 +172,6 @@ impl Recorded {
     }
 }
 
-/// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
-/// (the hot loop keeps them in registers; no arrays, which the compiler would pack into
-/// vector registers and shuffle).
-#[derive(Debug, Default)]
-struct EdgeSums {
-    /// `Σ t_k`: the area.
-    area: f64,
-    /// `Σ L_k m_k`.
-    moment_x: f64,
-    moment_y: f64,
-    /// `Σ ω_k L_k²`, `Σ ω_k L_k² m_k` and `Σ ω_k L_k² |m_k|²` (weights `ω_k`), for
-    /// `Σ ω_k L_k² |m_k − c|²` without a second pass.
-    s0: f64,
-    s1_x: f64,
-    s1_y: f64,
-    s2: f64,
-}
-
-impl EdgeSums {
-    /// Adds edge `n` with the gap `back` before it and `on` after it.
-    #[inline(always)]
-    fn add(&mut self, nx: f64, ny: f64, weight: f64, back: f64, on: f64) {
-        let length = back + on;
-        let half_step = 0.5 * (on - back);
-        let (mx, my) = (nx - half_step * ny, ny + half_step * nx);
-        let weighted = weight * length * length;
-        self.moment_x += mx * length;
-        self.moment_y += my * length;
-        self.s0 += weighted;
-        self.s1_x += mx * weighted;
-        self.s1_y += my * weighted;
-        self.s2 += weighted * (mx * mx + my * my);
-    }
-
-    /// The weighted sums times `weight` (the common weight, left out of the pass).
-    fn weighted(self, weight: f64) -> Self {
-        Self {
-            s0: self.s0 * weight,
-            s1_x: self.s1_x * weight,
-            s1_y: self.s1_y * weight,
-            s2: self.s2 * weight,
-            ..self
-        }
-    }
-}
-
 /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
 /// monotone map works; `per_key = N / 4`), at most `last_bucket = N − 1`. Rounding by adding
 /// 2⁵² and reading the low bits costs three instructions where a saturating float-to-integer
@@ -270,14 +224,6 @@ impl Counter<'_> {
             *count += 1;
         }
     }
-}
-
-/// `t = tan(α/2)` of the gap `α` from `a` to `b`, or `None` when its sine is not above
-/// [`PARALLEL_TOL`] (a gap of π − [`PARALLEL_TOL`] or more: unbounded; false for NaN).
-#[inline(always)]
-fn gap(a: &Tangent, b: &Tangent) -> Option<f64> {
-    let cross = a.nx * b.ny - a.ny * b.nx;
-    (cross > PARALLEL_TOL).then(|| cross / (1.0 + a.nx * b.nx + a.ny * b.ny))
 }
 
 /// `Σ ω_k L_k² |m_k − c|²` is taken from the expanded sums only when it is at least this
@@ -476,67 +422,11 @@ impl Tangents {
         }
     }
 
-    /// One pass over the sorted lines: the first of each run of keys within [`PARALLEL_TOL`]
-    /// (also across the wrap from 4 to 0) is an edge, and the gaps between edges give the
-    /// sums. `None` for fewer than three edges or a gap of π or more (see [`gap`]).
-    ///
-    /// A plain indexed loop over scalars: the gap test is accumulated (`bounded`) instead of
-    /// leaving the loop, and the first two edges are found before it, so that the loop body
-    /// has one rarely taken branch (parallel lines).
+    /// The edge pass ([`EdgeWalk`]) over all the sorted lines.
     fn edge_sums(&self, weight: impl Fn(usize) -> f64) -> Option<EdgeSums> {
-        let sorted = &self.sorted[..];
-        let first = *sorted.first()?;
-        // Lines that wrap onto the first are dropped.
-        let mut end = sorted.len();
-        while end > 1 && first.key + 4.0 - sorted[end - 1].key < PARALLEL_TOL {
-            end -= 1;
-        }
-        let sorted = &sorted[..end];
-        // The second edge: the first line not parallel to the first.
-        let mut second = 1;
-        while second < end && sorted[second].key - first.key < PARALLEL_TOL {
-            second += 1;
-        }
-        let last = *sorted.get(second)?;
-        let first_on = gap(&first, &last)?;
-        let mut sums = EdgeSums {
-            area: first_on,
-            ..EdgeSums::default()
-        };
-        // The edge before the line read (its normal and position) and the gap before it.
-        let (mut last_x, mut last_y, mut last_key, mut last_at) =
-            (last.nx, last.ny, last.key, second);
-        let mut back = first_on;
-        let mut bounded = true;
-        let mut edges = 2usize;
-        for at in second + 1..end {
-            let line = sorted[at];
-            if line.key - last_key < PARALLEL_TOL {
-                continue;
-            }
-            let cross = last_x * line.ny - last_y * line.nx;
-            // False for NaN too, as in `gap`.
-            bounded &= cross > PARALLEL_TOL;
-            let on = cross / (1.0 + last_x * line.nx + last_y * line.ny);
-            sums.area += on;
-            sums.add(last_x, last_y, weight(last_at), back, on);
-            back = on;
-            (last_x, last_y, last_key, last_at) = (line.nx, line.ny, line.key, at);
-            edges += 1;
-        }
-        if !bounded || edges < 3 {
-            return None;
-        }
-        let last = Tangent {
-            key: last_key,
-            nx: last_x,
-            ny: last_y,
-        };
-        let wrap = gap(&last, &first)?;
-        sums.area += wrap;
-        sums.add(last_x, last_y, weight(last_at), back, wrap);
-        sums.add(first.nx, first.ny, weight(0), wrap, first_on);
-        Some(sums)
+        let mut walk = EdgeWalk::default();
+        walk.feed(&self.sorted, 0, &weight);
+        walk.finish(&weight)
     }
 
     /// Drops buffers above [`KEEP_MAX`] lines.
