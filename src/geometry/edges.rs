@@ -1,8 +1,8 @@
 //! The edge pass of [`super::tangent`]: the moments of the polygon circumscribing the unit
 //! circle, from its edge normals in key order, as running sums (formulas in that module's
-//! docs). [`EdgeWalk`] takes the sorted lines in consecutive slices, so that a sort that
-//! produces them region by region ([`super::tangent`]'s partitioned sort) can hand each
-//! region over while it is in cache; one slice with everything is the plain pass.
+//! docs). [`EdgeWalk`] takes the sorted lines in consecutive slices (the sort's output in
+//! one slice is the plain pass; a sort that produced them region by region could hand each
+//! region over while it is in cache: tried, and slower on the bench's inputs).
 
 use super::reference::PARALLEL_TOL;
 use super::tangent::Tangent;
@@ -137,8 +137,7 @@ impl EdgeWalk {
         let (mut last_x, mut last_y, mut last_key, mut last_at) =
             (self.last.nx, self.last.ny, self.last.key, self.last_at);
         let (mut back, mut bounded, mut edges) = (self.back, self.bounded, self.edges);
-        for at in from..end {
-            let line = lines[at];
+        for (&line, at) in lines[from..].iter().zip(from..) {
             if line.key - last_key < PARALLEL_TOL {
                 continue;
             }
