@@ -47,7 +47,7 @@ use super::sweep::Line;
 const KEEP_MAX: usize = 1 << 17;
 /// Largest bucket that the insertion pass over the whole array may meet; above, buckets are
 /// sorted one by one.
-const INSERTION_BUCKET_MAX: u32 = 8;
+const INSERTION_BUCKET_MAX: u32 = 32;
 
 /// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
