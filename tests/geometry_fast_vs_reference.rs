@@ -539,32 +539,35 @@ fn large_tangent_configuration_matches_the_closed_form() {
 /// `−n_i·τ < w`, so their normals are `−n_i`, and `predicted_rms_m² = |c|² + Σ σ_i² |J_i|²`.
 #[test]
 fn large_equal_width_estimate_matches_the_closed_form() {
-    for common_sigma in [false, true] {
-        let widths = Widths {
-            equal: true,
-            common_sigma,
-        };
-        let vehicles = vehicles(0, 65_536, 78, false, widths);
-        let w = 2.0;
-        let angles = vehicles
-            .iter()
-            .map(|v| {
-                let n = -v.normal();
-                (n.y.atan2(n.x), v.sigma() * v.sigma())
-            })
-            .collect();
-        let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
-        assert_eq!(edges, vehicles.len(), "distinct directions");
-        let lin = linearized_error_for(&vehicles).expect("bounded");
-        assert!((lin.area_m2 - area).abs() < 1e-12 * area);
-        assert!((lin.bias + centroid).norm() < 1e-12 * w, "e₀ = −c");
-        let sum = lin.noise_variance_m2;
-        assert!((sum - noise).abs() < 1e-9 * noise, "{sum} against {noise}");
-        let predicted = estimate_centroid(&vehicles)
-            .predicted_rms_m
-            .expect("bounded");
-        let expected = (centroid.norm_squared() + noise).sqrt();
-        assert!((predicted - expected).abs() < 1e-9 * expected);
+    // 65 536, and each side of the counts' switch to two buckets per line (4 096 to 32 768).
+    for n in [65_536usize, 4095, 4096, 32_768, 32_769] {
+        for common_sigma in [false, true] {
+            let widths = Widths {
+                equal: true,
+                common_sigma,
+            };
+            let vehicles = vehicles(0, n, 78, false, widths);
+            let w = 2.0;
+            let angles = vehicles
+                .iter()
+                .map(|v| {
+                    let n = -v.normal();
+                    (n.y.atan2(n.x), v.sigma() * v.sigma())
+                })
+                .collect();
+            let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
+            assert_eq!(edges, vehicles.len(), "distinct directions");
+            let lin = linearized_error_for(&vehicles).expect("bounded");
+            assert!((lin.area_m2 - area).abs() < 1e-12 * area);
+            assert!((lin.bias + centroid).norm() < 1e-12 * w, "e₀ = −c");
+            let sum = lin.noise_variance_m2;
+            assert!((sum - noise).abs() < 1e-9 * noise, "{sum} against {noise}");
+            let predicted = estimate_centroid(&vehicles)
+                .predicted_rms_m
+                .expect("bounded");
+            let expected = (centroid.norm_squared() + noise).sqrt();
+            assert!((predicted - expected).abs() < 1e-9 * expected, "n = {n}");
+        }
     }
 }
 

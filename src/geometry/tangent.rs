@@ -45,6 +45,15 @@ use super::sweep::Line;
 
 /// Largest line count whose buffers are kept for the next call (about 5 MB).
 const KEEP_MAX: usize = 1 << 17;
+/// Two buckets per line from [`WIDE_MIN`] lines while that makes at most this many (256 kB
+/// of counts): half as many
+/// lines share a bucket with an earlier one, so the insertion pass moves half as many, at
+/// the cost of a prefix pass twice as long. Beyond, the counts' share of the L2 cache costs
+/// more than that saves (65 536 lines: 4 % slower with 2 buckets per line, 16 384: 4 %
+/// faster; `benches/centroid_scipy` timings).
+const WIDE_BUCKETS_MAX: usize = 1 << 16;
+/// Below this many lines one bucket per line (at 1 024 two were no faster).
+const WIDE_MIN: usize = 4096;
 /// Largest bucket that the insertion pass over the whole array may meet; above, buckets are
 /// sorted one by one.
 const INSERTION_BUCKET_MAX: u32 = 32;
@@ -234,11 +243,16 @@ const EXPANSION_MIN: f64 = 1e-4;
 impl Tangents {
     /// Empties the set for `count` lines (the bucket of a key depends on it).
     fn begin(&mut self, count: usize) {
+        let buckets = if (WIDE_MIN..=WIDE_BUCKETS_MAX / 2).contains(&count) {
+            2 * count
+        } else {
+            count
+        };
         self.counts.clear();
-        self.counts.resize(count + 1, 0);
+        self.counts.resize(buckets + 1, 0);
         self.expected = count;
-        self.per_key = count as f64 / 4.0;
-        self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
+        self.per_key = buckets as f64 / 4.0;
+        self.last_bucket = buckets.saturating_sub(1).min(i32::MAX as usize) as u32;
         self.recorded = Recorded::default();
     }
 
@@ -396,7 +410,7 @@ impl Tangents {
         }
         // Now counts[j] is the end of bucket j.
         let mut start = 0usize;
-        for &end in &self.counts[..n] {
+        for &end in &self.counts[..self.counts.len() - 1] {
             let end = end as usize;
             let bucket = &mut self.sorted[start..end];
             let weights = weighted.then(|| &mut self.weights[start..end]);
