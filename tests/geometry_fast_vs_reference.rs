@@ -539,8 +539,8 @@ fn large_tangent_configuration_matches_the_closed_form() {
 /// `−n_i·τ < w`, so their normals are `−n_i`, and `predicted_rms_m² = |c|² + Σ σ_i² |J_i|²`.
 #[test]
 fn large_equal_width_estimate_matches_the_closed_form() {
-    // 65 536, and each side of the counts' switch to two buckets per line (4 096 to 32 768).
-    for n in [65_536usize, 4095, 4096, 32_768, 32_769] {
+    // 65 536, and each side of the counts' switch to two buckets per line (8 192 to 32 768).
+    for n in [65_536usize, 8191, 8192, 32_768, 32_769] {
         for common_sigma in [false, true] {
             let widths = Widths {
                 equal: true,

@@ -52,8 +52,9 @@ const KEEP_MAX: usize = 1 << 17;
 /// more than that saves (65 536 lines: 4 % slower with 2 buckets per line, 16 384: 4 %
 /// faster; `benches/centroid_scipy` timings).
 const WIDE_BUCKETS_MAX: usize = 1 << 16;
-/// Below this many lines one bucket per line (at 1 024 two were no faster).
-const WIDE_MIN: usize = 4096;
+/// Below this many lines one bucket per line (at 4 096 two were 4 % slower in
+/// `benches/estimate`, where everything stays in the L1 and L2 caches).
+const WIDE_MIN: usize = 8192;
 /// Largest bucket that the insertion pass over the whole array may meet; above, buckets are
 /// sorted one by one.
 const INSERTION_BUCKET_MAX: u32 = 32;
