@@ -539,31 +539,132 @@ fn large_tangent_configuration_matches_the_closed_form() {
 /// `−n_i·τ < w`, so their normals are `−n_i`, and `predicted_rms_m² = |c|² + Σ σ_i² |J_i|²`.
 #[test]
 fn large_equal_width_estimate_matches_the_closed_form() {
-    for common_sigma in [false, true] {
+    // 65 536, and each side of the counts' switch to two buckets per line (8 192 to 32 768).
+    for n in [65_536usize, 8191, 8192, 32_768, 32_769] {
+        for common_sigma in [false, true] {
+            let widths = Widths {
+                equal: true,
+                common_sigma,
+            };
+            let vehicles = vehicles(0, n, 78, false, widths);
+            let w = 2.0;
+            let angles = vehicles
+                .iter()
+                .map(|v| {
+                    let n = -v.normal();
+                    (n.y.atan2(n.x), v.sigma() * v.sigma())
+                })
+                .collect();
+            let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
+            assert_eq!(edges, vehicles.len(), "distinct directions");
+            let lin = linearized_error_for(&vehicles).expect("bounded");
+            assert!((lin.area_m2 - area).abs() < 1e-12 * area);
+            assert!((lin.bias + centroid).norm() < 1e-12 * w, "e₀ = −c");
+            let sum = lin.noise_variance_m2;
+            assert!((sum - noise).abs() < 1e-9 * noise, "{sum} against {noise}");
+            let predicted = estimate_centroid(&vehicles)
+                .predicted_rms_m
+                .expect("bounded");
+            let expected = (centroid.norm_squared() + noise).sqrt();
+            assert!((predicted - expected).abs() < 1e-9 * expected, "n = {n}");
+        }
+    }
+}
+
+/// A copy of `v` with the given `two_sided` flag and fix (same lane, width and σ).
+fn relaid(v: &Vehicle, two_sided: bool, fix: Vector2<f64>) -> Vehicle {
+    Vehicle::from_report(
+        0,
+        &VehicleReport {
+            fix: [fix.x, fix.y],
+            lane_point: [v.lane_point().x, v.lane_point().y],
+            normal: [v.normal().x, v.normal().y],
+            half_width: v.half_width(),
+            sigma: v.sigma(),
+            two_sided,
+        },
+        &VehicleLimits::default(),
+    )
+    .expect("valid vehicle")
+}
+
+/// The streaming pass gives up at the first two-sided lane (which may come after seeds and
+/// filtered lines) and the two-sided path decides: one two-sided lane first, in the middle or
+/// last, at and around the line counts where streaming starts (1 024) and where a seed falls
+/// on the last line (4 096 = 256 · 16).
+#[test]
+fn a_late_two_sided_lane_matches_the_reference() {
+    for n in [1023usize, 1024, 1025, 4095, 4096, 4097, 20_000] {
+        let one_sided = vehicles(0, n, 91, false, MIXED);
+        compare_estimates(&one_sided, false, 1e-8).unwrap();
+        for at in [0, n / 2, n - 1] {
+            let mut mixed = one_sided.clone();
+            mixed[at] = relaid(&mixed[at], true, mixed[at].fix());
+            assert!(mixed.iter().filter(|v| v.two_sided()).count() == 1);
+            compare_estimates(&mixed, false, 1e-8).unwrap();
+        }
+    }
+}
+
+/// Equal offsets on Ω itself at streaming sizes (every fix on its lane's centre line, one
+/// half-width: Ω = Ω₀, every line tangent to one circle), where the common offset is found
+/// after the pass from the stored lines (none is filtered); and the same with one lane moved
+/// outwards, so that its line is redundant, may be filtered, and the offsets differ.
+#[test]
+fn equal_offsets_at_streaming_sizes_match_the_reference() {
+    for n in [1024usize, 1100, 2000] {
+        let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
         let widths = Widths {
             equal: true,
-            common_sigma,
+            common_sigma: true,
         };
-        let vehicles = vehicles(0, 65_536, 78, false, widths);
-        let w = 2.0;
-        let angles = vehicles
+        let mut tangent: Vec<Vehicle> = vehicles(0, n, 93, false, widths)
             .iter()
-            .map(|v| {
-                let n = -v.normal();
-                (n.y.atan2(n.x), v.sigma() * v.sigma())
-            })
+            .map(|v| relaid(v, false, v.lane_point()))
             .collect();
-        let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
-        assert_eq!(edges, vehicles.len(), "distinct directions");
-        let lin = linearized_error_for(&vehicles).expect("bounded");
-        assert!((lin.area_m2 - area).abs() < 1e-12 * area);
-        assert!((lin.bias + centroid).norm() < 1e-12 * w, "e₀ = −c");
-        let sum = lin.noise_variance_m2;
-        assert!((sum - noise).abs() < 1e-9 * noise, "{sum} against {noise}");
-        let predicted = estimate_centroid(&vehicles)
-            .predicted_rms_m
-            .expect("bounded");
-        let expected = (centroid.norm_squared() + noise).sqrt();
-        assert!((predicted - expected).abs() < 1e-9 * expected);
+        compare_estimates(&tangent, true, 1e-6).unwrap();
+        let at = rng.random_range(0..n);
+        let v = tangent[at];
+        // d = (x − p)·n = −1 m: the line −n·τ < w − d = 3 m lies outside the circle.
+        tangent[at] = relaid(&v, false, v.lane_point() - v.normal());
+        compare_estimates(&tangent, true, 1e-6).unwrap();
+    }
+}
+
+/// Ω₀'s counting sort with one crowded bucket, around the size (32) up to which the
+/// insertion pass over the whole array orders the buckets and above which each bucket is
+/// sorted on its own: `k` lanes with the same normal, or with normals 1e-7 rad apart given
+/// in decreasing angle (so the insertion pass moves each of them the most), among
+/// equal-width one-sided lanes with one σ.
+#[test]
+fn a_crowded_sort_bucket_matches_the_reference() {
+    let widths = Widths {
+        equal: true,
+        common_sigma: true,
+    };
+    // (At 20 000 lanes the reference itself drifts by 1e-6 on some configurations: nearly
+    // parallel neighbours, see `large_tangent_configuration_matches_the_closed_form`.)
+    for n in [2000usize, 5000] {
+        for k in [8usize, 9, 31, 32, 33, 40] {
+            for spread in [0.0, 1e-7] {
+                let mut lanes = vehicles(0, n, 95 + k as u64, false, widths);
+                let base = lanes[0].normal().y.atan2(lanes[0].normal().x);
+                for (i, slot) in lanes.iter_mut().take(k).enumerate() {
+                    let angle = base - spread * i as f64;
+                    let report = VehicleReport {
+                        fix: [slot.lane_point().x, slot.lane_point().y],
+                        lane_point: [slot.lane_point().x, slot.lane_point().y],
+                        normal: [angle.cos(), angle.sin()],
+                        half_width: slot.half_width(),
+                        sigma: slot.sigma(),
+                        two_sided: false,
+                    };
+                    *slot = Vehicle::from_report(0, &report, &VehicleLimits::default())
+                        .expect("valid vehicle");
+                }
+                compare_estimates(&lanes, true, 1e-6)
+                    .unwrap_or_else(|e| panic!("n = {n}, k = {k}, spread = {spread}: {e}"));
+            }
+        }
     }
 }

@@ -34,7 +34,7 @@ use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
 };
-use super::tangent::{with_tangents, TangentMoments};
+use super::tangent::{with_tangents, Tangent, TangentMoments, Tangents};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -134,6 +134,38 @@ impl Stats {
     /// The offset, when every offset counted is the same (bit for bit).
     fn common_offset(&self) -> Option<f64> {
         (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
+    }
+
+    /// Counts half-plane `h` in the finiteness test and the scale only, not in the common
+    /// offset (the streaming pass: [`Stats::set_common_offset`]). `extra` is its normal's
+    /// pseudo-angle, plus any other values whose finiteness the caller wants tested.
+    #[inline(always)]
+    fn add_finite_scale(&mut self, h: &HalfPlane, extra: f64) {
+        self.check += (h.offset + h.normal.x + h.normal.y + extra) * 0.0;
+        let magnitude = h.offset.abs();
+        if magnitude > self.scale {
+            self.scale = magnitude;
+        }
+    }
+
+    /// Sets the common offset of `count` lines read, of which `stored` were stored, after
+    /// [`Stats::add_finite_scale`]: none unless every line was stored. Equal positive
+    /// offsets with unit normals make every line tangent to one circle inscribed in the
+    /// intersection, so none contains the streaming filter's seed polygon (which contains
+    /// the intersection) and none is dropped; so when one was dropped the offsets differ, and
+    /// otherwise they are all in `stored`. (Equal offsets that are not positive need no
+    /// tracking: only positive ones take the circumscribed path.)
+    fn set_common_offset(&mut self, stored: &[Line], count: usize) {
+        // OR ≠ AND: no common offset.
+        (self.offset_or, self.offset_and) = (u64::MAX, 0);
+        if stored.len() == count {
+            (self.offset_or, self.offset_and) = (0, u64::MAX);
+            for line in stored {
+                let bits = line.b.to_bits();
+                self.offset_or |= bits;
+                self.offset_and &= bits;
+            }
+        }
     }
 
     /// Counts half-plane `h`, whose normal has pseudo-angle `key`. (The comparison is
@@ -297,17 +329,22 @@ pub(crate) fn intersect_indexed(count: usize, plane: impl Fn(usize) -> HalfPlane
 }
 
 /// Ω and the moments of Ω₀ of the one-sided centroid estimator, from one pass over the input:
-/// `plane(i) = (h, w, weight)` gives Ω's half-plane `h` and Ω₀'s half-plane
-/// `{t : h.normal·t < w}` (same tag) with the weight of its sensitivity (`σ²`). Ω is that of
+/// `plane(i) = (h, w, σ)` gives Ω's half-plane `h` and Ω₀'s half-plane
+/// `{t : h.normal·t < w}` (same tag) with the weight `σ²` of its sensitivity. Ω is that of
 /// [`intersect_half_planes`]. When every `w` is the same Ω₀ is a polygon circumscribing a
 /// circle and its moments come straight from the sorted normals ([`super::tangent`]). From
 /// [`STREAM_MIN_LINES`] on, Ω's lines are filtered while they are read (see the constant);
 /// otherwise (or when that path declines: unbounded, degenerate) Ω₀ is intersected in a
 /// second pass over `plane` and returned as a polygon.
+///
+/// `None` as soon as a `plane(i)` is `None` (the estimator's two-sided lanes, which this
+/// function does not handle: checking them in this pass spares one of its own over the
+/// input). `plane` must depend on `i` only: once every `plane(i)` was `Some`, the fallbacks
+/// call it again.
 pub(crate) fn intersect_with_noise_free(
     count: usize,
-    plane: impl Fn(usize) -> (HalfPlane, f64, f64),
-) -> (Intersection, NoiseFree) {
+    plane: impl Fn(usize) -> Option<(HalfPlane, f64, f64)>,
+) -> Option<(Intersection, NoiseFree)> {
     with_tangents(count, |tangents| {
         let streaming = count >= STREAM_MIN_LINES;
         let capacity = if streaming {
@@ -318,36 +355,28 @@ pub(crate) fn intersect_with_noise_free(
         let mut omega = Built::with_capacity(capacity, true);
         let mut start = 0;
         let mut end = if streaming { STREAM_FIRST_SEED } else { count };
-        // Locals, so that they stay in registers through the loop.
-        let mut stats = omega.stats;
-        let mut recorded = tangents.recorded();
         // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
         while start < count {
             let filter = omega.filter.clone();
-            for i in start..end {
-                let (h, w, weight) = plane(i);
-                let (nx, ny) = (h.normal.x, h.normal.y);
-                let key = pseudo_angle(nx, ny);
-                stats.add(&h, key);
-                recorded.add(w, weight);
-                tangents.keep(key, nx, ny);
-                if filter
-                    .as_ref()
-                    .is_none_or(|f| f.keeps(key, nx, ny, h.offset))
-                {
-                    omega.store(&h, key);
-                }
+            match &filter {
+                Some(filter) => stream(start..end, &plane, filter, &mut omega, tangents)?,
+                None => stream(start..end, &plane, &NoFilter, &mut omega, tangents)?,
             }
-            omega.stats = stats;
-            tangents.set_recorded(recorded);
             if end < count {
                 omega.refresh_filter();
             }
             (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
         }
+        // Every plane(i) was `Some`, so this default is never used.
+        let plane = |i| plane(i).unwrap_or((never_used_plane(), f64::NAN, f64::NAN));
+        omega.stats.set_common_offset(&omega.lines, count);
+        if streaming {
+            // A last seed from all the lines stored, for the final filter.
+            omega.refresh_filter();
+        }
         omega.compact();
         let finite = omega.stats.finite();
-        let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2) {
+        let omega0 = match tangents.recorded_moments(finite, |i| plane(i).2.powi(2)) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(intersect_indexed(count, |i| {
                 let (h, offset, _) = plane(i);
@@ -357,11 +386,80 @@ pub(crate) fn intersect_with_noise_free(
         let omega = omega.finish(|| {
             intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())
         });
-        (omega, omega0)
+        Some((omega, omega0))
     })
 }
 
-/// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, weight)`.
+/// The streaming filter's test as [`stream`] uses it: false when the line
+/// `n·t < b` with pseudo-angle `key` may be dropped.
+trait Keeps {
+    fn keeps(&self, key: f64, nx: f64, ny: f64, b: f64) -> bool;
+}
+
+impl Keeps for Filter {
+    #[inline(always)]
+    fn keeps(&self, key: f64, nx: f64, ny: f64, b: f64) -> bool {
+        Filter::keeps(self, key, nx, ny, b)
+    }
+}
+
+/// No filter yet: every line is stored.
+struct NoFilter;
+
+impl Keeps for NoFilter {
+    #[inline(always)]
+    fn keeps(&self, _: f64, _: f64, _: f64, _: f64) -> bool {
+        true
+    }
+}
+
+/// One round of [`intersect_with_noise_free`]'s pass over the input: lines `range` of
+/// `plane` are counted (Ω's finiteness and scale, Ω₀'s offsets, σ and bucket counts), Ω₀'s
+/// key and normal are kept, and Ω's line is stored when `filter` keeps it. `None` at the
+/// first `plane(i)` that is `None`. Compiled once per filter type, so that the loop has no
+/// test of its own for the filter's presence; the running statistics are locals, kept in
+/// registers, and one NaN accumulator serves Ω and Ω₀ (a non-finite half-width or σ then
+/// sends Ω to the reference too, which is only slower).
+#[inline(always)]
+fn stream(
+    range: std::ops::Range<usize>,
+    plane: &impl Fn(usize) -> Option<(HalfPlane, f64, f64)>,
+    filter: &impl Keeps,
+    omega: &mut Built,
+    tangents: &mut Tangents,
+) -> Option<()> {
+    let mut stats = omega.stats;
+    let mut recorded = tangents.recorded();
+    // Always in range (`range.end ≤ count`, the number of slots).
+    let (mut counter, slots) = tangents.keeper().split(range.clone())?;
+    for (i, slot) in range.zip(slots) {
+        let (h, w, sigma) = plane(i)?;
+        let (nx, ny) = (h.normal.x, h.normal.y);
+        let key = pseudo_angle(nx, ny);
+        stats.add_finite_scale(&h, key + w + sigma);
+        recorded.add_values(w, sigma);
+        *slot = Tangent { key, nx, ny };
+        counter.count(key);
+        if filter.keeps(key, nx, ny, h.offset) {
+            omega.store(&h, key);
+        }
+    }
+    omega.stats = stats;
+    tangents.set_recorded(recorded);
+    Some(())
+}
+
+/// A non-finite half-plane, where one is needed but never used.
+fn never_used_plane() -> HalfPlane {
+    HalfPlane {
+        normal: Vector2::new(f64::NAN, f64::NAN),
+        offset: f64::NAN,
+        tag: 0,
+    }
+}
+
+/// Ω₀ alone, as [`intersect_with_noise_free`] computes it: `plane(i) = (h, σ)`, the weight
+/// of the sensitivity being `σ²`.
 pub(crate) fn intersect_noise_free(
     count: usize,
     plane: impl Fn(usize) -> (HalfPlane, f64),
@@ -369,13 +467,13 @@ pub(crate) fn intersect_noise_free(
     with_tangents(count, |tangents| {
         let mut built = Built::with_capacity(count, false);
         for i in 0..count {
-            let (h, weight) = plane(i);
+            let (h, sigma) = plane(i);
             let key = pseudo_angle(h.normal.x, h.normal.y);
             built.push(&h, key);
-            tangents.record(key, h.offset, weight);
+            tangents.record(key, h.offset, sigma);
         }
         let finite = built.stats.finite();
-        match tangents.moments(&built.lines, finite, |i| plane(i).1) {
+        match tangents.moments(&built.lines, finite, |i| plane(i).1.powi(2)) {
             Some(moments) => NoiseFree::Tangent(moments),
             None => NoiseFree::Polygon(built.finish(|| {
                 intersect_half_planes_reference(&(0..count).map(|i| plane(i).0).collect::<Vec<_>>())

@@ -40,21 +40,31 @@ use std::cell::RefCell;
 
 use nalgebra::Vector2;
 
-use super::reference::PARALLEL_TOL;
+use super::edges::{EdgeSums, EdgeWalk};
 use super::sweep::Line;
 
 /// Largest line count whose buffers are kept for the next call (about 5 MB).
 const KEEP_MAX: usize = 1 << 17;
+/// Two buckets per line from [`WIDE_MIN`] lines while that makes at most this many (256 kB
+/// of counts): half as many
+/// lines share a bucket with an earlier one, so the insertion pass moves half as many, at
+/// the cost of a prefix pass twice as long. Beyond, the counts' share of the L2 cache costs
+/// more than that saves (65 536 lines: 4 % slower with 2 buckets per line, 16 384: 4 %
+/// faster; `benches/centroid_scipy` timings).
+const WIDE_BUCKETS_MAX: usize = 1 << 16;
+/// Below this many lines one bucket per line (at 4 096 two were 4 % slower in
+/// `benches/estimate`, where everything stays in the L1 and L2 caches).
+const WIDE_MIN: usize = 8192;
 /// Largest bucket that the insertion pass over the whole array may meet; above, buckets are
 /// sorted one by one.
-const INSERTION_BUCKET_MAX: u32 = 8;
+const INSERTION_BUCKET_MAX: u32 = 32;
 
 /// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Tangent {
-    key: f64,
-    nx: f64,
-    ny: f64,
+    pub(super) key: f64,
+    pub(super) nx: f64,
+    pub(super) ny: f64,
 }
 
 /// A line as the sort reads it: its key and normal.
@@ -110,8 +120,8 @@ pub(super) struct Tangents {
     recorded: Recorded,
 }
 
-/// Whether the offsets and the weights recorded are each all the same: the OR and AND of
-/// their bits (equal when every value is the same; integer operations, which leave the
+/// Whether the offsets and the weights' square roots (σ for a weight σ²) recorded are each
+/// all the same: the OR and AND of their bits (equal when every value is the same; integer operations, which leave the
 /// floating-point registers to the loop). A plain copy (the streaming loop keeps it in
 /// registers: [`Tangents::recorded`], [`Tangents::set_recorded`]).
 #[derive(Debug, Clone, Copy)]
@@ -137,11 +147,12 @@ impl Default for Recorded {
 }
 
 impl Recorded {
-    /// Counts one line's offset and weight. No branches.
+    /// Counts one line's offset and the square root `root` of its weight (σ for the weight
+    /// σ²: the caller need not square it). No branches.
     #[inline(always)]
-    pub(super) fn add(&mut self, offset: f64, weight: f64) {
-        self.check += (offset + weight) * 0.0;
-        let (offset, weight) = (offset.to_bits(), weight.to_bits());
+    pub(super) fn add(&mut self, offset: f64, root: f64) {
+        self.check += (offset + root) * 0.0;
+        let (offset, weight) = (offset.to_bits(), root.to_bits());
         self.offset_or |= offset;
         self.offset_and &= offset;
         self.weight_or |= weight;
@@ -153,50 +164,76 @@ impl Recorded {
         (self.offset_or == self.offset_and).then(|| f64::from_bits(self.offset_and))
     }
 
-    /// The weight, when all are the same (bit for bit).
-    fn common_weight(&self) -> Option<f64> {
-        (self.weight_or == self.weight_and).then(|| f64::from_bits(self.weight_and))
-    }
-}
-
-/// Running sums over the edges, in units of the offset `w` (module docs), as plain scalars
-/// (the hot loop).
-#[derive(Debug, Default)]
-struct EdgeSums {
-    /// `Σ t_k`: the area.
-    area: f64,
-    /// `Σ L_k m_k`.
-    moment: [f64; 2],
-    /// `Σ ω_k L_k²`, `Σ ω_k L_k² m_k` and `Σ ω_k L_k² |m_k|²` (weights `ω_k`), for
-    /// `Σ ω_k L_k² |m_k − c|²` without a second pass.
-    s0: f64,
-    s1: [f64; 2],
-    s2: f64,
-}
-
-impl EdgeSums {
-    /// Adds edge `n` with the gap `back` before it and `on` after it.
+    /// [`Recorded::add`] without the finiteness test (the caller tests `offset` and `root`
+    /// itself).
     #[inline(always)]
-    fn add(&mut self, n: &Tangent, weight: f64, back: f64, on: f64) {
-        let length = back + on;
-        let half_step = 0.5 * (on - back);
-        let (mx, my) = (n.nx - half_step * n.ny, n.ny + half_step * n.nx);
-        let weighted = weight * length * length;
-        self.moment[0] += mx * length;
-        self.moment[1] += my * length;
-        self.s0 += weighted;
-        self.s1[0] += mx * weighted;
-        self.s1[1] += my * weighted;
-        self.s2 += weighted * (mx * mx + my * my);
+    pub(super) fn add_values(&mut self, offset: f64, root: f64) {
+        let (offset, weight) = (offset.to_bits(), root.to_bits());
+        self.offset_or |= offset;
+        self.offset_and &= offset;
+        self.weight_or |= weight;
+        self.weight_and &= weight;
+    }
+
+    /// The weight (the square of the root recorded), when all roots are the same (bit for
+    /// bit).
+    fn common_weight(&self) -> Option<f64> {
+        (self.weight_or == self.weight_and).then(|| f64::from_bits(self.weight_and).powi(2))
     }
 }
 
-/// `t = tan(α/2)` of the gap `α` from `a` to `b`, or `None` when its sine is not above
-/// [`PARALLEL_TOL`] (a gap of π − [`PARALLEL_TOL`] or more: unbounded; false for NaN).
+/// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
+/// monotone map works; `per_key = N / 4`), at most `last_bucket = N − 1`. Rounding by adding
+/// 2⁵² and reading the low bits costs three instructions where a saturating float-to-integer
+/// cast costs about eight; exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
 #[inline(always)]
-fn gap(a: &Tangent, b: &Tangent) -> Option<f64> {
-    let cross = a.nx * b.ny - a.ny * b.nx;
-    (cross > PARALLEL_TOL).then(|| cross / (1.0 + a.nx * b.nx + a.ny * b.ny))
+fn bucket_of(key: f64, per_key: f64, last_bucket: u32) -> usize {
+    const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
+    ((key * per_key + ROUND).to_bits() as u32).min(last_bucket) as usize
+}
+
+/// The streaming pass's access to [`Tangents`]' bucket counts and input slots
+/// ([`Tangents::keeper`]), as locals the loop keeps in registers: line `i` goes to slot `i`,
+/// so there is no length to keep up to date, as a push would.
+pub(super) struct Keeper<'a> {
+    counts: &'a mut [u32],
+    input: &'a mut [Tangent],
+    per_key: f64,
+    last_bucket: u32,
+}
+
+impl<'a> Keeper<'a> {
+    /// The bucket counter and the input slots of lines `range`, for the caller to fill (with
+    /// [`Counter::count`] for each), or `None` past the lines announced.
+    pub(super) fn split(
+        self,
+        range: std::ops::Range<usize>,
+    ) -> Option<(Counter<'a>, &'a mut [Tangent])> {
+        let counter = Counter {
+            counts: self.counts,
+            per_key: self.per_key,
+            last_bucket: self.last_bucket,
+        };
+        Some((counter, self.input.get_mut(range)?))
+    }
+}
+
+/// The bucket counts of [`Tangents`], from [`Keeper::split`].
+pub(super) struct Counter<'a> {
+    counts: &'a mut [u32],
+    per_key: f64,
+    last_bucket: u32,
+}
+
+impl Counter<'_> {
+    /// Counts a key in its bucket.
+    #[inline(always)]
+    pub(super) fn count(&mut self, key: f64) {
+        let bucket = bucket_of(key, self.per_key, self.last_bucket);
+        if let Some(count) = self.counts.get_mut(bucket + 1) {
+            *count += 1;
+        }
+    }
 }
 
 /// `Σ ω_k L_k² |m_k − c|²` is taken from the expanded sums only when it is at least this
@@ -207,32 +244,31 @@ const EXPANSION_MIN: f64 = 1e-4;
 impl Tangents {
     /// Empties the set for `count` lines (the bucket of a key depends on it).
     fn begin(&mut self, count: usize) {
+        let buckets = if (WIDE_MIN..=WIDE_BUCKETS_MAX / 2).contains(&count) {
+            2 * count
+        } else {
+            count
+        };
         self.counts.clear();
-        self.counts.resize(count + 1, 0);
-        self.input.clear();
-        self.input.reserve(count);
+        self.counts.resize(buckets + 1, 0);
         self.expected = count;
-        self.per_key = count as f64 / 4.0;
-        self.last_bucket = count.saturating_sub(1).min(i32::MAX as usize) as u32;
+        self.per_key = buckets as f64 / 4.0;
+        self.last_bucket = buckets.saturating_sub(1).min(i32::MAX as usize) as u32;
         self.recorded = Recorded::default();
     }
 
-    /// The bucket of a key in [0, 4]: `key · N / 4` rounded to the nearest integer (any
-    /// monotone map works), at most `N − 1`. Rounding by adding 2⁵² and reading the low bits
-    /// costs three instructions where a saturating float-to-integer cast costs about eight;
-    /// exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
+    /// The bucket of a key ([`bucket_of`]).
     #[inline(always)]
     fn bucket(&self, key: f64) -> usize {
-        const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
-        ((key * self.per_key + ROUND).to_bits() as u32).min(self.last_bucket) as usize
+        bucket_of(key, self.per_key, self.last_bucket)
     }
 
-    /// Records the next line's key, offset and weight (the line itself is passed to
-    /// [`Tangents::moments`]). Nothing is stored per line.
+    /// Records the next line's key, offset and weight's square root (the line itself is
+    /// passed to [`Tangents::moments`]). Nothing is stored per line.
     #[inline(always)]
-    pub(super) fn record(&mut self, key: f64, offset: f64, weight: f64) {
+    pub(super) fn record(&mut self, key: f64, offset: f64, root: f64) {
         self.count(key);
-        self.recorded.add(offset, weight);
+        self.recorded.add(offset, root);
     }
 
     /// Counts the next line's key in its bucket.
@@ -244,13 +280,20 @@ impl Tangents {
         }
     }
 
-    /// Counts and keeps the next line's key and normal, for [`Tangents::recorded_moments`]
-    /// (its offset and weight go to [`Recorded::add`], on the copy from
-    /// [`Tangents::recorded`]).
-    #[inline(always)]
-    pub(super) fn keep(&mut self, key: f64, nx: f64, ny: f64) {
-        self.count(key);
-        self.input.push(Tangent { key, nx, ny });
+    /// The bucket counts and the input slots of the `count` lines announced to
+    /// [`with_tangents`], for [`Keeper::split`]. The slots are overwritten by the caller;
+    /// their content from earlier calls is never read.
+    pub(super) fn keeper(&mut self) -> Keeper<'_> {
+        let count = self.expected;
+        if self.input.len() < count {
+            self.input.resize(count, Tangent::default());
+        }
+        Keeper {
+            counts: &mut self.counts[..],
+            input: &mut self.input[..count],
+            per_key: self.per_key,
+            last_bucket: self.last_bucket,
+        }
     }
 
     /// The offsets' and weights' range so far.
@@ -270,7 +313,8 @@ impl Tangents {
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
-        let input = std::mem::take(&mut self.input);
+        let mut input = std::mem::take(&mut self.input);
+        input.truncate(self.expected);
         let moments = self.moments(&input, finite, weight);
         self.input = input;
         moments
@@ -300,11 +344,12 @@ impl Tangents {
         let common = recorded.common_weight();
         self.sort(lines, common.is_none().then_some(weight));
         let sums = match common {
-            Some(common) => self.edge_sums(|_| common),
-            None => self.edge_sums(|k| self.weights[k]),
-        }?;
-        let centroid = Vector2::from(sums.moment) / (3.0 * sums.area);
-        let s1 = Vector2::from(sums.s1);
+            // A weight of 1 folds away in the pass; the common weight is applied once.
+            Some(common) => self.edge_sums(|_| 1.0)?.weighted(common),
+            None => self.edge_sums(|k| self.weights[k])?,
+        };
+        let centroid = Vector2::new(sums.moment_x, sums.moment_y) / (3.0 * sums.area);
+        let s1 = Vector2::new(sums.s1_x, sums.s1_y);
         // Σ ω L² |m − c|², expanded.
         let terms = sums.s2 + 2.0 * centroid.dot(&s1).abs() + centroid.norm_squared() * sums.s0;
         let sensitivity = sums.s2 - 2.0 * centroid.dot(&s1) + centroid.norm_squared() * sums.s0;
@@ -357,12 +402,16 @@ impl Tangents {
         let weighted = weight.is_some();
         if largest <= INSERTION_BUCKET_MAX {
             // Every line is fewer than INSERTION_BUCKET_MAX places from its place.
-            insertion_sort(&mut self.sorted, weighted.then_some(&mut self.weights[..]));
+            if weighted {
+                insertion_sort(&mut self.sorted, Some(&mut self.weights[..]));
+            } else {
+                insertion_sort_keys(&mut self.sorted);
+            }
             return;
         }
         // Now counts[j] is the end of bucket j.
         let mut start = 0usize;
-        for &end in &self.counts[..n] {
+        for &end in &self.counts[..self.counts.len() - 1] {
             let end = end as usize;
             let bucket = &mut self.sorted[start..end];
             let weights = weighted.then(|| &mut self.weights[start..end]);
@@ -388,46 +437,11 @@ impl Tangents {
         }
     }
 
-    /// One pass over the sorted lines: the first of each run of keys within [`PARALLEL_TOL`]
-    /// (also across the wrap from 4 to 0) is an edge, and the gaps between edges give the
-    /// sums. `None` for fewer than three edges or a gap of π or more (see [`gap`]).
+    /// The edge pass ([`EdgeWalk`]) over all the sorted lines.
     fn edge_sums(&self, weight: impl Fn(usize) -> f64) -> Option<EdgeSums> {
-        let sorted = &self.sorted[..];
-        let first = *sorted.first()?;
-        // Lines that wrap onto the first are dropped.
-        let mut end = sorted.len();
-        while end > 1 && first.key + 4.0 - sorted[end - 1].key < PARALLEL_TOL {
-            end -= 1;
-        }
-        let mut sums = EdgeSums::default();
-        let (mut last, mut last_at) = (first, 0);
-        // The gaps before and after the first edge, and before `last`.
-        let (mut first_on, mut back) = (f64::NAN, f64::NAN);
-        let mut edges = 1usize;
-        let sorted = &sorted[..end];
-        for (line, at) in sorted.iter().zip(0..).skip(1) {
-            if line.key - last.key < PARALLEL_TOL {
-                continue;
-            }
-            let on = gap(&last, line)?;
-            sums.area += on;
-            if edges == 1 {
-                first_on = on;
-            } else {
-                sums.add(&last, weight(last_at), back, on);
-            }
-            back = on;
-            (last, last_at) = (*line, at);
-            edges += 1;
-        }
-        if edges < 3 {
-            return None;
-        }
-        let wrap = gap(&last, &first)?;
-        sums.area += wrap;
-        sums.add(&last, weight(last_at), back, wrap);
-        sums.add(&first, weight(0), wrap, first_on);
-        Some(sums)
+        let mut walk = EdgeWalk::default();
+        walk.feed(&self.sorted, 0, &weight);
+        walk.finish(&weight)
     }
 
     /// Drops buffers above [`KEEP_MAX`] lines.
@@ -462,6 +476,31 @@ fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
     }
 }
 
+/// [`insertion_sort`] without weights, with the largest key so far in a register: a line not
+/// below it (most lines: each is fewer than [`INSERTION_BUCKET_MAX`] places from its place)
+/// costs one load and one comparison.
+fn insertion_sort_keys(lines: &mut [Tangent]) {
+    let Some(first) = lines.first() else {
+        return;
+    };
+    let mut largest = first.key;
+    for i in 1..lines.len() {
+        let key = lines[i].key;
+        if !(largest > key) {
+            largest = key;
+            continue;
+        }
+        // `lines[i − 1]` holds the largest key so far, which stays the largest.
+        let line = lines[i];
+        let mut j = i;
+        while j > 0 && lines[j - 1].key > key {
+            lines[j] = lines[j - 1];
+            j -= 1;
+        }
+        lines[j] = line;
+    }
+}
+
 /// Runs `f` with this thread's [`Tangents`] buffers emptied for `count` lines (fresh buffers
 /// if they are in use).
 pub(super) fn with_tangents<R>(count: usize, f: impl FnOnce(&mut Tangents) -> R) -> R {
@@ -484,7 +523,8 @@ pub(super) fn with_tangents<R>(count: usize, f: impl FnOnce(&mut Tangents) -> R)
 mod tests {
     use super::*;
 
-    /// The moments of lines with these normal angles (radians), offsets and weights.
+    /// The moments of lines with these normal angles (radians), offsets and weights (given as
+    /// their square roots to `record`).
     fn moments_of(lines: &[(f64, f64, f64)]) -> Option<TangentMoments> {
         with_tangents(lines.len(), |tangents| {
             let built: Vec<Line> = lines
@@ -492,7 +532,7 @@ mod tests {
                 .enumerate()
                 .map(|(i, &(angle, offset, weight))| {
                     let line = Line::new(angle.cos(), angle.sin(), offset, i);
-                    tangents.record(line.key, offset, weight);
+                    tangents.record(line.key, offset, weight.sqrt());
                     line
                 })
                 .collect();
@@ -505,7 +545,7 @@ mod tests {
     #[test]
     fn a_square_has_its_closed_form() {
         let quarter = std::f64::consts::FRAC_PI_2;
-        for (w, weights) in [(1.0, [1.0; 4]), (3.0, [1.0, 2.0, 3.0, 4.0])] {
+        for (w, weights) in [(1.0, [1.0; 4]), (3.0, [1.0, 4.0, 9.0, 16.0])] {
             let lines: Vec<(f64, f64, f64)> = (0..4)
                 .map(|k| (quarter * k as f64 + 0.3, w, weights[k]))
                 .collect();
@@ -538,5 +578,47 @@ mod tests {
         // Fewer than three distinct directions.
         let two: Vec<(f64, f64, f64)> = [0.0, 0.0, 3.0].iter().map(|&a| (a, 1.0, 1.0)).collect();
         assert!(moments_of(&two).is_none());
+    }
+
+    /// The unweighted insertion pass against a stable comparison sort, on keys quantised so
+    /// that ties are common, each line fewer than `INSERTION_BUCKET_MAX` places from its
+    /// place (as after the counting scatter), including the empty and one-line cases.
+    #[test]
+    fn the_insertion_pass_is_a_stable_sort() {
+        use rand::{Rng, SeedableRng};
+        use rand_chacha::ChaCha8Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for n in [0usize, 1, 2, 3, 9, 100, 5_000] {
+            for levels in [2.0f64, 50.0, 1e6] {
+                // Sorted, then shuffled within blocks of INSERTION_BUCKET_MAX.
+                let mut keys: Vec<f64> = (0..n)
+                    .map(|_| (rng.random_range(0.0..4.0) * levels).floor() / levels)
+                    .collect();
+                keys.sort_by(f64::total_cmp);
+                let mut lines: Vec<Tangent> = keys
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &key)| Tangent {
+                        key,
+                        nx: i as f64,
+                        ny: 0.0,
+                    })
+                    .collect();
+                for block in lines.chunks_mut(INSERTION_BUCKET_MAX as usize) {
+                    for i in (1..block.len()).rev() {
+                        block.swap(i, rng.random_range(0..=i));
+                    }
+                }
+                let mut expected = lines.clone();
+                expected.sort_by(|a, b| a.key.total_cmp(&b.key));
+                insertion_sort_keys(&mut lines);
+                let order = |l: &[Tangent]| l.iter().map(|t| (t.key, t.nx)).collect::<Vec<_>>();
+                assert_eq!(
+                    order(&lines),
+                    order(&expected),
+                    "n = {n}, levels = {levels}"
+                );
+            }
+        }
     }
 }
