@@ -43,13 +43,17 @@ async fn permits_freed(state: &AppState, capacity: usize) -> Duration {
 /// Every expensive endpoint, with a request that runs for seconds (tens of seconds in a test
 /// build) when it is not stopped.
 fn expensive_requests() -> Vec<(Method, String, Option<String>)> {
+    // `target_rel_stderr = 0`: all 5 000 draws, so that the adaptive K cannot finish the
+    // request early (with the default 0.05 the weighted draws at N = 20 000 stop after
+    // about 128 draws, under a second).
     let heavy_query = json!({"lat": 42.2808, "lon": -83.7430, "time": "2013-04-15T08:30:00-04:00",
-                             "n": 20000, "k": 5000});
+                             "n": 20000, "k": 5000, "target_rel_stderr": 0});
     vec![
         (Method::GET, HOSTILE_MAP.to_string(), None),
         (
             Method::GET,
-            "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T08:30:00Z&n=20000&k=5000".into(),
+            "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T08:30:00Z&n=20000&k=5000&target_rel_stderr=0"
+                .into(),
             None,
         ),
         (

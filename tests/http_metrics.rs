@@ -95,7 +95,8 @@ fn checksum_line(bytes: &[u8]) -> String {
 const LIGHT: &str =
     "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T03:30:00-04:00&n=12&k=50&seed=7&estimator=linearized";
 /// Runs for seconds when not stopped (see `http_cancellation`).
-const HEAVY: &str = "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T08:30:00Z&n=20000&k=5000";
+const HEAVY: &str =
+    "/accuracy?lat=42.2808&lon=-83.7430&time=2013-04-15T08:30:00Z&n=20000&k=5000&target_rel_stderr=0";
 
 #[tokio::test]
 async fn every_count_matches_the_requests_made() {
