@@ -91,13 +91,15 @@ pub fn title(map: &AccuracyMap, estimator: Option<&str>) -> String {
     title
 }
 
-/// The parameter line under the title.
+/// The parameter line under the title. `K <= k` when the adaptive K may stop a cell earlier
+/// (`target_rel_stderr > 0`), `K = k` when every cell runs all its draws.
 fn subtitle(map: &AccuracyMap) -> String {
     let p = &map.params;
     format!(
-        "Predicted RMS error of CMM per {} m cell: K = {} draws, radius {} m, sigma² {} m², \
+        "Predicted RMS error of CMM per {} m cell: K {} {} draws, radius {} m, sigma² {} m², \
          w {} m, penetration {}",
         label_number(map.cell_m, 1),
+        if p.target_rel_stderr > 0.0 { "<=" } else { "=" },
         p.k,
         label_number(p.radius_m, 1),
         label_number(p.sigma2_m2, 3),
@@ -396,7 +398,20 @@ mod tests {
             "test  |  Monday 08:00-09:00 local time (America/Detroit)"
         );
         assert!(title(&map, Some("weighted")).ends_with("|  estimator weighted"));
-        assert!(subtitle(&map).contains("K = 200 draws"));
+        let adaptive = map.params.target_rel_stderr > 0.0;
+        let expected = if adaptive {
+            "K <= 200 draws"
+        } else {
+            "K = 200 draws"
+        };
+        assert!(subtitle(&map).contains(expected), "{}", subtitle(&map));
+        map.params.target_rel_stderr = if adaptive { 0.0 } else { 0.1 };
+        let expected = if adaptive {
+            "K = 200 draws"
+        } else {
+            "K <= 200 draws"
+        };
+        assert!(subtitle(&map).contains(expected), "{}", subtitle(&map));
     }
 
     #[test]
