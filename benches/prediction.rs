@@ -10,7 +10,12 @@
 //!    weighted one at 03:30 with `--night`), with the service's threads and default map
 //!    parameters, the budget lifted. The ratio is to the `linearized` map of the same run.
 //!
-//! `cargo bench --bench prediction` (add `-- --night` for the night map, about a minute).
+//! 3. With `--sigma`, the weighted draw for σ = 0.71 down to 0.3 m (w = 2 m) and N = 50 to
+//!    2 000, 8 draws each: below about σ = 0.6 m the posterior turns flat-topped at some N
+//!    and every draw takes the adaptive cubature (the cost model holds for the default σ).
+//!
+//! `cargo bench --bench prediction` (add `-- --night` for the night map, about a minute, and
+//! `-- --sigma` for the sweep over σ, about a minute).
 
 use std::time::Instant;
 
@@ -58,8 +63,43 @@ fn per_draw_ms(estimator: Estimator, n: usize) -> f64 {
     start.elapsed().as_secs_f64() * 1e3 / DRAWS as f64
 }
 
+/// Mean milliseconds of one weighted draw with N vehicles and noise σ (metres), 8 draws.
+fn weighted_ms(n: usize, sigma_m: f64) -> f64 {
+    let cdf = heading_cdf(&[1.0 / HEADING_BINS as f64; HEADING_BINS]);
+    let params = PredictParams {
+        estimator: Estimator::Weighted,
+        sigma2_m2: sigma_m * sigma_m,
+        ..PredictParams::default()
+    };
+    let mut normals = Vec::new();
+    let never = CancelToken::never();
+    let start = Instant::now();
+    for k in 0..8 {
+        std::hint::black_box(one_draw(
+            &cdf,
+            n,
+            &params,
+            draw_seed(3, k),
+            &mut normals,
+            &never,
+        ));
+    }
+    start.elapsed().as_secs_f64() * 1e3 / 8.0
+}
+
 fn main() {
     let night = std::env::args().any(|a| a == "--night");
+    if std::env::args().any(|a| a == "--sigma") {
+        println!("weighted draw, ms (w = 2 m, 8 draws each):");
+        for sigma in [0.71, 0.6, 0.5, 0.45, 0.4, 0.3] {
+            let row: Vec<String> = [50, 100, 300, 1000, 2000]
+                .iter()
+                .map(|&n| format!("N {n}: {:7.2}", weighted_ms(n, sigma)))
+                .collect();
+            println!("  sigma {sigma:4} m | {}", row.join(" | "));
+        }
+        return;
+    }
     let rows: Vec<(usize, [f64; 3])> = COUNTS
         .iter()
         .map(|&n| {
