@@ -124,18 +124,20 @@ pub fn bin_vehicle_bound(table: &TimeBin) -> f64 {
 pub fn n_bound(table: &TimeBin, n: Option<u64>, penetration: f64, max_n: u64) -> VehicleCount {
     match n {
         Some(n) => VehicleCount::Exact(n),
-        None => VehicleCount::AtMost(derived_n(bin_vehicle_bound(table), penetration, max_n)),
+        None => VehicleCount::AtMost(derived_n(bin_vehicle_bound(table), penetration, max_n).0),
     }
 }
 
 /// `min(max_n, round(equipped / penetration))`, the N a prediction derives from the expected
-/// equipped vehicles in range (as [`super::AccuracyService`] does).
-pub fn derived_n(equipped: f64, penetration: f64, max_n: u64) -> u64 {
+/// equipped vehicles in range, and whether `max_n` capped it (used by
+/// [`super::AccuracyService`] for every prediction and by admission for its prices, so the
+/// two cannot disagree).
+pub fn derived_n(equipped: f64, penetration: f64, max_n: u64) -> (u64, bool) {
     let derived = (equipped / penetration).round();
-    if derived.is_finite() && derived < max_n as f64 {
-        derived as u64
+    if derived.is_finite() && derived <= max_n as f64 {
+        (derived as u64, false)
     } else {
-        max_n
+        (max_n, true)
     }
 }
 
@@ -271,8 +273,9 @@ mod tests {
         let empty = TimeBin::default();
         assert_eq!(n_bound(&empty, Some(42), 0.03, 20_000), Exact(42));
         assert_eq!(n_bound(&empty, None, 0.03, 20_000), AtMost(0));
-        assert_eq!(derived_n(1e9, 0.03, 20_000), 20_000);
-        assert_eq!(derived_n(3.0, 0.03, 20_000), 100);
+        assert_eq!(derived_n(1e9, 0.03, 20_000), (20_000, true));
+        assert_eq!(derived_n(600.0, 0.03, 20_000), (20_000, false));
+        assert_eq!(derived_n(3.0, 0.03, 20_000), (100, false));
         let weighted = PredictParams {
             estimator: Estimator::Weighted,
             ..params(10)

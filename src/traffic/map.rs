@@ -397,7 +397,7 @@ impl AccuracyService {
                 let (lat, lon) = cell_centre(grid, map, index);
                 let (east, north) = grid.to_local(lat, lon);
                 let equipped = sums.equipped(east, north, params.radius_m);
-                derived_n(equipped, params.penetration, self.limits().max_n)
+                derived_n(equipped, params.penetration, self.limits().max_n).0
             })
             .collect()
     }

@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
-use super::cost::{admit, n_bound, prediction_cost, RequestShape};
+use super::cost::{admit, derived_n, n_bound, prediction_cost, RequestShape};
 use super::distribution::file::file_seal;
 use super::distribution::{hour_of_week_bin, TimeBin, TrafficDistribution};
 use super::predict::{draw_errors, neighbourhood, PredictLimits, PredictParams, Unobservable};
@@ -386,14 +386,14 @@ impl AccuracyService {
         let hood = neighbourhood(&self.distribution, table, east, north, params.radius_m);
         let (n_vehicles, n_source) = match n {
             Some(n) => (n, "query"),
-            None => {
-                let derived = (hood.equipped_in_range / params.penetration).round() as u64;
-                if derived > self.limits.max_n {
-                    (self.limits.max_n, "distribution_capped")
-                } else {
-                    (derived, "distribution")
-                }
-            }
+            None => match derived_n(
+                hood.equipped_in_range,
+                params.penetration,
+                self.limits.max_n,
+            ) {
+                (n, true) => (n, "distribution_capped"),
+                (n, false) => (n, "distribution"),
+            },
         };
         let stats = draw_errors(
             &hood.heading_pmf,
