@@ -171,18 +171,23 @@ fn a_map_is_priced_with_each_cells_own_vehicle_count() {
         cmm_accuracy::traffic::cost::prediction_cost(&rush.params, VehicleCount::Exact(2_000)),
         u64::from(rush.params.k) * 2_000
     );
-    // The weighted whole-coverage map: admitted in the rush hour (it takes a few seconds),
-    // refused at night, where most cells hold 3 to 50 vehicles and every draw takes the
-    // adaptive cubature (about 2 ms; the whole map about a minute, over the request timeout).
+    // The weighted whole-coverage map: admitted at every hour. At night most cells hold 3
+    // to 50 vehicles and every draw takes the adaptive cubature, so the night map is priced
+    // above the rush hour's, but within the budget (the draws' prediction tolerances, about
+    // 0.9 ms per draw at N = 3 to 12).
     let weighted = |time: &str| {
         service
             .plan_map(&query(time, DEFAULT_MAP_CELL_M, Estimator::Weighted))
             .unwrap()
             .cost
     };
-    assert!(weighted("2013-04-15T08:30:00-04:00") <= DEFAULT_MAX_COST);
-    assert!(weighted("2013-04-15T16:30:00-04:00") <= DEFAULT_MAX_COST);
-    assert!(weighted("2013-04-15T03:30:00-04:00") > DEFAULT_MAX_COST);
+    let (morning, evening, night) = (
+        weighted("2013-04-15T08:30:00-04:00"),
+        weighted("2013-04-15T16:30:00-04:00"),
+        weighted("2013-04-15T03:30:00-04:00"),
+    );
+    assert!(morning <= DEFAULT_MAX_COST && evening <= DEFAULT_MAX_COST);
+    assert!(night <= DEFAULT_MAX_COST && night > morning, "{night} vs {morning}");
 }
 
 /// Before: with every pool thread stuck, `/readyz` still said ready with `pool_available: 0`.

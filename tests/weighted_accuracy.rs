@@ -4,9 +4,10 @@
 
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
+use cmm_accuracy::cancel::CancelToken;
 use cmm_accuracy::estimator::weighted::{
-    estimate_weighted, Prior, QuadratureRule, WeightedEstimate, WeightedParams, BROAD_CORRIDOR_M,
-    SIGMA_FLOOR_M,
+    estimate_weighted, estimate_weighted_mean_to, Prior, QuadratureRule, Tolerances,
+    WeightedEstimate, WeightedParams, BROAD_CORRIDOR_M, SIGMA_FLOOR_M,
 };
 use cmm_accuracy::estimator::{estimate_centroid, Status, Vehicle, VehicleLimits, VehicleReport};
 use nalgebra::{Matrix2, Vector2};
@@ -443,6 +444,55 @@ fn tabulated_factors_match_brute_force_with_few_vehicles() {
             60.0,
         );
     }
+}
+
+/// The looser tolerances of the `/accuracy` draws ([`Tolerances::PREDICTION`]: 1 mm between
+/// rules, an adaptive stop at 1e-4 of the mass) on realised draws with N = 3 to 50, where the
+/// adaptive cubature and the Gauss–Hermite ladder run: the mean within 1 cm of brute force
+/// (measured worst 4.5 mm against the estimate's own tolerances, over 64 draws per N), and
+/// the adaptive path taken at the smallest N.
+#[test]
+fn prediction_tolerances_keep_the_mean_within_a_centimetre() {
+    let mut adaptive = 0;
+    for (seed, count) in [
+        (51, 3),
+        (52, 5),
+        (53, 8),
+        (54, 12),
+        (55, 20),
+        (56, 30),
+        (57, 50),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (vehicles, _) = realised_vehicles(&mut rng, count, 0.5f64.sqrt());
+        let params = WeightedParams::default();
+        let reference = brute_force(&vehicles, params.outlier_probability, &params.prior, 60.0);
+        let estimate = estimate_weighted_mean_to(
+            &vehicles,
+            &params,
+            &Tolerances::PREDICTION,
+            &CancelToken::never(),
+        )
+        .unwrap();
+        let error = (estimate.common_error - reference.mean).norm();
+        println!(
+            "prediction tolerances, N = {count}: rule {:?}, mean error {error:.2e} m, reported {:.1e} m",
+            estimate.diagnostics.rule, estimate.diagnostics.mean_error_estimate_m
+        );
+        assert!(
+            error < 1e-2,
+            "N = {count}: mean {:?} vs {:?}",
+            estimate.common_error,
+            reference.mean
+        );
+        if matches!(estimate.diagnostics.rule, QuadratureRule::Adaptive { .. }) {
+            adaptive += 1;
+        }
+    }
+    assert!(
+        adaptive >= 3,
+        "the adaptive path ran in only {adaptive} cases"
+    );
 }
 
 /// One sharp vehicle (σ = 2 cm) whose lane edge passes through the posterior of 2 000 soft

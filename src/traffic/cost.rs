@@ -22,7 +22,7 @@
 //!   will use ([`super::in_range`]: the same in-range sum, indexed once per map);
 //! - the per-draw cost [`draw_cost`] depends on the estimator the draws run: the linearised
 //!   eq. 24 costs 1 per vehicle, the realised centroid about 2, the realised weighted
-//!   posterior 45 000 below 48 vehicles (the adaptive cubature), less from there, and 6 per
+//!   posterior 12 000 below 20 vehicles (the adaptive cubature), less from there, and 6 per
 //!   vehicle from N = 400.
 //!
 //! A request whose cost is over the budget (`serve --accuracy-max-cost`, default
@@ -86,7 +86,8 @@ pub fn draw_cost(params: &PredictParams, n: u64) -> u64 {
 }
 
 /// The weighted draw's cost by range of N: `(N below, cost)`, vehicle-draws.
-pub const WEIGHTED_DRAW_COST: [(u64, u64); 3] = [(48, 45_000), (80, 16_000), (400, 5_000)];
+pub const WEIGHTED_DRAW_COST: [(u64, u64); 4] =
+    [(20, 12_000), (48, 6_000), (80, 2_500), (400, 5_000)];
 /// The weighted draw's cost per vehicle from N = 400, vehicle-draws.
 pub const WEIGHTED_PER_VEHICLE: u64 = 6;
 
@@ -280,13 +281,14 @@ mod tests {
             estimator: Estimator::Weighted,
             ..params(10)
         };
-        // By range: the adaptive cubature below 48 vehicles costs more than 6 per vehicle up
-        // to N = 7 500, and a bound prices the dearest N below it.
-        assert_eq!(prediction_cost(&weighted, Exact(12)), 10 * 45_000);
-        assert_eq!(prediction_cost(&weighted, Exact(60)), 10 * 16_000);
+        // By range: the adaptive cubature below 20 vehicles costs more than 6 per vehicle up
+        // to N = 2 000, and a bound prices the dearest N below it.
+        assert_eq!(prediction_cost(&weighted, Exact(12)), 10 * 12_000);
+        assert_eq!(prediction_cost(&weighted, Exact(30)), 10 * 6_000);
+        assert_eq!(prediction_cost(&weighted, Exact(60)), 10 * 2_500);
         assert_eq!(prediction_cost(&weighted, Exact(200)), 10 * 5_000);
         assert_eq!(prediction_cost(&weighted, Exact(1_000)), 10 * 6_000);
-        assert_eq!(prediction_cost(&weighted, AtMost(1_000)), 10 * 45_000);
+        assert_eq!(prediction_cost(&weighted, AtMost(1_000)), 10 * 12_000);
         assert_eq!(prediction_cost(&weighted, AtMost(10_000)), 10 * 60_000);
         assert_eq!(prediction_cost(&weighted, Exact(2)), 10);
         assert_eq!(prediction_cost(&weighted, AtMost(2)), 10);

@@ -15,8 +15,11 @@
 //!   non-common error `s_i ~ N(0, σ²)` along its normal. Lanes are one-sided as in the paper's
 //!   eq. 4 (`(x_i − τ − p_i)·n_i < w`), each with `sigma = σ`. The vehicles go through the same
 //!   code as `POST /cmm/estimate` with its defaults (the Ω and centroid of `estimate_centroid`,
-//!   through `centroid_of_omega`, which skips its covariance, or `estimate_weighted` (its mean only, `estimate_weighted_mean_with`) with
-//!   prior N(0, (10 m)² I) and ε = 0.01), and the draw's error is `e = |τ̂ − τ|`.
+//!   through `centroid_of_omega`, which skips its covariance, or `estimate_weighted` (its mean
+//!   only, `estimate_weighted_mean_to`) with prior N(0, (10 m)² I) and ε = 0.01), and the
+//!   draw's error is `e = |τ̂ − τ|`. The weighted draws integrate to
+//!   [`Tolerances::PREDICTION`] (1 mm in the mean instead of the 0.05 mm of an estimate;
+//!   measured to move a draw's mean by at most 4.5 mm, with up to 9× fewer evaluations).
 //!
 //! Outcomes that give no error are counted by kind ([`Outcome`]); the statistics are in
 //! [`super::predict`].
@@ -30,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use super::distribution::HEADING_BINS;
 use super::predict::{PredictParams, WithinBin};
 use crate::cancel::CancelToken;
-use crate::estimator::weighted::{estimate_weighted_mean_with, WeightedParams};
+use crate::estimator::weighted::{estimate_weighted_mean_to, Tolerances, WeightedParams};
 use crate::estimator::{
     centroid_of_omega, EstimatorError, Status, Vehicle, VehicleLimits, VehicleReport,
 };
@@ -219,7 +222,7 @@ pub fn one_draw(
                 Status::Infeasible => return Outcome::Infeasible,
             }
         }
-        _ => estimate_weighted_mean_with(&vehicles, &weighted, cancel)
+        _ => estimate_weighted_mean_to(&vehicles, &weighted, &Tolerances::PREDICTION, cancel)
             .ok()
             .map(|w| w.common_error),
     };

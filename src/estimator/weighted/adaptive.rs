@@ -7,9 +7,7 @@ use nalgebra::{Matrix2, Vector2};
 
 use super::posterior::Posterior;
 use super::quadrature::{Frame, Moments, Summary, GAUSS3_WEIGHTS, KRONROD_NODES, KRONROD_WEIGHTS};
-use super::{
-    ADAPTIVE_RELATIVE_TOLERANCE, LEVEL_SET_DROP, MAX_ADAPTIVE_CELLS, MAX_ADAPTIVE_ITERATIONS,
-};
+use super::{LEVEL_SET_DROP, MAX_ADAPTIVE_CELLS, MAX_ADAPTIVE_ITERATIONS};
 use crate::cancel::{CancelToken, Cancelled};
 
 #[derive(Debug, Clone, Copy)]
@@ -230,6 +228,7 @@ pub(super) fn adaptive(
     laplace: &Frame,
     mut reference: f64,
     other_modes: &[(Vector2<f64>, f64)],
+    relative_tolerance: f64,
     cancel: &CancelToken,
 ) -> Result<AdaptiveResult, Cancelled> {
     // Box in the Laplace frame from 16 rays and the other local modes, widened by 25 %.
@@ -362,7 +361,7 @@ pub(super) fn adaptive(
                 acc.plus(&c.moments)
             });
         let error: f64 = heap.iter().map(|c| c.error).sum();
-        if error <= ADAPTIVE_RELATIVE_TOLERANCE * total.mass && total.mass > 0.0 {
+        if error <= relative_tolerance * total.mass && total.mass > 0.0 {
             converged = true;
             break;
         }

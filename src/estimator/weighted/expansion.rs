@@ -27,8 +27,9 @@
 //!
 //! # When it applies (else the exact ladder and the adaptive fallback run, unchanged)
 //! - No outlier conflict at the mode (as for the exact Gauss–Hermite ladder).
-//! - Two consecutive orders of [`EXPANSION_ORDERS`] agree to [`MEAN_TOLERANCE_M`] in the mean
-//!   and [`RELATIVE_TOLERANCE`] in covariance and mass, and neither is blind to a sharp
+//! - Two consecutive orders of [`EXPANSION_ORDERS`] agree to the mean tolerance
+//!   ([`super::Tolerances`]: [`super::MEAN_TOLERANCE_M`] for an estimate) in the mean and the
+//!   relative one ([`super::RELATIVE_TOLERANCE`]) in covariance and mass, and neither is blind to a sharp
 //!   vehicle (the exact ladder's test, applied to the sharp vehicles; smooth vehicles are seen
 //!   by the polynomial at every node, flat ones do not matter).
 //! - The truncation is negligible: the moments of the degree-6 truncation differ from those of
@@ -47,7 +48,7 @@ use super::quadrature::{
     HERMITE_SAFE_RADIUS,
 };
 use super::taylor::{log_factor_taylor, taylor_from_ratios, TAYLOR_DEGREE};
-use super::{MEAN_TOLERANCE_M, RELATIVE_TOLERANCE};
+use super::Tolerances;
 use crate::cancel::{CancelToken, Cancelled};
 
 /// Gauss–Hermite orders of the fast path (those of the exact ladder).
@@ -313,6 +314,7 @@ pub(super) struct ExpansionResult {
 pub(super) fn estimate_by_expansion(
     posterior: &Posterior,
     frame: &Frame,
+    tolerances: &Tolerances,
     cancel: &CancelToken,
 ) -> Result<Option<ExpansionResult>, Cancelled> {
     let x_max = hermite_rule(CLASSIFYING_ORDER)
@@ -344,8 +346,8 @@ pub(super) fn estimate_by_expansion(
                 positive
                     && !blind
                     && !previous_blind
-                    && (current.0 - mean).norm() <= MEAN_TOLERANCE_M
-                    && relative_difference(covariance, &current.1) <= RELATIVE_TOLERANCE
+                    && (current.0 - mean).norm() <= tolerances.mean_m
+                    && relative_difference(covariance, &current.1) <= tolerances.relative
             }
             None => false,
         };
@@ -358,7 +360,7 @@ pub(super) fn estimate_by_expansion(
             };
             let truncation_mean = (current.0 - low.0).norm();
             let truncation_covariance = relative_difference(&current.1, &low.1);
-            if truncation_mean > MEAN_TOLERANCE_M || truncation_covariance > RELATIVE_TOLERANCE {
+            if truncation_mean > tolerances.mean_m || truncation_covariance > tolerances.relative {
                 return Ok(None);
             }
             let outliers = outlier_expectations(posterior.len(), &collapsed, &rule);

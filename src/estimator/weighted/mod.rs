@@ -113,7 +113,44 @@ pub const MAX_ADAPTIVE_ITERATIONS: usize = 2 * MAX_ADAPTIVE_CELLS;
 pub(super) const HERMITE_ORDERS: [usize; 5] = [4, 6, 10, 14, 20];
 /// Level (nats below the mode) that bounds the integration box of the adaptive fallback.
 pub(super) const LEVEL_SET_DROP: f64 = 36.0;
-pub(super) const ADAPTIVE_RELATIVE_TOLERANCE: f64 = 1e-6;
+/// Adaptive fallback: stop when the summed Kronrod–Gauss differences are below this × mass.
+pub const ADAPTIVE_RELATIVE_TOLERANCE: f64 = 1e-6;
+
+/// Accuracy targets of the quadrature: when two rules count as agreeing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerances {
+    /// Accepted difference between the means of two Gauss–Hermite (or expansion) rules, metres.
+    pub mean_m: f64,
+    /// Accepted relative difference of covariance (Frobenius) and mass between two rules.
+    pub relative: f64,
+    /// The adaptive fallback stops when its summed Kronrod–Gauss differences are below this
+    /// fraction of the mass (box-normalised units, so the mean's error estimate is about this
+    /// times the box's half-size).
+    pub adaptive_relative: f64,
+}
+
+impl Tolerances {
+    /// Those of `POST /cmm/estimate` ([`MEAN_TOLERANCE_M`], [`RELATIVE_TOLERANCE`],
+    /// [`ADAPTIVE_RELATIVE_TOLERANCE`]).
+    pub const ESTIMATE: Tolerances = Tolerances {
+        mean_m: MEAN_TOLERANCE_M,
+        relative: RELATIVE_TOLERANCE,
+        adaptive_relative: ADAPTIVE_RELATIVE_TOLERANCE,
+    };
+    /// Those of the realised draws of `/accuracy` (`traffic::realised`): 1 mm between the
+    /// means of two rules, 1 % in covariance and mass, and an adaptive stop at 1e-4 of the
+    /// mass. A draw needs the mean only, and only to far below the statistical error of the
+    /// prediction it feeds (`rms_stderr_m`, about 9 % of the RMS after 64 draws: centimetres
+    /// at the least). Measured on 64 seeded draws each at N = 3 to 300 (σ² = 0.5 m², w = 2 m,
+    /// ε = 0.01; README "Speed of a prediction"): the means move by at most 4.5 mm (N = 8)
+    /// from those of [`Tolerances::ESTIMATE`], with 3× (N = 3) to 9× (N = 50) fewer posterior
+    /// evaluations; `tests/weighted_accuracy.rs` checks such draws against brute force to 1 cm.
+    pub const PREDICTION: Tolerances = Tolerances {
+        mean_m: 1e-3,
+        relative: 1e-2,
+        adaptive_relative: 1e-4,
+    };
+}
 
 /// Gaussian prior N(mean, std_m² I) on the common error, metres east/north.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -231,7 +268,7 @@ pub fn estimate_weighted_with(
     params: &WeightedParams,
     cancel: &CancelToken,
 ) -> Result<WeightedEstimate, EstimatorError> {
-    estimate(vehicles, params, cancel, true)
+    estimate(vehicles, params, &Tolerances::ESTIMATE, cancel, true)
 }
 
 /// [`estimate_weighted_with`] without the outlier probabilities (`outlier_probability` is
@@ -244,7 +281,17 @@ pub fn estimate_weighted_mean_with(
     params: &WeightedParams,
     cancel: &CancelToken,
 ) -> Result<WeightedEstimate, EstimatorError> {
-    let mut estimate = estimate(vehicles, params, cancel, false)?;
+    estimate_weighted_mean_to(vehicles, params, &Tolerances::ESTIMATE, cancel)
+}
+
+/// [`estimate_weighted_mean_with`] to the given quadrature tolerances.
+pub fn estimate_weighted_mean_to(
+    vehicles: &[Vehicle],
+    params: &WeightedParams,
+    tolerances: &Tolerances,
+    cancel: &CancelToken,
+) -> Result<WeightedEstimate, EstimatorError> {
+    let mut estimate = estimate(vehicles, params, tolerances, cancel, false)?;
     estimate.outlier_probability.clear();
     Ok(estimate)
 }
@@ -254,6 +301,7 @@ pub fn estimate_weighted_mean_with(
 fn estimate(
     vehicles: &[Vehicle],
     params: &WeightedParams,
+    tolerances: &Tolerances,
     cancel: &CancelToken,
     report_outliers: bool,
 ) -> Result<WeightedEstimate, EstimatorError> {
@@ -358,7 +406,7 @@ fn estimate(
     // The expansion fast path, where the posterior is near-Gaussian on every smooth
     // factor's scale (many vehicles); `None` where it does not apply.
     if !conflict {
-        if let Some(fast) = estimate_by_expansion(&posterior, &laplace, cancel)? {
+        if let Some(fast) = estimate_by_expansion(&posterior, &laplace, tolerances, cancel)? {
             let diagnostics = WeightedDiagnostics {
                 mode,
                 rule: QuadratureRule::Expansion {
@@ -401,8 +449,8 @@ fn estimate(
             if positive
                 && !blind
                 && !previous_blind
-                && mean_difference <= MEAN_TOLERANCE_M
-                && covariance_difference <= RELATIVE_TOLERANCE
+                && mean_difference <= tolerances.mean_m
+                && covariance_difference <= tolerances.relative
             {
                 accepted = Some((order, mean_difference, covariance_difference));
             }
@@ -458,7 +506,14 @@ fn estimate(
                         }),
                 )
                 .collect();
-            let result = adaptive(&posterior, &laplace, reference, &other_modes, cancel)?;
+            let result = adaptive(
+                &posterior,
+                &laplace,
+                reference,
+                &other_modes,
+                tolerances.adaptive_relative,
+                cancel,
+            )?;
             let cells = result.cells.len();
             evaluations += 49 * cells + 16 * 200;
             let (mean, covariance) = match &result.summary {
