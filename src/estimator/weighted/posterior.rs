@@ -3,6 +3,12 @@
 /// Standardized distance from a lane boundary beyond which a factor counts as flat
 /// (`1 − Φ(8.5) = 9.5e-18`).
 pub(super) const FLAT_U: f64 = 8.5;
+/// Beyond this many σ outside its lane a vehicle's factor is its outlier floor `ε c` to the
+/// last bit, when `ε c >` [`FLOOR_MIN_BROAD`] ([`Posterior::log_mixture`]).
+const FLOOR_U: f64 = 16.0;
+/// Smallest `ε c` for which [`FLOOR_U`] gives the floor exactly: `Φ(−16) = 6.4e-58` is below
+/// half an ulp (2⁻⁵⁴ relative) of it.
+const FLOOR_MIN_BROAD: f64 = 1e-38;
 
 /// `1/√(2π)`.
 const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
@@ -234,6 +240,12 @@ impl Posterior {
         }
         // Linear space is exact enough while M is far from underflow: M ≥ ε c.
         let broad_linear = self.outlier_weight[i];
+        // Far outside the lane (`u < −16`, or `u − gap > 16` for a two-sided lane) the inlier
+        // term `(1 − ε) L ≤ Φ(−16) = 6.4e-58` is below half an ulp of any `ε c > 1e-38`, so
+        // `M` rounds to `ε c` exactly: the same bits as the formula below, without its erfc.
+        if broad_linear > FLOOR_MIN_BROAD && (upper < -FLOOR_U || upper - self.gap[i] > FLOOR_U) {
+            return (broad, 1.0);
+        }
         if broad_linear > 1e-200 {
             let mixture = self.inlier_weight[i] * self.likelihood(i, upper) + broad_linear;
             return (mixture.ln(), broad_linear / mixture);
@@ -570,6 +582,47 @@ mod tests {
                     (ha - hb).norm() <= 1e-12 * hb.norm().max(1.0),
                     "{ha} vs {hb}"
                 );
+            }
+        }
+    }
+    /// The outlier floor far outside a lane ([`FLOOR_U`]) gives the bits of the mixture
+    /// formula, `ln((1 − ε) Φ(u) + ε c)` with libm's erfc, for one- and two-sided lanes and ε
+    /// down to where the floor stops applying.
+    #[test]
+    fn the_outlier_floor_equals_the_mixture_formula_bit_for_bit() {
+        let prior = Prior {
+            mean: Vector2::zeros(),
+            std_m: 10.0,
+        };
+        for two_sided in [false, true] {
+            let lane = Vehicle::from_report(
+                0,
+                &VehicleReport {
+                    fix: [0.0, 0.0],
+                    lane_point: [0.0, 0.0],
+                    normal: [1.0, 0.0],
+                    half_width: 2.0,
+                    sigma: 0.3,
+                    two_sided,
+                },
+                &VehicleLimits::default(),
+            )
+            .unwrap();
+            let vehicles = [lane.clone(), lane];
+            for eps in [0.5, 0.01, 1e-9, 1e-30] {
+                let posterior = Posterior::new(&vehicles, &prior, &[eps, eps]);
+                let gap = posterior.gap[0];
+                let mut outside = vec![-16.000_001, -17.5, -40.0, -1e6];
+                if gap.is_finite() {
+                    outside.extend([gap + 16.000_001, gap + 25.0]);
+                }
+                for u in outside {
+                    let (log_m, r) = posterior.log_mixture(0, u);
+                    let inlier = posterior.inlier_weight[0] * ndtr_interval(u - gap, u);
+                    let mixture = inlier + posterior.outlier_weight[0];
+                    assert_eq!(log_m.to_bits(), mixture.ln().to_bits(), "eps {eps}, u {u}");
+                    assert_eq!(r, posterior.outlier_weight[0] / mixture, "eps {eps}, u {u}");
+                }
             }
         }
     }
