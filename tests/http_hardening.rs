@@ -187,7 +187,10 @@ fn a_map_is_priced_with_each_cells_own_vehicle_count() {
         weighted("2013-04-15T03:30:00-04:00"),
     );
     assert!(morning <= DEFAULT_MAX_COST && evening <= DEFAULT_MAX_COST);
-    assert!(night <= DEFAULT_MAX_COST && night > morning, "{night} vs {morning}");
+    assert!(
+        night <= DEFAULT_MAX_COST && night > morning,
+        "{night} vs {morning}"
+    );
 }
 
 /// Before: with every pool thread stuck, `/readyz` still said ready with `pool_available: 0`.

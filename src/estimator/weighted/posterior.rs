@@ -608,7 +608,7 @@ mod tests {
                 &VehicleLimits::default(),
             )
             .unwrap();
-            let vehicles = [lane.clone(), lane];
+            let vehicles = [lane, lane];
             for eps in [0.5, 0.01, 1e-9, 1e-30] {
                 let posterior = Posterior::new(&vehicles, &prior, &[eps, eps]);
                 let gap = posterior.gap[0];
