@@ -13,6 +13,7 @@ use cmm_accuracy::api::state::AppState;
 use cmm_accuracy::traffic::cost::DEFAULT_MAX_COST;
 use cmm_accuracy::traffic::map::{default_map_params, MapQuery, DEFAULT_MAP_CELL_M};
 use cmm_accuracy::traffic::predict::PredictParams;
+use cmm_accuracy::traffic::realised::Estimator;
 use cmm_accuracy::traffic::service::WEEKDAYS;
 use cmm_accuracy::traffic::AccuracyService;
 use http_support::*;
@@ -38,6 +39,12 @@ async fn the_hostile_map_is_refused_with_what_would_fit() {
     let reply = get(&app, HOSTILE_MAP).await;
     reply.assert_error(StatusCode::UNPROCESSABLE_ENTITY, "too_expensive");
     assert!(started.elapsed() < Duration::from_secs(2));
+    // With the default (weighted) estimator no k or cell_m at that bbox fits: the message
+    // says a smaller bbox would. The same map with eq. 24 gets a k and a cell_m that fit.
+    let message = reply.json["error"]["message"].as_str().unwrap().to_string();
+    assert!(message.contains("a smaller bbox would fit"), "{message}");
+    let reply = get(&app, &format!("{HOSTILE_MAP}&estimator=linearized")).await;
+    reply.assert_error(StatusCode::UNPROCESSABLE_ENTITY, "too_expensive");
     let message = reply.json["error"]["message"].as_str().unwrap().to_string();
     let number_after = |key: &str| -> u64 {
         let rest = &message[message
@@ -61,6 +68,7 @@ async fn the_hostile_map_is_refused_with_what_would_fit() {
                 params: PredictParams {
                     k: k as u32,
                     penetration: 1e-12,
+                    estimator: Estimator::Linearized,
                     ..default_map_params()
                 },
             })
@@ -72,7 +80,7 @@ async fn the_hostile_map_is_refused_with_what_would_fit() {
     assert!(plan(k_max + 1, 100.0) > DEFAULT_MAX_COST);
     assert!(plan(5000, cell_m_min as f64) <= DEFAULT_MAX_COST);
     assert!(plan(5000, cell_m_min as f64 - 1.0) > DEFAULT_MAX_COST);
-    assert_eq!(state.counters.snapshot().too_expensive, 1);
+    assert_eq!(state.counters.snapshot().too_expensive, 2);
     // Batches are priced as a whole.
     let heavy = json!({"lat": 42.2808, "lon": -83.7430, "time": "2013-04-15T08:30:00Z",
                        "n": 20000, "k": 5000, "estimator": "linearized"});
@@ -120,20 +128,27 @@ fn the_default_budget_admits_every_default_query_and_map() {
         "largest default-map cost: {} vehicle-draws at {} (budget {DEFAULT_MAX_COST})",
         largest.0, largest.1
     );
-    // Even when N is capped everywhere (penetration far below the fleet's), the default map
-    // fits.
-    let capped = service
-        .plan_map(&MapQuery {
-            time: "2013-04-15T08:30:00Z".into(),
-            bbox: None,
-            cell_m: DEFAULT_MAP_CELL_M,
-            params: PredictParams {
-                penetration: 1e-9,
-                ..default_map_params()
-            },
-        })
-        .unwrap();
-    assert!(capped.cost <= DEFAULT_MAX_COST, "{}", capped.cost);
+    // When N is capped everywhere (penetration far below the fleet's: 20 000 vehicles in
+    // every cell, denser than any real hour), the eq. 24 map still fits, and the default
+    // (weighted) one, 6 vehicle-draws per vehicle, is refused at once rather than run for
+    // minutes.
+    let capped = |estimator| {
+        service
+            .plan_map(&MapQuery {
+                time: "2013-04-15T08:30:00Z".into(),
+                bbox: None,
+                cell_m: DEFAULT_MAP_CELL_M,
+                params: PredictParams {
+                    penetration: 1e-9,
+                    estimator,
+                    ..default_map_params()
+                },
+            })
+            .unwrap()
+            .cost
+    };
+    assert!(capped(Estimator::Linearized) <= DEFAULT_MAX_COST);
+    assert!(capped(Estimator::Weighted) > DEFAULT_MAX_COST);
 }
 
 /// A map is priced with each cell's own N: the N its prediction then uses, and the sum of
@@ -144,7 +159,6 @@ fn the_default_budget_admits_every_default_query_and_map() {
 fn a_map_is_priced_with_each_cells_own_vehicle_count() {
     use cmm_accuracy::cancel::CancelToken;
     use cmm_accuracy::traffic::cost::{draw_cost, VehicleCount};
-    use cmm_accuracy::traffic::realised::Estimator;
     let service = AccuracyService::embedded_default().unwrap();
     let query = |time: &str, cell_m: f64, estimator: Estimator| MapQuery {
         time: time.into(),

@@ -37,18 +37,19 @@ use super::QueryError;
 /// Default budget, vehicle-draws per request.
 ///
 /// Chosen from measurement (README, "Reliability"): priced with each cell's own N, the
-/// largest default whole-coverage map of the embedded distribution (400 m cells, K = 64,
-/// Monday 16:30) costs 3.6·10⁷, its weighted twin 2.9·10⁸, and the same map with N at
-/// `max_n` in every cell (the worst case of any distribution on the paper's Ann Arbor box)
-/// 899 × 64 × 20 000 = 1.15·10⁹; the budget admits them, and every default query (K = 200:
-/// at most 200 × 60 000 with the weighted bound at N = 10 000). It refuses the hostile map of
-/// issue 10 (`penetration=1e-12&cell_m=100&k=5000`: 13 794 cells × 5 000 × 20 000 =
-/// 1.38·10¹²) by a factor of about 1 000, and the weighted whole-coverage map at night
-/// (2.5·10⁹: cells of 3 to 50 vehicles, where each draw takes the adaptive cubature; the map
-/// would take about a minute). An admitted request is not guaranteed to finish within the
-/// request timeout: the release build evaluates about 10⁷ vehicle-draws per second on 2 idle
-/// cores at N ≈ 200 and about 1.5× fewer at N = 20 000; the timeout and cancellation bound
-/// such requests.
+/// default whole-coverage map of the embedded distribution (400 m cells, K = 64, the
+/// weighted posterior) costs at most 5.9·10⁸ (Saturday 02:30; night cells of 3 to 50
+/// vehicles take the adaptive cubature) and 3.1·10⁸ in the morning rush, its eq. 24 twin
+/// 3.6·10⁷, and the eq. 24 map with N at `max_n` in every cell (the worst case of any
+/// distribution on the paper's Ann Arbor box) 899 × 64 × 20 000 = 1.15·10⁹; the budget
+/// admits them, and every default query (K = 200: at most 200 × 60 000 with the weighted
+/// bound at N = 10 000). It refuses the weighted map with N at `max_n` everywhere
+/// (899 × 64 × 120 000 = 6.9·10⁹, minutes of CPU) and the hostile map of issue 10
+/// (`penetration=1e-12&cell_m=100&k=5000`: 13 794 cells × 5 000 × 20 000 = 1.38·10¹² with
+/// eq. 24, six times that weighted) by a factor of 1 000 or more. An admitted request is not
+/// guaranteed to finish within the request timeout: the release build evaluates about 10⁷
+/// vehicle-draws per second on 2 idle cores at N ≈ 200 and about 1.5× fewer at
+/// N = 20 000; the timeout and cancellation bound such requests.
 pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 
 /// Cost of one draw of `estimator` with exactly N = `n` vehicles, vehicle-draws.

@@ -24,11 +24,12 @@ pub const DEFAULT_MAP_K: u32 = 64;
 /// Default adaptive-K target of a map cell (coarser than a single query's 0.05: a map shows
 /// a colour per cell).
 pub const DEFAULT_MAP_TARGET_REL_STDERR: f64 = 0.1;
-/// Default estimator of a map: the paper's eq. 24 (`linearized`). A realised map costs one
-/// estimator run per draw per cell: the weighted posterior's whole-coverage map at the
-/// defaults is priced at about 10¹⁰ vehicle-draws (minutes of CPU, over the default budget),
-/// so a map asks for `estimator=weighted` (or `centroid`) explicitly, over a smaller box.
-pub const DEFAULT_MAP_ESTIMATOR: Estimator = Estimator::Linearized;
+/// Default estimator of a map: the weighted posterior (`weighted`), as for `GET /accuracy`:
+/// the error the estimator of `POST /cmm/estimate` makes, realised in every draw of every
+/// cell. The whole coverage at 400 m takes a few seconds by day and up to about 20 s at
+/// night, when cells of 3 to 50 vehicles take the adaptive cubature (README "Speed of a
+/// prediction"); `estimator=linearized` gives the paper's eq. 24 in well under a second.
+pub const DEFAULT_MAP_ESTIMATOR: Estimator = Estimator::Weighted;
 
 /// The default parameters of a map cell: [`DEFAULT_MAP_K`] draws, [`DEFAULT_MAP_ESTIMATOR`]
 /// and [`DEFAULT_MAP_TARGET_REL_STDERR`].

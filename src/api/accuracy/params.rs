@@ -81,12 +81,12 @@ pub struct PredictionParams {
     /// Seed of the draws, 0 to 2⁶⁴ − 1 (default 0); equal seeds give equal answers.
     #[param(value_type = Option<u64>, format = "uint64", minimum = 0, maximum = 18446744073709551615_u64)]
     pub seed: Option<String>,
-    /// The estimator whose error is predicted: `weighted` (default of `/accuracy`; the weighted posterior of
-    /// `POST /cmm/estimate`, run on every draw), `centroid` (the exact centroid, run on every
-    /// draw; empty-Ω draws are counted in `infeasible_fraction`) or `linearized` (the paper's
-    /// eq. 24 on the noise-free polygon; reproduces the paper's tables, describes no
-    /// estimator that runs; the default of `/accuracy/map`, where a realised whole-city map
-    /// is over the cost budget).
+    /// The estimator whose error is predicted: `weighted` (the default; the weighted
+    /// posterior of `POST /cmm/estimate`, run on every draw), `centroid` (the exact centroid,
+    /// run on every draw; empty-Ω draws are counted in `infeasible_fraction`) or `linearized`
+    /// (the paper's eq. 24 on the noise-free polygon; reproduces the paper's tables,
+    /// describes no estimator that runs, and is the cheapest: a whole-city map in well under
+    /// a second).
     #[param(value_type = Option<EstimatorSchema>)]
     pub estimator: Option<String>,
     /// Standard deviation of each vehicle's lateral offset from its lane centre, metres, in
