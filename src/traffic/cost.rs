@@ -57,20 +57,23 @@ pub const DEFAULT_MAX_COST: u64 = 1_200_000_000;
 /// - `linearized`: N (the unit);
 /// - `centroid`: 20 + 2N (exact intersection plus the realised noise);
 /// - `weighted`: by ranges of N ([`WEIGHTED_DRAW_COST`]), then 6N from N = 400. Below about
-///   50 vehicles the posterior is a soft polygon, far from Gaussian, and takes the adaptive
-///   cubature (10 000 to 30 000 evaluations); from 80 to about 300 the Gauss–Hermite ladder
-///   or the expansion with many sharp vehicles; beyond, the expansion fast path.
+///   20 vehicles the posterior is a soft polygon, far from Gaussian, and takes the adaptive
+///   cubature (about 10 000 evaluations at the draws' tolerances,
+///   [`crate::estimator::weighted::Tolerances::PREDICTION`]); up to about 50 it often does;
+///   from 50 to about 300 the Gauss–Hermite ladder or the expansion with many sharp
+///   vehicles; beyond, the expansion fast path.
 ///
 /// Measured with `cargo bench --bench prediction` (`realised::one_draw` on one thread, 64
 /// draws each after one warm-up draw, uniform headings, σ² = 0.5 m², w = 2 m, the release
-/// build, 2026-12-15, load average 2.4), in units of one linearised vehicle-draw of the same
-/// run (0.067 µs, the mean from N = 50 on): `weighted` 27 100 to 36 600 from N = 3 to 30,
-/// 12 600 at 50, 8 100 at 64, 3 100 to 3 900 from 80 to 200, 2 100 at 250, 2 000 at 300 and
-/// 600, 4 600 at 1 300, 6 900 at 2 000 and 18 000 at 5 000 (3.5 per vehicle); `centroid`
-/// 18 to 42 up to N = 20, then 2 to 3 per vehicle. Every range's cost is an upper bound of
-/// its measurements with a margin of at least 1.2× (README "Speed of a prediction" has the
-/// table). The model holds for the default σ and w; with a much smaller σ a weighted draw at
-/// large N can cost far more, which the request timeout bounds.
+/// build, 2026-12-22, load average 1.0 rising to 2.5), in units of one linearised
+/// vehicle-draw of the same run (0.099 µs, the mean from N = 50 on): `weighted` 5 700 to
+/// 9 600 from N = 3 to 12, 3 100 to 3 600 at 20 and 30, 1 100 to 1 300 at 50 and 64, 1 500
+/// to 3 200 from 80 to 200, 1 000 at 250 and 300, 1 900 at 600, 5 200 at 1 300, 7 800 at
+/// 2 000 and 20 600 at 5 000 (4.1 per vehicle); `centroid` 15 to 39 up to N = 20, then 2 to 3
+/// per vehicle. Every range's cost is an upper bound of its measurements with a margin of at
+/// least 1.25× (README "Speed of a prediction" has the table). The model holds for the
+/// default σ and w; with a much smaller σ a weighted draw at large N can cost far more,
+/// which the request timeout bounds.
 pub fn draw_cost(params: &PredictParams, n: u64) -> u64 {
     if n < 3 {
         return 1;
