@@ -635,36 +635,41 @@ fn equal_offsets_at_streaming_sizes_match_the_reference() {
 /// insertion pass over the whole array orders the buckets and above which each bucket is
 /// sorted on its own: `k` lanes with the same normal, or with normals 1e-7 rad apart given
 /// in decreasing angle (so the insertion pass moves each of them the most), among
-/// equal-width one-sided lanes with one σ.
+/// equal-width one-sided lanes, with one σ and with σ per lane (then the first of equal
+/// normals in input order carries the edge's weight).
 #[test]
 fn a_crowded_sort_bucket_matches_the_reference() {
-    let widths = Widths {
-        equal: true,
-        common_sigma: true,
-    };
     // (At 20 000 lanes the reference itself drifts by 1e-6 on some configurations: nearly
     // parallel neighbours, see `large_tangent_configuration_matches_the_closed_form`.)
-    for n in [2000usize, 5000] {
-        for k in [8usize, 9, 31, 32, 33, 40] {
-            for spread in [0.0, 1e-7] {
-                let mut lanes = vehicles(0, n, 95 + k as u64, false, widths);
-                let base = lanes[0].normal().y.atan2(lanes[0].normal().x);
-                for (i, slot) in lanes.iter_mut().take(k).enumerate() {
-                    let angle = base - spread * i as f64;
-                    let report = VehicleReport {
-                        fix: [slot.lane_point().x, slot.lane_point().y],
-                        lane_point: [slot.lane_point().x, slot.lane_point().y],
-                        normal: [angle.cos(), angle.sin()],
-                        half_width: slot.half_width(),
-                        sigma: slot.sigma(),
-                        two_sided: false,
-                    };
-                    *slot = Vehicle::from_report(0, &report, &VehicleLimits::default())
-                        .expect("valid vehicle");
-                }
-                compare_estimates(&lanes, true, 1e-6)
-                    .unwrap_or_else(|e| panic!("n = {n}, k = {k}, spread = {spread}: {e}"));
-            }
+    let cases = [2000usize, 5000].into_iter().flat_map(|n| {
+        [8usize, 9, 31, 32, 33, 40].into_iter().flat_map(move |k| {
+            [0.0, 1e-7]
+                .into_iter()
+                .flat_map(move |spread| [true, false].map(|common| (n, k, spread, common)))
+        })
+    });
+    for (n, k, spread, common_sigma) in cases {
+        let widths = Widths {
+            equal: true,
+            common_sigma,
+        };
+        let mut lanes = vehicles(0, n, 95 + k as u64, false, widths);
+        let base = lanes[0].normal().y.atan2(lanes[0].normal().x);
+        for (i, slot) in lanes.iter_mut().take(k).enumerate() {
+            let angle = base - spread * i as f64;
+            let report = VehicleReport {
+                fix: [slot.lane_point().x, slot.lane_point().y],
+                lane_point: [slot.lane_point().x, slot.lane_point().y],
+                normal: [angle.cos(), angle.sin()],
+                half_width: slot.half_width(),
+                sigma: slot.sigma(),
+                two_sided: false,
+            };
+            *slot =
+                Vehicle::from_report(0, &report, &VehicleLimits::default()).expect("valid vehicle");
         }
+        compare_estimates(&lanes, common_sigma, 1e-6).unwrap_or_else(|e| {
+            panic!("n = {n}, k = {k}, spread = {spread}, one σ: {common_sigma}: {e}")
+        });
     }
 }

@@ -590,7 +590,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for n in [0usize, 1, 2, 3, 9, 100, 5_000] {
             for levels in [2.0f64, 50.0, 1e6] {
-                // Sorted, then shuffled within blocks of INSERTION_BUCKET_MAX.
+                // Sorted, then shuffled within blocks of at most INSERTION_BUCKET_MAX.
                 let mut keys: Vec<f64> = (0..n)
                     .map(|_| (rng.random_range(0.0..4.0) * levels).floor() / levels)
                     .collect();
@@ -604,7 +604,12 @@ mod tests {
                         ny: 0.0,
                     })
                     .collect();
-                for block in lines.chunks_mut(INSERTION_BUCKET_MAX as usize) {
+                // Blocks from position 17 on (and the first 17), so that blocks do not all
+                // start at multiples of INSERTION_BUCKET_MAX.
+                let (head, tail) = lines.split_at_mut(n.min(17));
+                let blocks =
+                    std::iter::once(head).chain(tail.chunks_mut(INSERTION_BUCKET_MAX as usize));
+                for block in blocks {
                     for i in (1..block.len()).rev() {
                         block.swap(i, rng.random_range(0..=i));
                     }
