@@ -1,8 +1,7 @@
 //! The edge pass of [`super::tangent`]: the moments of the polygon circumscribing the unit
 //! circle, from its edge normals in key order, as running sums (formulas in that module's
-//! docs). [`EdgeWalk`] takes the sorted lines in consecutive slices (the sort's output in
-//! one slice is the plain pass; a sort that produced them region by region could hand each
-//! region over while it is in cache: tried, and slower on the bench's inputs).
+//! docs). [`EdgeWalk`] takes the sorted lines in consecutive slices: the sort's output in
+//! one slice, or region by region while each is in the L1 cache (`super::regions`).
 
 use super::reference::PARALLEL_TOL;
 use super::tangent::Tangent;
@@ -66,16 +65,17 @@ fn gap(a: &Tangent, b: &Tangent) -> Option<f64> {
 /// [`PARALLEL_TOL`] (also across the wrap from 4 to 0: the lines at the end within
 /// [`PARALLEL_TOL`] of the first line's key plus 4 are dropped) is an edge, and the gaps
 /// between edges give the sums. `None` for fewer than three edges or a gap of π or more
-/// (see [`gap`]).
+/// (see [`gap`]). Each edge's weight is read when the edge is found, so that a slice's
+/// weights need not outlive its [`EdgeWalk::feed`].
 #[derive(Debug, Default)]
 pub(super) struct EdgeWalk {
-    /// The first line, once one was fed.
-    first: Option<Tangent>,
+    /// The first line and its weight, once one was fed.
+    first: Option<(Tangent, f64)>,
     /// The gap after the first edge, once the second edge was found.
     first_on: Option<f64>,
-    /// The last edge found (normal, key, position) and the gap before it.
+    /// The last edge found (normal, key, weight) and the gap before it.
     last: Tangent,
-    last_at: usize,
+    last_weight: f64,
     back: f64,
     /// Edges found.
     edges: usize,
@@ -98,12 +98,12 @@ impl EdgeWalk {
         }
         let mut from = 0;
         let first = match self.first {
-            Some(first) => first,
+            Some((first, _)) => first,
             None => {
                 let Some(&first) = lines.first() else {
                     return;
                 };
-                self.first = Some(first);
+                self.first = Some((first, weight(base)));
                 (self.bounded, self.edges, from) = (true, 1, 1);
                 first
             }
@@ -129,13 +129,14 @@ impl EdgeWalk {
             };
             self.first_on = Some(on);
             self.sums.area = on;
-            (self.last, self.last_at, self.back, self.edges) = (second, base + from, on, 2);
+            (self.last, self.last_weight, self.back, self.edges) =
+                (second, weight(base + from), on, 2);
             from += 1;
         }
         // Locals, so that they stay in registers through the loop.
         let mut sums = self.sums;
-        let (mut last_x, mut last_y, mut last_key, mut last_at) =
-            (self.last.nx, self.last.ny, self.last.key, self.last_at);
+        let (mut last_x, mut last_y, mut last_key, mut last_weight) =
+            (self.last.nx, self.last.ny, self.last.key, self.last_weight);
         let (mut back, mut bounded, mut edges) = (self.back, self.bounded, self.edges);
         for (&line, at) in lines[from..].iter().zip(from..) {
             if line.key - last_key < PARALLEL_TOL {
@@ -146,9 +147,10 @@ impl EdgeWalk {
             bounded &= cross > PARALLEL_TOL;
             let on = cross / (1.0 + last_x * line.nx + last_y * line.ny);
             sums.area += on;
-            sums.add(last_x, last_y, weight(last_at), back, on);
+            sums.add(last_x, last_y, last_weight, back, on);
             back = on;
-            (last_x, last_y, last_key, last_at) = (line.nx, line.ny, line.key, base + at);
+            (last_x, last_y, last_key, last_weight) =
+                (line.nx, line.ny, line.key, weight(base + at));
             edges += 1;
         }
         self.sums = sums;
@@ -157,12 +159,13 @@ impl EdgeWalk {
             nx: last_x,
             ny: last_y,
         };
-        (self.last_at, self.back, self.bounded, self.edges) = (last_at, back, bounded, edges);
+        (self.last_weight, self.back, self.bounded, self.edges) =
+            (last_weight, back, bounded, edges);
     }
 
-    /// The sums over all the lines fed (the first line has position 0), or `None`.
-    pub(super) fn finish(self, weight: &impl Fn(usize) -> f64) -> Option<EdgeSums> {
-        let (Some(first), Some(first_on)) = (self.first, self.first_on) else {
+    /// The sums over all the lines fed, or `None`.
+    pub(super) fn finish(self) -> Option<EdgeSums> {
+        let (Some((first, first_weight)), Some(first_on)) = (self.first, self.first_on) else {
             return None;
         };
         if self.failed || !self.bounded || self.edges < 3 {
@@ -172,8 +175,8 @@ impl EdgeWalk {
         let last = self.last;
         let wrap = gap(&last, &first)?;
         sums.area += wrap;
-        sums.add(last.nx, last.ny, weight(self.last_at), self.back, wrap);
-        sums.add(first.nx, first.ny, weight(0), wrap, first_on);
+        sums.add(last.nx, last.ny, self.last_weight, self.back, wrap);
+        sums.add(first.nx, first.ny, first_weight, wrap, first_on);
         Some(sums)
     }
 }

@@ -34,7 +34,7 @@ use super::reference::intersect_half_planes_reference;
 use super::sweep::{
     box_lines, circumscribed, merge_parallel, pseudo_angle, sort_lines, sweep, Line, SweptPolygon,
 };
-use super::tangent::{with_tangents, Tangent, TangentMoments, Tangents};
+use super::tangent::{with_tangents, Recorded, Sink, Tangent, TangentMoments};
 use super::ConvexPolygon;
 
 /// Below this many half-planes the seed costs more than it saves.
@@ -353,20 +353,25 @@ pub(crate) fn intersect_with_noise_free(
             count
         };
         let mut omega = Built::with_capacity(capacity, true);
-        let mut start = 0;
-        let mut end = if streaming { STREAM_FIRST_SEED } else { count };
-        // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
-        while start < count {
-            let filter = omega.filter.clone();
-            match &filter {
-                Some(filter) => stream(start..end, &plane, filter, &mut omega, tangents)?,
-                None => stream(start..end, &plane, &NoFilter, &mut omega, tangents)?,
-            }
-            if end < count {
-                omega.refresh_filter();
-            }
-            (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
+        let mut recorded = tangents.recorded();
+        if tangents.by_regions() {
+            read_all(
+                count,
+                &plane,
+                &mut omega,
+                &mut tangents.writer(),
+                &mut recorded,
+            )?;
+        } else {
+            read_all(
+                count,
+                &plane,
+                &mut omega,
+                &mut tangents.keeper(),
+                &mut recorded,
+            )?;
         }
+        tangents.set_recorded(recorded);
         // Every plane(i) was `Some`, so this default is never used.
         let plane = |i| plane(i).unwrap_or((never_used_plane(), f64::NAN, f64::NAN));
         omega.stats.set_common_offset(&omega.lines, count);
@@ -388,6 +393,33 @@ pub(crate) fn intersect_with_noise_free(
         });
         Some((omega, omega0))
     })
+}
+
+/// [`intersect_with_noise_free`]'s pass over the input, in rounds of [`stream`] between the
+/// seeds (one round when not streaming). `None` at the first `plane(i)` that is `None`.
+fn read_all(
+    count: usize,
+    plane: &impl Fn(usize) -> Option<(HalfPlane, f64, f64)>,
+    omega: &mut Built,
+    sink: &mut impl Sink,
+    recorded: &mut Recorded,
+) -> Option<()> {
+    let streaming = count >= STREAM_MIN_LINES;
+    let mut start = 0;
+    let mut end = if streaming { STREAM_FIRST_SEED } else { count };
+    // Bounded: `end` grows STREAM_SEED_GROWTH-fold per round up to `count`.
+    while start < count {
+        let filter = omega.filter.clone();
+        match &filter {
+            Some(filter) => stream(start..end, plane, filter, omega, sink, recorded)?,
+            None => stream(start..end, plane, &NoFilter, omega, sink, recorded)?,
+        }
+        if end < count {
+            omega.refresh_filter();
+        }
+        (start, end) = (end, (end * STREAM_SEED_GROWTH).min(count));
+    }
+    Some(())
 }
 
 /// The streaming filter's test as [`stream`] uses it: false when the line
@@ -415,7 +447,7 @@ impl Keeps for NoFilter {
 
 /// One round of [`intersect_with_noise_free`]'s pass over the input: lines `range` of
 /// `plane` are counted (Ω's finiteness and scale, Ω₀'s offsets, σ and bucket counts), Ω₀'s
-/// key and normal are kept, and Ω's line is stored when `filter` keeps it. `None` at the
+/// key, normal and σ go to `sink`, and Ω's line is stored when `filter` keeps it. `None` at the
 /// first `plane(i)` that is `None`. Compiled once per filter type, so that the loop has no
 /// test of its own for the filter's presence; the running statistics are locals, kept in
 /// registers, and one NaN accumulator serves Ω and Ω₀ (a non-finite half-width or σ then
@@ -426,26 +458,24 @@ fn stream(
     plane: &impl Fn(usize) -> Option<(HalfPlane, f64, f64)>,
     filter: &impl Keeps,
     omega: &mut Built,
-    tangents: &mut Tangents,
+    sink: &mut impl Sink,
+    recorded: &mut Recorded,
 ) -> Option<()> {
     let mut stats = omega.stats;
-    let mut recorded = tangents.recorded();
-    // Always in range (`range.end ≤ count`, the number of slots).
-    let (mut counter, slots) = tangents.keeper().split(range.clone())?;
-    for (i, slot) in range.zip(slots) {
+    let mut local = *recorded;
+    for i in range {
         let (h, w, sigma) = plane(i)?;
         let (nx, ny) = (h.normal.x, h.normal.y);
         let key = pseudo_angle(nx, ny);
         stats.add_finite_scale(&h, key + w + sigma);
-        recorded.add_values(w, sigma);
-        *slot = Tangent { key, nx, ny };
-        counter.count(key);
+        local.add_values(w, sigma);
+        sink.put(i, Tangent { key, nx, ny }, sigma);
         if filter.keeps(key, nx, ny, h.offset) {
             omega.store(&h, key);
         }
     }
     omega.stats = stats;
-    tangents.set_recorded(recorded);
+    *recorded = local;
     Some(())
 }
 

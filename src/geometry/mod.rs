@@ -11,6 +11,7 @@ mod halfplane;
 mod polygon;
 mod prune;
 mod reference;
+mod regions;
 mod sweep;
 mod tangent;
 

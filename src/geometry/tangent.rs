@@ -20,12 +20,14 @@
 //! polygon is extremely elongated), else `None`.
 //!
 //! Nothing is materialised but the sorted normals (no vertices, no tags): one sort and one
-//! linear pass. The sort is a counting sort on one bucket per line (linear for spread-out
+//! linear pass. From [`REGION_MIN`] lines on, when the streaming pass puts the lines (a
+//! [`Sink`]), the sort is by regions of keys (`super::regions`), each sorted and walked in
+//! the L1 cache. Otherwise the sort is a counting sort on one bucket per line (linear for spread-out
 //! directions) of 24-byte records, with an insertion pass, or per-bucket sorts when a bucket
 //! is crowded, to order each bucket; the weights travel alongside only when they differ.
 //! Buffers are kept per thread between calls (up to [`KEEP_MAX`] lines), which spares the
 //! page faults of fresh allocations. The bucket counts are taken while the caller builds its
-//! lines ([`Tangents::record`], or [`Tangents::keep`], which also keeps the key and normal
+//! lines ([`Tangents::record`], or a [`Sink`], which also keeps the key and normal
 //! when the caller stores no line of its own), so the lines are read once, by the scatter.
 //!
 //! Conventions are those of [`super::sweep::circumscribed`], which builds the same polygon
@@ -41,6 +43,7 @@ use std::cell::RefCell;
 use nalgebra::Vector2;
 
 use super::edges::{EdgeSums, EdgeWalk};
+use super::regions::{Kept, Regions, Writer, REGION_MIN};
 use super::sweep::Line;
 
 /// Largest line count whose buffers are kept for the next call (about 5 MB).
@@ -57,7 +60,7 @@ const WIDE_BUCKETS_MAX: usize = 1 << 16;
 const WIDE_MIN: usize = 8192;
 /// Largest bucket that the insertion pass over the whole array may meet; above, buckets are
 /// sorted one by one.
-const INSERTION_BUCKET_MAX: u32 = 32;
+pub(super) const INSERTION_BUCKET_MAX: u32 = 32;
 
 /// One tangent line: its normal and the normal's pseudo-angle.
 #[derive(Debug, Clone, Copy, Default)]
@@ -107,7 +110,7 @@ pub(crate) struct TangentMoments {
 pub(super) struct Tangents {
     /// `counts[j + 1]`: lines in bucket `j` (then running bucket starts and ends).
     counts: Vec<u32>,
-    /// The lines in input order, when counted with [`Tangents::keep`] (the caller
+    /// The lines in input order, when put with [`Tangents::keeper`] (the caller
     /// then keeps no line of its own for them).
     input: Vec<Tangent>,
     sorted: Vec<Tangent>,
@@ -118,6 +121,9 @@ pub(super) struct Tangents {
     per_key: f64,
     last_bucket: u32,
     recorded: Recorded,
+    /// The lines went to `regions` (from [`REGION_MIN`] on, see [`Tangents::writer`]).
+    regions: Regions,
+    in_regions: bool,
 }
 
 /// Whether the offsets and the weights' square roots (σ for a weight σ²) recorded are each
@@ -187,14 +193,21 @@ impl Recorded {
 /// 2⁵² and reading the low bits costs three instructions where a saturating float-to-integer
 /// cast costs about eight; exact for `N ≤ 2³¹`. Other values (NaN) land in some bucket.
 #[inline(always)]
-fn bucket_of(key: f64, per_key: f64, last_bucket: u32) -> usize {
+pub(super) fn bucket_of(key: f64, per_key: f64, last_bucket: u32) -> usize {
     const ROUND: f64 = 4_503_599_627_370_496.0; // 2^52
     ((key * per_key + ROUND).to_bits() as u32).min(last_bucket) as usize
 }
 
-/// The streaming pass's access to [`Tangents`]' bucket counts and input slots
-/// ([`Tangents::keeper`]), as locals the loop keeps in registers: line `i` goes to slot `i`,
-/// so there is no length to keep up to date, as a push would.
+/// Where the streaming pass puts each line's key, normal and σ: [`Keeper`] (the lines in
+/// input order, with the bucket counts) or, from [`REGION_MIN`] lines on, the regions
+/// ([`Writer`]). Compiled once per kind into the pass, whose locals stay in registers.
+pub(super) trait Sink {
+    /// Puts line `i` (`0 ≤ i <` the count announced to [`with_tangents`]).
+    fn put(&mut self, i: usize, tangent: Tangent, sigma: f64);
+}
+
+/// [`Tangents`]' bucket counts and input slots ([`Tangents::keeper`]), as locals: line `i`
+/// goes to slot `i`, so there is no length to keep up to date, as a push would.
 pub(super) struct Keeper<'a> {
     counts: &'a mut [u32],
     input: &'a mut [Tangent],
@@ -202,37 +215,23 @@ pub(super) struct Keeper<'a> {
     last_bucket: u32,
 }
 
-impl<'a> Keeper<'a> {
-    /// The bucket counter and the input slots of lines `range`, for the caller to fill (with
-    /// [`Counter::count`] for each), or `None` past the lines announced.
-    pub(super) fn split(
-        self,
-        range: std::ops::Range<usize>,
-    ) -> Option<(Counter<'a>, &'a mut [Tangent])> {
-        let counter = Counter {
-            counts: self.counts,
-            per_key: self.per_key,
-            last_bucket: self.last_bucket,
-        };
-        Some((counter, self.input.get_mut(range)?))
-    }
-}
-
-/// The bucket counts of [`Tangents`], from [`Keeper::split`].
-pub(super) struct Counter<'a> {
-    counts: &'a mut [u32],
-    per_key: f64,
-    last_bucket: u32,
-}
-
-impl Counter<'_> {
-    /// Counts a key in its bucket.
+impl Sink for Keeper<'_> {
     #[inline(always)]
-    pub(super) fn count(&mut self, key: f64) {
-        let bucket = bucket_of(key, self.per_key, self.last_bucket);
+    fn put(&mut self, i: usize, tangent: Tangent, _sigma: f64) {
+        let bucket = bucket_of(tangent.key, self.per_key, self.last_bucket);
         if let Some(count) = self.counts.get_mut(bucket + 1) {
             *count += 1;
         }
+        if let Some(slot) = self.input.get_mut(i) {
+            *slot = tangent;
+        }
+    }
+}
+
+impl Sink for Writer<'_> {
+    #[inline(always)]
+    fn put(&mut self, _i: usize, tangent: Tangent, sigma: f64) {
+        self.push(Kept { tangent, sigma });
     }
 }
 
@@ -255,6 +254,7 @@ impl Tangents {
         self.per_key = buckets as f64 / 4.0;
         self.last_bucket = buckets.saturating_sub(1).min(i32::MAX as usize) as u32;
         self.recorded = Recorded::default();
+        self.in_regions = false;
     }
 
     /// The bucket of a key ([`bucket_of`]).
@@ -280,9 +280,22 @@ impl Tangents {
         }
     }
 
+    /// Whether the lines announced go to the regions ([`Tangents::writer`]) rather than to
+    /// [`Tangents::keeper`].
+    pub(super) fn by_regions(&self) -> bool {
+        self.expected >= REGION_MIN
+    }
+
+    /// The regions' writer, for [`REGION_MIN`] lines or more ([`Tangents::by_regions`]).
+    pub(super) fn writer(&mut self) -> Writer<'_> {
+        self.regions.begin(self.expected);
+        self.in_regions = true;
+        self.regions.writer()
+    }
+
     /// The bucket counts and the input slots of the `count` lines announced to
-    /// [`with_tangents`], for [`Keeper::split`]. The slots are overwritten by the caller;
-    /// their content from earlier calls is never read.
+    /// [`with_tangents`]. The slots are overwritten by the caller; their content from
+    /// earlier calls is never read.
     pub(super) fn keeper(&mut self) -> Keeper<'_> {
         let count = self.expected;
         if self.input.len() < count {
@@ -307,12 +320,20 @@ impl Tangents {
         self.recorded = recorded;
     }
 
-    /// [`Tangents::moments`] of the lines kept with [`Tangents::keep`].
+    /// [`Tangents::moments`] of the lines put by the streaming pass ([`Sink`]).
     pub(super) fn recorded_moments(
         &mut self,
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
+        if self.in_regions {
+            let w = self.usable_offset(self.regions.len(), finite)?;
+            let sums = match self.recorded.common_weight() {
+                Some(common) => self.regions.edge_sums(false)?.weighted(common),
+                None => self.regions.edge_sums(true)?,
+            };
+            return moments_of_sums(sums, w);
+        }
         let mut input = std::mem::take(&mut self.input);
         input.truncate(self.expected);
         let moments = self.moments(&input, finite, weight);
@@ -329,7 +350,20 @@ impl Tangents {
         finite: bool,
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
-        let n = lines.len();
+        let w = self.usable_offset(lines.len(), finite)?;
+        let common = self.recorded.common_weight();
+        self.sort(lines, common.is_none().then_some(weight));
+        let sums = match common {
+            // A weight of 1 folds away in the pass; the common weight is applied once.
+            Some(common) => self.edge_sums(|_| 1.0)?.weighted(common),
+            None => self.edge_sums(|k| self.weights[k])?,
+        };
+        moments_of_sums(sums, w)
+    }
+
+    /// The common offset of the `n` lines recorded, when [`Tangents::moments`] can take
+    /// them (`finite`: their keys and normals are finite; see the module docs).
+    fn usable_offset(&self, n: usize, finite: bool) -> Option<f64> {
         let recorded = self.recorded;
         let w = recorded.common_offset()?;
         let usable = finite
@@ -338,34 +372,7 @@ impl Tangents {
             && w > 0.0
             && w.is_finite()
             && recorded.check == 0.0;
-        if !usable {
-            return None;
-        }
-        let common = recorded.common_weight();
-        self.sort(lines, common.is_none().then_some(weight));
-        let sums = match common {
-            // A weight of 1 folds away in the pass; the common weight is applied once.
-            Some(common) => self.edge_sums(|_| 1.0)?.weighted(common),
-            None => self.edge_sums(|k| self.weights[k])?,
-        };
-        let centroid = Vector2::new(sums.moment_x, sums.moment_y) / (3.0 * sums.area);
-        let s1 = Vector2::new(sums.s1_x, sums.s1_y);
-        // Σ ω L² |m − c|², expanded.
-        let terms = sums.s2 + 2.0 * centroid.dot(&s1).abs() + centroid.norm_squared() * sums.s0;
-        let sensitivity = sums.s2 - 2.0 * centroid.dot(&s1) + centroid.norm_squared() * sums.s0;
-        if !(sensitivity >= EXPANSION_MIN * terms) {
-            return None;
-        }
-        let moments = TangentMoments {
-            area: sums.area * w * w,
-            centroid: centroid * w,
-            weighted_sensitivity: sensitivity / (sums.area * sums.area),
-        };
-        let finite = moments.area.is_finite()
-            && moments.centroid.x.is_finite()
-            && moments.centroid.y.is_finite()
-            && moments.weighted_sensitivity.is_finite();
-        (finite && moments.area > 0.0).then_some(moments)
+        usable.then_some(w)
     }
 
     /// Sorts the lines with their weights by key into `sorted`: a counting sort on the
@@ -441,20 +448,45 @@ impl Tangents {
     fn edge_sums(&self, weight: impl Fn(usize) -> f64) -> Option<EdgeSums> {
         let mut walk = EdgeWalk::default();
         walk.feed(&self.sorted, 0, &weight);
-        walk.finish(&weight)
+        walk.finish()
     }
 
     /// Drops buffers above [`KEEP_MAX`] lines.
     fn trim(&mut self) {
-        if self.sorted.capacity().max(self.input.capacity()) > KEEP_MAX {
+        let lines = self.sorted.capacity().max(self.input.capacity());
+        // The regions' pool holds about 1/8 more than the lines (one block per region).
+        if lines > KEEP_MAX || self.regions.capacity() > KEEP_MAX + KEEP_MAX / 4 {
             *self = Self::default();
         }
     }
 }
 
+/// The moments from the edge sums of the circumscribed polygon in units of the offset `w`
+/// (module docs), or `None`.
+fn moments_of_sums(sums: EdgeSums, w: f64) -> Option<TangentMoments> {
+    let centroid = Vector2::new(sums.moment_x, sums.moment_y) / (3.0 * sums.area);
+    let s1 = Vector2::new(sums.s1_x, sums.s1_y);
+    // Σ ω L² |m − c|², expanded.
+    let terms = sums.s2 + 2.0 * centroid.dot(&s1).abs() + centroid.norm_squared() * sums.s0;
+    let sensitivity = sums.s2 - 2.0 * centroid.dot(&s1) + centroid.norm_squared() * sums.s0;
+    if !(sensitivity >= EXPANSION_MIN * terms) {
+        return None;
+    }
+    let moments = TangentMoments {
+        area: sums.area * w * w,
+        centroid: centroid * w,
+        weighted_sensitivity: sensitivity / (sums.area * sums.area),
+    };
+    let finite = moments.area.is_finite()
+        && moments.centroid.x.is_finite()
+        && moments.centroid.y.is_finite()
+        && moments.weighted_sensitivity.is_finite();
+    (finite && moments.area > 0.0).then_some(moments)
+}
+
 /// Stable insertion sort by key, moving `weights` (same length) alongside if given. Lines
 /// already in place are not written.
-fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
+pub(super) fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
     for i in 1..lines.len() {
         let line = lines[i];
         if !(lines[i - 1].key > line.key) {
@@ -479,7 +511,7 @@ fn insertion_sort(lines: &mut [Tangent], mut weights: Option<&mut [f64]>) {
 /// [`insertion_sort`] without weights, with the largest key so far in a register: a line not
 /// below it (most lines: each is fewer than [`INSERTION_BUCKET_MAX`] places from its place)
 /// costs one load and one comparison.
-fn insertion_sort_keys(lines: &mut [Tangent]) {
+pub(super) fn insertion_sort_keys(lines: &mut [Tangent]) {
     let Some(first) = lines.first() else {
         return;
     };
