@@ -40,11 +40,21 @@ pub(super) struct Kept {
     pub(super) sigma: f64,
 }
 
-/// Where a region's next line goes: its last block and the lines in it.
+/// Where a region's next line goes in the pool: its last block is `at / BLOCK`, holding
+/// `at % BLOCK` lines (a full block is linked to a new one at once).
 #[derive(Debug, Clone, Copy, Default)]
 struct Tail {
-    block: u32,
-    fill: u32,
+    at: u32,
+}
+
+impl Tail {
+    fn block(self) -> u32 {
+        self.at / BLOCK as u32
+    }
+
+    fn fill(self) -> usize {
+        self.at as usize % BLOCK
+    }
 }
 
 /// The regions' blocks and bookkeeping, kept between calls (see `Tangents`).
@@ -73,10 +83,11 @@ impl Regions {
         self.per_key = buckets as f64 / 4.0;
         self.last_bucket = (buckets - 1).min(i32::MAX as usize) as u32;
         let blocks = regions + count / BLOCK + 1;
+        // Pool positions fit in a u32 (`count < 2³¹` lines are announced at most).
+        let blocks = blocks.min(u32::MAX as usize / BLOCK);
         self.tails.clear();
         self.tails.extend((0..regions).map(|r| Tail {
-            block: r as u32,
-            fill: 0,
+            at: (r * BLOCK) as u32,
         }));
         self.used = regions as u32;
         // The links of full blocks are written before they are read; the pool is
@@ -100,20 +111,24 @@ impl Regions {
         }
     }
 
-    /// Lines held (those written since [`Regions::begin`]).
-    pub(super) fn len(&self) -> usize {
-        let full = self.used as usize - self.tails.len();
-        full * BLOCK + self.tails.iter().map(|t| t.fill as usize).sum::<usize>()
-    }
-
     /// Lines the pool can hold, for `Tangents`' trimming.
     pub(super) fn capacity(&self) -> usize {
         self.pool.capacity()
     }
 
-    /// The edge pass over all the lines in key order, each with weight `weight(σ)` when
-    /// `weighted`, else 1.
-    pub(super) fn edge_sums(&mut self, weighted: bool) -> Option<EdgeSums> {
+    /// The edge pass over all the lines in key order, each with weight σ² when `weighted`,
+    /// else 1; `None` also unless the regions hold `count` lines.
+    pub(super) fn edge_sums(&mut self, weighted: bool, count: usize) -> Option<EdgeSums> {
+        if weighted {
+            self.edge_sums_of::<true>(count)
+        } else {
+            self.edge_sums_of::<false>(count)
+        }
+    }
+
+    /// [`Regions::edge_sums`], compiled once per case (so that a weight of 1 folds away).
+    fn edge_sums_of<const WEIGHTED: bool>(&mut self, count: usize) -> Option<EdgeSums> {
+        let weighted = WEIGHTED;
         let mut walk = EdgeWalk::default();
         let mut base = 0;
         let mut counts = [0u32; BUCKETS_PER_REGION + 1];
@@ -198,6 +213,10 @@ impl Regions {
             walk.feed(sorted, base, &weight);
             base += len;
         }
+        // Every line written is in its region's blocks (a block is full only once written).
+        if base != count {
+            return None;
+        }
         walk.finish()
     }
 }
@@ -261,8 +280,8 @@ impl<'a> Iterator for RegionBlocks<'a> {
             return None;
         }
         self.steps -= 1;
-        let (len, next) = if block == self.tail.block {
-            (self.tail.fill as usize, None)
+        let (len, next) = if block == self.tail.block() {
+            (self.tail.fill(), None)
         } else {
             (BLOCK, self.next.get(block as usize).copied())
         };
@@ -291,19 +310,20 @@ impl Writer<'_> {
         let Some(tail) = self.tails.get_mut(region) else {
             return;
         };
-        if let Some(slot) = self
-            .pool
-            .get_mut(tail.block as usize * BLOCK + tail.fill as usize)
-        {
-            *slot = line;
-            tail.fill += 1;
-        }
-        if tail.fill == BLOCK as u32 {
+        let at = tail.at as usize;
+        let Some(slot) = self.pool.get_mut(at) else {
+            return;
+        };
+        *slot = line;
+        let at = at + 1;
+        tail.at = at as u32;
+        if at % BLOCK == 0 {
+            // The block is full: link a new one (`begin` has enough for every line).
             let block = *self.used;
-            if let Some(link) = self.next.get_mut(tail.block as usize) {
+            if let Some(link) = self.next.get_mut(at / BLOCK - 1) {
                 *link = block;
                 *self.used += 1;
-                *tail = Tail { block, fill: 0 };
+                tail.at = block * BLOCK as u32;
             }
         }
     }

@@ -327,10 +327,10 @@ impl Tangents {
         weight: impl Fn(usize) -> f64,
     ) -> Option<TangentMoments> {
         if self.in_regions {
-            let w = self.usable_offset(self.regions.len(), finite)?;
+            let (n, w) = (self.expected, self.usable_offset(self.expected, finite)?);
             let sums = match self.recorded.common_weight() {
-                Some(common) => self.regions.edge_sums(false)?.weighted(common),
-                None => self.regions.edge_sums(true)?,
+                Some(common) => self.regions.edge_sums(false, n)?.weighted(common),
+                None => self.regions.edge_sums(true, n)?,
             };
             return moments_of_sums(sums, w);
         }
