@@ -20,7 +20,9 @@ use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod closed_form_support;
 mod proptest_support;
+use closed_form_support::circumscribed_closed_form;
 use proptest_support::deterministic;
 
 fn unit(angle: f64) -> Vector2<f64> {
@@ -464,46 +466,6 @@ fn large_streamed_estimates_match_the_reference() {
     }
 }
 
-/// The polygon circumscribing the circle of radius `w` with edge normals at these angles
-/// (radians, with weights), in closed form from the sorted distinct angles: edge k touches
-/// the circle at `w u(θ_k)` and runs `w tan(Δ_{k−1}/2)` back and `w tan(Δ_k/2)` on along the
-/// tangent, so `S = Σ w L_k / 2` and `c = Σ (w L_k / 2)(2 m_k / 3) / S`. Returns the area, the
-/// centroid, the edge count and `Σ weight_k |∂c/∂b_k|²` with `∂c/∂b_k = L_k (m_k − c) / S`
-/// (of equal angles, the first one's weight counts).
-fn circumscribed_closed_form(
-    mut angles: Vec<(f64, f64)>,
-    w: f64,
-) -> (f64, Vector2<f64>, usize, f64) {
-    angles.sort_by(|a, b| a.0.total_cmp(&b.0));
-    angles.dedup_by(|b, a| a.0 == b.0);
-    let m = angles.len();
-    let gap = |k: usize| {
-        let next = if k + 1 == m {
-            angles[0].0 + 2.0 * PI
-        } else {
-            angles[k + 1].0
-        };
-        next - angles[k].0
-    };
-    let (mut area, mut moment) = (0.0, Vector2::zeros());
-    let mut edges = Vec::with_capacity(m);
-    for (k, &(angle, weight)) in angles.iter().enumerate() {
-        let (back, on) = ((gap((k + m - 1) % m) / 2.0).tan(), (gap(k) / 2.0).tan());
-        let (u, t) = (unit(angle), unit(angle + PI / 2.0));
-        let length = w * (back + on);
-        let midpoint = w * u + t * (w * (on - back) / 2.0);
-        area += w * length / 2.0;
-        moment += midpoint * (w * length / 2.0 * 2.0 / 3.0);
-        edges.push((length, midpoint, weight));
-    }
-    let centroid = moment / area;
-    let noise = edges
-        .iter()
-        .map(|(l, mid, weight)| weight * ((mid - centroid) * (l / area)).norm_squared())
-        .sum();
-    (area, centroid, m, noise)
-}
-
 /// 65 536 tangents to one circle (a fifth of them duplicates), against the closed form of the
 /// circumscribed polygon ([`circumscribed_closed_form`]). Here the reference's Cramer-rule
 /// vertices of nearly parallel neighbours (gaps of 1e-9 rad) are off by ε / gap and it drops
@@ -635,36 +597,41 @@ fn equal_offsets_at_streaming_sizes_match_the_reference() {
 /// insertion pass over the whole array orders the buckets and above which each bucket is
 /// sorted on its own: `k` lanes with the same normal, or with normals 1e-7 rad apart given
 /// in decreasing angle (so the insertion pass moves each of them the most), among
-/// equal-width one-sided lanes with one σ.
+/// equal-width one-sided lanes, with one σ and with σ per lane (then the first of equal
+/// normals in input order carries the edge's weight).
 #[test]
 fn a_crowded_sort_bucket_matches_the_reference() {
-    let widths = Widths {
-        equal: true,
-        common_sigma: true,
-    };
     // (At 20 000 lanes the reference itself drifts by 1e-6 on some configurations: nearly
     // parallel neighbours, see `large_tangent_configuration_matches_the_closed_form`.)
-    for n in [2000usize, 5000] {
-        for k in [8usize, 9, 31, 32, 33, 40] {
-            for spread in [0.0, 1e-7] {
-                let mut lanes = vehicles(0, n, 95 + k as u64, false, widths);
-                let base = lanes[0].normal().y.atan2(lanes[0].normal().x);
-                for (i, slot) in lanes.iter_mut().take(k).enumerate() {
-                    let angle = base - spread * i as f64;
-                    let report = VehicleReport {
-                        fix: [slot.lane_point().x, slot.lane_point().y],
-                        lane_point: [slot.lane_point().x, slot.lane_point().y],
-                        normal: [angle.cos(), angle.sin()],
-                        half_width: slot.half_width(),
-                        sigma: slot.sigma(),
-                        two_sided: false,
-                    };
-                    *slot = Vehicle::from_report(0, &report, &VehicleLimits::default())
-                        .expect("valid vehicle");
-                }
-                compare_estimates(&lanes, true, 1e-6)
-                    .unwrap_or_else(|e| panic!("n = {n}, k = {k}, spread = {spread}: {e}"));
-            }
+    let cases = [2000usize, 5000].into_iter().flat_map(|n| {
+        [8usize, 9, 31, 32, 33, 40].into_iter().flat_map(move |k| {
+            [0.0, 1e-7]
+                .into_iter()
+                .flat_map(move |spread| [true, false].map(|common| (n, k, spread, common)))
+        })
+    });
+    for (n, k, spread, common_sigma) in cases {
+        let widths = Widths {
+            equal: true,
+            common_sigma,
+        };
+        let mut lanes = vehicles(0, n, 95 + k as u64, false, widths);
+        let base = lanes[0].normal().y.atan2(lanes[0].normal().x);
+        for (i, slot) in lanes.iter_mut().take(k).enumerate() {
+            let angle = base - spread * i as f64;
+            let report = VehicleReport {
+                fix: [slot.lane_point().x, slot.lane_point().y],
+                lane_point: [slot.lane_point().x, slot.lane_point().y],
+                normal: [angle.cos(), angle.sin()],
+                half_width: slot.half_width(),
+                sigma: slot.sigma(),
+                two_sided: false,
+            };
+            *slot =
+                Vehicle::from_report(0, &report, &VehicleLimits::default()).expect("valid vehicle");
         }
+        compare_estimates(&lanes, common_sigma, 1e-6).unwrap_or_else(|e| {
+            panic!("n = {n}, k = {k}, spread = {spread}, one σ: {common_sigma}: {e}")
+        });
     }
 }
