@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 
 mod closed_form_support;
 mod proptest_support;
-use closed_form_support::circumscribed_closed_form;
+use closed_form_support::{circumscribed_closed_form, outward_angles};
 use proptest_support::deterministic;
 
 fn unit(angle: f64) -> Vector2<f64> {
@@ -510,13 +510,7 @@ fn large_equal_width_estimate_matches_the_closed_form() {
             };
             let vehicles = vehicles(0, n, 78, false, widths);
             let w = 2.0;
-            let angles = vehicles
-                .iter()
-                .map(|v| {
-                    let n = -v.normal();
-                    (n.y.atan2(n.x), v.sigma() * v.sigma())
-                })
-                .collect();
+            let angles = outward_angles(&vehicles);
             let (area, centroid, edges, noise) = circumscribed_closed_form(angles, w);
             assert_eq!(edges, vehicles.len(), "distinct directions");
             let lin = linearized_error_for(&vehicles).expect("bounded");

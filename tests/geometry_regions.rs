@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 mod closed_form_support;
-use closed_form_support::circumscribed_closed_form;
+use closed_form_support::{circumscribed_closed_form, outward_angles};
 
 /// Half-width of every lane, metres.
 const W: f64 = 2.0;
@@ -48,13 +48,7 @@ fn lanes(angles: &[f64], sigmas: &[f64]) -> Vec<Vehicle> {
 /// `−n_i·τ < w`: normals `−n_i`, and `rms² = |c|² + Σ σ_i² |J_i|²`), and against
 /// [`linearized_error_for`]; `area_tol` is the closed form's relative tolerance on the area.
 fn check(vehicles: &[Vehicle], area_tol: f64, case: &str) {
-    let angles = vehicles
-        .iter()
-        .map(|v| {
-            let n = -v.normal();
-            (n.y.atan2(n.x), v.sigma() * v.sigma())
-        })
-        .collect();
+    let angles = outward_angles(vehicles);
     let (area, centroid, _, noise) = circumscribed_closed_form(angles, W);
     let lin = linearized_error_for(vehicles).expect("bounded");
     assert!((lin.area_m2 - area).abs() < area_tol * area, "{case}");

@@ -2,11 +2,24 @@
 
 use std::f64::consts::PI;
 
+use cmm_accuracy::estimator::Vehicle;
 use nalgebra::Vector2;
 
 /// The unit vector at `angle` radians.
 pub fn unit(angle: f64) -> Vector2<f64> {
     Vector2::new(angle.cos(), angle.sin())
+}
+
+/// The angles (radians) and σ² of Ω₀'s edge normals for one-sided lanes: Ω₀'s half-planes
+/// are `−n_i·τ < w`, so the normals are `−n_i`. The input of [`circumscribed_closed_form`].
+pub fn outward_angles(vehicles: &[Vehicle]) -> Vec<(f64, f64)> {
+    vehicles
+        .iter()
+        .map(|v| {
+            let n = -v.normal();
+            (n.y.atan2(n.x), v.sigma() * v.sigma())
+        })
+        .collect()
 }
 
 /// The polygon circumscribing the circle of radius `w` with edge normals at these angles
