@@ -61,6 +61,9 @@
 //!    so it is split. Without it the cell grid's orientation decided whether a constraint was
 //!    seen: two rotated copies of one scene were 5 mm apart while each claimed 0.08 mm.
 //!
+//! These tolerances are [`Tolerances::ESTIMATE`]; the realised draws of `/accuracy`, which need
+//! the mean only, use the looser [`Tolerances::PREDICTION`] (1 mm, 1 %, 1e-4 of the mass).
+//!
 //! The returned [`WeightedDiagnostics`] give the rule used and its a-posteriori error estimate
 //! (difference between the two accepted rules, or the summed Kronrod–Gauss difference). The
 //! estimate is conservative: against brute-force fine-grid integration (`tests/
