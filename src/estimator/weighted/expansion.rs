@@ -28,10 +28,10 @@
 //! # When it applies (else the exact ladder and the adaptive fallback run, unchanged)
 //! - No outlier conflict at the mode (as for the exact Gauss–Hermite ladder).
 //! - Two consecutive orders of [`EXPANSION_ORDERS`] agree to the mean tolerance
-//!   ([`super::Tolerances`]: [`super::MEAN_TOLERANCE_M`] for an estimate) in the mean and the
-//!   relative one ([`super::RELATIVE_TOLERANCE`]) in covariance and mass, and neither is blind to a sharp
-//!   vehicle (the exact ladder's test, applied to the sharp vehicles; smooth vehicles are seen
-//!   by the polynomial at every node, flat ones do not matter).
+//!   ([`super::Tolerances`]: [`super::MEAN_TOLERANCE_M`] for an estimate) in the mean and
+//!   the relative one ([`super::RELATIVE_TOLERANCE`]) in covariance and mass, and neither is
+//!   blind to a sharp vehicle (the exact ladder's test, applied to the sharp vehicles; smooth
+//!   vehicles are seen by the polynomial at every node, flat ones do not matter).
 //! - The truncation is negligible: the moments of the degree-6 truncation differ from those of
 //!   the degree-8 polynomial by less than the same tolerances. The degree-8 result is
 //!   returned, with the larger of the two differences as its error estimate.

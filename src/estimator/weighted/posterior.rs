@@ -585,9 +585,10 @@ mod tests {
             }
         }
     }
+
     /// The outlier floor far outside a lane ([`FLOOR_U`]) gives the bits of the mixture
     /// formula, `ln((1 − ε) Φ(u) + ε c)` with libm's erfc, for one- and two-sided lanes and ε
-    /// down to where the floor stops applying.
+    /// from 0.5 down to 1e-30 (`ε c = 1e-31`, still above [`FLOOR_MIN_BROAD`]).
     #[test]
     fn the_outlier_floor_equals_the_mixture_formula_bit_for_bit() {
         let prior = Prior {
